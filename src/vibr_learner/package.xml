@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>vibr_learner</name>
+  <version>0.1.0</version>
+  <description>VIBR-SAC learner, single-camera policy node, MCAP episode recording and curriculum evaluation.</description>
+  <maintainer email="maintainers@vibr-ros.org">VIBR-ROS maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>vibr_msgs</exec_depend>
+  <exec_depend>vibr_sim</exec_depend>
+  <!-- Python dependencies (torch, mcap, mcap-ros2-support, rliable, matplotlib, tensorboard, tqdm)
+       come pinned from ros_ws/requirements.txt. -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

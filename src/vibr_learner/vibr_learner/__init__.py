@@ -1,0 +1,1 @@
+"""VIBR-SAC learner, policy deployment, MCAP episodes and curriculum evaluation."""

@@ -1,0 +1,1 @@
+"""VIBR-SAC: networks, critic objectives and the agent (ROS-free)."""

@@ -1,0 +1,22 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>vibr_sim</name>
+  <version>0.1.0</version>
+  <description>dm_control/MuJoCo simulator that renders K synchronized camera views of one robot state, each through its own distraction observer, and publishes them over ROS 2.</description>
+  <maintainer email="maintainers@vibr-ros.org">VIBR-ROS maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>vibr_msgs</exec_depend>
+  <!-- Python dependencies (dm_control, mujoco, numpy, opencv, scikit-video, scikit-image)
+       come pinned from ros_ws/requirements.txt. -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

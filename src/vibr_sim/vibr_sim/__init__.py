@@ -1,0 +1,1 @@
+"""Multi-camera dm_control simulator with per-view distraction observers."""

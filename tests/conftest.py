@@ -1,0 +1,104 @@
+"""Shared fixtures: DDS isolation for every test that touches ROS, and child processes
+that never outlive their test.
+
+Every ROS test gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS_DOMAIN_ID of
+its own (no two tests of one run share one, and the start is random so that two runs
+side by side are unlikely to meet), so no DDS traffic leaves this machine and no test
+sees another's nodes.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+WS = REPO / "ros_ws"
+
+# Fast DDS maps a domain to UDP ports; 1..100 is safe for the default port formula.
+_DOMAINS = list(range(1, 101))
+random.Random(os.getpid() ^ time.time_ns()).shuffle(_DOMAINS)
+
+
+@pytest.fixture
+def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """Loopback-only discovery and a fresh ROS_DOMAIN_ID, for this process and its children."""
+    if not _DOMAINS:
+        pytest.fail("ran out of ROS domain ids for this test run")
+    domain = _DOMAINS.pop()
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    return dict(os.environ)
+
+
+class Processes:
+    """Starts child processes in their own process groups and ends every one of them."""
+
+    def __init__(self) -> None:
+        self._procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], env: dict[str, str] | None = None, **kwargs) -> subprocess.Popen:
+        kwargs.setdefault("stdout", subprocess.PIPE)
+        kwargs.setdefault("stderr", subprocess.STDOUT)
+        kwargs.setdefault("text", True)
+        proc = subprocess.Popen(args, env=env, start_new_session=True, **kwargs)
+        self._procs.append(proc)
+        return proc
+
+    def python(self, code_or_args: list[str], env: dict[str, str] | None = None, **kwargs) -> subprocess.Popen:
+        """Runs the workspace's Python (this interpreter) with the given arguments."""
+        return self.start([sys.executable, *code_or_args], env=env, **kwargs)
+
+    def executable(self, pkg: str, exe: str, args: list[str] = (), env: dict[str, str] | None = None,
+                   **kwargs) -> subprocess.Popen:
+        """Runs what ``ros2 run pkg exe`` would run: install/<pkg>/lib/<pkg>/<exe>."""
+        path = WS / "install" / pkg / "lib" / pkg / exe
+        assert path.exists(), f"{path} is not built; run ros_ws/setup"
+        return self.start([str(path), *args], env=env, **kwargs)
+
+    @staticmethod
+    def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        """Signals the process group, waits, and kills it if it does not end in time."""
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                proc.wait(timeout=5)
+        return proc.returncode
+
+    def close(self) -> None:
+        for proc in self._procs:
+            self.stop(proc, timeout=5.0)
+            # Anything left in the group (grandchildren) goes too.
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+@pytest.fixture
+def processes() -> Iterator[Processes]:
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.close()
