@@ -1,0 +1,238 @@
+"""Curriculum statistics in the paper's terms: normalized returns, the interquartile mean (IQM)
+with 95% stratified bootstrap intervals (``rliable``), the generalization gap
+``G(Ci) = 1 - IQM(Ci) / IQM(C0)``, and their plots.
+
+Scores are arranged as rliable wants them: ``[num_runs, num_tasks]`` (one run is one seed of one
+algo; its score on a task is its mean normalized return there), or ``[num_runs, num_tasks,
+num_points]`` for curves over training. rliable's stratified bootstrap resamples runs within each
+task (and within each point of a curve).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Iterator, Mapping, Sequence
+
+import numpy as np
+
+with warnings.catch_warnings():  # arch (rliable's bootstrap) warns about optional numba on import
+    warnings.simplefilter("ignore")
+    from rliable import library as rly
+    from rliable import metrics as rly_metrics
+
+from vibr_learner.atomic import write_atomic
+
+DMC_MAX_RETURN = 1000.0  # every DMC task's reward is in [0, 1] per step over 1000 steps
+REFERENCE_DOMAIN = "C0"
+AGGREGATE = "C1-C4"  # the name of the aggregate over the distracting domains
+DEFAULT_REPS = 2000  # bootstrap replications; rliable's default 50 000 is slow for little gain
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A point estimate with the bounds of its confidence interval."""
+
+    point: float
+    low: float
+    high: float
+
+    def to_dict(self) -> dict[str, float | None]:
+        return {k: (None if math.isnan(v) else v) for k, v in asdict(self).items()}
+
+
+def normalized_returns(returns: np.ndarray | Sequence[float]) -> np.ndarray:
+    """DMC returns (out of 1000) as scores in [0, 1]."""
+    return np.asarray(returns, dtype=np.float64) / DMC_MAX_RETURN
+
+
+def iqm(scores: np.ndarray) -> float:
+    """Mean of the middle 50% of all runs' scores over all tasks (25% trimmed on each side)."""
+    return float(rly_metrics.aggregate_iqm(np.asarray(scores, dtype=np.float64)))
+
+
+def gap(reference: np.ndarray, shifted: np.ndarray) -> float:
+    """``1 - IQM(shifted) / IQM(reference)``; NaN when the reference IQM is zero."""
+    ref = iqm(reference)
+    return float("nan") if ref == 0.0 else 1.0 - iqm(shifted) / ref
+
+
+@contextlib.contextmanager
+def _seeded_global_rng(seed: int) -> Iterator[None]:
+    """rliable's stratified bootstrap draws from numpy's global RNG; seed it, then restore it."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def _check_scores(scores: np.ndarray, name: str = "scores") -> np.ndarray:
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.ndim < 2 or scores.shape[0] == 0 or scores.shape[1] == 0:
+        raise ValueError(f"{name} must be [num_runs >= 1, num_tasks >= 1, ...], got shape {scores.shape}")
+    return scores
+
+
+def iqm_estimate(scores: np.ndarray, reps: int = DEFAULT_REPS, confidence: float = 0.95,
+                 seed: int = 0) -> Estimate:
+    """IQM of ``scores [runs, tasks]`` with its stratified bootstrap interval."""
+    scores = _check_scores(scores)
+    with _seeded_global_rng(seed):
+        points, intervals = rly.get_interval_estimates(
+            {"x": scores}, lambda x: np.array([iqm(x)]), reps=reps, confidence_interval_size=confidence)
+    return Estimate(float(points["x"][0]), float(intervals["x"][0, 0]), float(intervals["x"][1, 0]))
+
+
+def gap_estimate(reference: np.ndarray, shifted: np.ndarray, reps: int = DEFAULT_REPS,
+                 confidence: float = 0.95, seed: int = 0) -> Estimate:
+    """Generalization gap with its interval; the two score matrices are resampled independently
+    (rliable's ``StratifiedIndependentBootstrap``), each within its tasks."""
+    reference, shifted = _check_scores(reference, "reference"), _check_scores(shifted, "shifted")
+
+    def gap_array(ref: np.ndarray, shf: np.ndarray) -> np.ndarray:
+        return np.array([gap(ref, shf)])
+
+    with _seeded_global_rng(seed), np.errstate(divide="ignore", invalid="ignore"):
+        points, intervals = rly.get_interval_estimates(
+            {"x": [reference, shifted]}, gap_array, reps=reps, confidence_interval_size=confidence)
+    return Estimate(float(points["x"][0]), float(intervals["x"][0, 0]), float(intervals["x"][1, 0]))
+
+
+def iqm_curve(scores: np.ndarray, reps: int = DEFAULT_REPS, confidence: float = 0.95,
+              seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IQM at each point of ``scores [runs, tasks, points]`` with its interval: ``(iqm, low, high)``."""
+    scores = _check_scores(scores)
+    if scores.ndim != 3:
+        raise ValueError(f"curve scores must be [runs, tasks, points], got shape {scores.shape}")
+
+    def per_point(x: np.ndarray) -> np.ndarray:
+        return np.array([iqm(x[:, :, j]) for j in range(x.shape[2])])
+
+    with _seeded_global_rng(seed):
+        points, intervals = rly.get_interval_estimates(
+            {"x": scores}, per_point, reps=reps, confidence_interval_size=confidence)
+    return points["x"], intervals["x"][0], intervals["x"][1]
+
+
+def curriculum_summary(scores: Mapping[str, np.ndarray], reps: int = DEFAULT_REPS,
+                       confidence: float = 0.95, seed: int = 0) -> dict[str, dict[str, Estimate]]:
+    """IQM per domain and over C1-C4, and the gap of each non-reference domain and of C1-C4.
+
+    ``scores`` maps a domain name (``C0`` must be one) to its ``[runs, tasks]`` matrix; the
+    aggregate over the other domains concatenates their tasks, so each (domain, task) is a stratum.
+    Returns ``{"iqm": {domain: Estimate}, "gap": {domain: Estimate}}``.
+    """
+    if REFERENCE_DOMAIN not in scores:
+        raise ValueError(f"the gap needs the reference domain {REFERENCE_DOMAIN}; got {sorted(scores)}")
+    shifted = [d for d in scores if d != REFERENCE_DOMAIN]
+    matrices = {d: _check_scores(scores[d], d) for d in scores}
+    if shifted:
+        matrices[AGGREGATE] = np.concatenate([matrices[d] for d in shifted], axis=1)
+    reference = matrices[REFERENCE_DOMAIN]
+    return {
+        "iqm": {d: iqm_estimate(m, reps, confidence, seed) for d, m in matrices.items()},
+        "gap": {d: gap_estimate(reference, m, reps, confidence, seed)
+                for d, m in matrices.items() if d != REFERENCE_DOMAIN},
+    }
+
+
+def summary_to_dict(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]]) -> dict:
+    """``{algo: {"iqm"|"gap": {domain: Estimate}}}`` as plain JSON-ready dicts (NaN -> None)."""
+    return {algo: {metric: {d: e.to_dict() for d, e in by_domain.items()} for metric, by_domain in s.items()}
+            for algo, s in summary.items()}
+
+
+def _fmt(e: Estimate) -> str:
+    return "n/a" if math.isnan(e.point) else f"{e.point:.3f} [{e.low:.3f}, {e.high:.3f}]"
+
+
+def summary_markdown(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]]) -> str:
+    """Two markdown tables (IQM, gap): one row per algo, one column per domain, ``point [low, high]``."""
+    lines: list[str] = []
+    for metric, title in (("iqm", "IQM of normalized return"), ("gap", "Generalization gap 1 - IQM(Ci)/IQM(C0)")):
+        domains = list(dict.fromkeys(d for s in summary.values() for d in s[metric]))
+        lines += [f"**{title}** (95% stratified bootstrap intervals)", "",
+                  "| algo | " + " | ".join(domains) + " |", "|---" * (len(domains) + 1) + "|"]
+        for algo, s in summary.items():
+            cells = [_fmt(s[metric][d]) if d in s[metric] else "" for d in domains]
+            lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _save_figure(fig, path: str | Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    try:
+        return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
+    finally:
+        plt.close(fig)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curriculum(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]], path: str | Path,
+                    title: str = "") -> Path:
+    """The paper's Figure 3a: IQM (left) and gap (right) per domain, one marker per algo with its
+    interval bar."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    algos = list(summary)
+    width = 0.8 / max(len(algos), 1)
+    for ax, metric, label in ((axes[0], "iqm", "IQM (normalized return)"),
+                              (axes[1], "gap", "generalization gap")):
+        domains = list(dict.fromkeys(d for s in summary.values() for d in s[metric]))
+        for i, algo in enumerate(algos):
+            est = [summary[algo][metric].get(d, Estimate(*(float("nan"),) * 3)) for d in domains]
+            x = np.arange(len(domains)) + (i - (len(algos) - 1) / 2) * width
+            point = np.array([e.point for e in est])
+            err = np.array([[e.point - e.low for e in est], [e.high - e.point for e in est]])
+            ax.errorbar(x, point, yerr=err, fmt="o", capsize=3, label=algo)
+        ax.set_xticks(np.arange(len(domains)), domains)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+        if metric == "gap":
+            ax.axhline(0.0, color="k", lw=0.8)
+    axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save_figure(fig, path)
+
+
+def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], path: str | Path,
+                           reps: int = DEFAULT_REPS, seed: int = 0, title: str = "") -> Path:
+    """IQM over training with its interval band, one panel per domain, one line per algo.
+
+    ``curves[algo][domain] = (steps [P], scores [runs, tasks, P])``.
+    """
+    plt = _pyplot()
+    domains = list(dict.fromkeys(d for c in curves.values() for d in c))
+    fig, axes = plt.subplots(1, len(domains), figsize=(3.2 * len(domains), 3.0), squeeze=False)
+    for ax, domain in zip(axes[0], domains):
+        for algo, by_domain in curves.items():
+            if domain not in by_domain:
+                continue
+            steps, scores = by_domain[domain]
+            point, low, high = iqm_curve(scores, reps=reps, seed=seed)
+            (line,) = ax.plot(steps, point, label=algo)
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.25)
+        ax.set_title(domain)
+        ax.set_xlabel("gradient steps")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("IQM (normalized return)")
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save_figure(fig, path)
