@@ -1,0 +1,151 @@
+"""The networks of VIBR-SAC: a conv stack shared by actor and critic, each with its own
+trunk (linear -> LayerNorm -> tanh), a tanh-Gaussian actor and a double critic.
+
+Everything here is TorchScript-compatible so that `vibr_learner.export` can script the
+acting path without the training code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def delta_orthogonal_(weight: torch.Tensor, gain: float = 1.0) -> torch.Tensor:
+    """Delta-orthogonal init (Xiao et al. 2018): an orthogonal matrix at the kernel centre,
+    zeros elsewhere, so that a conv layer starts as an orthogonal 1x1 map."""
+    out_ch, in_ch, kh, kw = weight.shape
+    with torch.no_grad():
+        weight.zero_()
+        centre = torch.empty(out_ch, in_ch)
+        nn.init.orthogonal_(centre, gain=gain)
+        weight[:, :, kh // 2, kw // 2] = centre
+    return weight
+
+
+def lecun_uniform_(weight: torch.Tensor) -> torch.Tensor:
+    """LeCun uniform init: U(-sqrt(3/fan_in), sqrt(3/fan_in)), as JAX/Haiku use it."""
+    bound = math.sqrt(3.0 / weight.shape[1])
+    with torch.no_grad():
+        return weight.uniform_(-bound, bound)
+
+
+def init_weights(module: nn.Module) -> None:
+    """The paper's initializations: delta-orthogonal convs, LeCun-uniform linears, zero biases."""
+    if isinstance(module, nn.Conv2d):
+        delta_orthogonal_(module.weight)
+        nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.Linear):
+        lecun_uniform_(module.weight)
+        nn.init.zeros_(module.bias)
+
+
+class Encoder(nn.Module):
+    """4 conv layers, 32 filters 3x3, stride 2 then 1, ReLU; uint8 pixels in, flat features out.
+
+    This is the part actor and critic share; only the critic loss trains it.
+    """
+
+    def __init__(self, obs_shape: tuple[int, int, int], num_filters: int = 32) -> None:
+        super().__init__()
+        channels, height, width = obs_shape
+        self.convs = nn.Sequential(
+            nn.Conv2d(channels, num_filters, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+        )
+        side_h = (height - 3) // 2 + 1 - 6
+        side_w = (width - 3) // 2 + 1 - 6
+        self.repr_dim = num_filters * side_h * side_w
+        self.apply(init_weights)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        # obs: [N, C, H, W] uint8 (any memory format); features: [N, repr_dim]
+        x = obs.float() / 255.0 - 0.5
+        return self.convs(x).flatten(1)
+
+
+def trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:
+    """The projection each head owns: linear to feature_dim, LayerNorm, tanh."""
+    return nn.Sequential(nn.Linear(repr_dim, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh())
+
+
+def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden_dim), nn.ReLU(),
+        nn.Linear(hidden_dim, hidden_dim), nn.ReLU(),
+        nn.Linear(hidden_dim, out_dim),
+    )
+
+
+class Actor(nn.Module):
+    """tanh-squashed Gaussian policy on (detached) conv features."""
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 log_std_min: float, log_std_max: float) -> None:
+        super().__init__()
+        self.trunk = trunk(repr_dim, feature_dim)
+        self.policy = mlp(feature_dim, hidden_dim, 2 * action_dim)
+        self.log_std_min = log_std_min
+        self.log_std_max = log_std_max
+        self.apply(init_weights)
+
+    def forward(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns the pre-tanh mean and log std, each [N, A]."""
+        mu, log_std = self.policy(self.trunk(conv)).chunk(2, dim=-1)
+        log_std = torch.tanh(log_std)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
+        return mu, log_std
+
+    def mean_action(self, conv: torch.Tensor) -> torch.Tensor:
+        """The deterministic action tanh(mu), in [-1, 1]."""
+        mu, _ = self.forward(conv)
+        return torch.tanh(mu)
+
+
+def sample_action(mu: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reparameterized tanh-Gaussian sample and its log-probability [N, 1].
+
+    `noise` is standard normal, drawn by the caller from its own generator.
+    """
+    std = log_std.exp()
+    pre_tanh = mu + std * noise
+    action = torch.tanh(pre_tanh)
+    gaussian_log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
+    # log(1 - tanh(x)^2) in a numerically stable form.
+    squash = (2.0 * (math.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))).sum(-1, keepdim=True)
+    return action, gaussian_log_prob - squash
+
+
+class Critic(nn.Module):
+    """Double Q on conv features: its own trunk, two Q heads on [features, action]."""
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.trunk = trunk(repr_dim, feature_dim)
+        self.q1 = mlp(feature_dim + action_dim, hidden_dim, 1)
+        self.q2 = mlp(feature_dim + action_dim, hidden_dim, 1)
+        self.apply(init_weights)
+
+    def heads(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Both Q heads on trunk features [N, D] and actions [N, A] -> [2, N]."""
+        x = torch.cat([features, action], dim=-1)
+        return torch.stack([self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)])
+
+    def forward(self, conv: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.heads(self.trunk(conv), action)
+
+    def mean_min_q(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """For each candidate action [N, A], min over heads of Q, averaged over the V views
+        whose trunk features [V, D] are given -> [N]. The ensemble rule of acting."""
+        num_views = features.shape[0]
+        num_candidates = candidates.shape[0]
+        feats = features.unsqueeze(0).expand(num_candidates, num_views, features.shape[1])
+        acts = candidates.unsqueeze(1).expand(num_candidates, num_views, candidates.shape[1])
+        q = self.heads(feats.reshape(num_candidates * num_views, -1),
+                       acts.reshape(num_candidates * num_views, -1))
+        return q.min(dim=0).values.view(num_candidates, num_views).mean(dim=1)

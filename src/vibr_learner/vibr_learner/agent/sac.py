@@ -1,0 +1,253 @@
+"""VIBR-SAC: SAC on pixels (DrQ-v2 layout) whose critic is trained on all K^2 pairs of
+views by one of the objectives of `agent.objectives`.
+
+One update, in order:
+1. random-shift every view of obs and next_obs (its own shift each);
+2. next_obs -> conv features once, under no_grad, shared by the actor (a' ~ pi) and the
+   target critic: y^l = r + gamma * d * (min Q_target(o'^l, a') - alpha log pi(a'|o'^l));
+3. obs (all B*K views in one call) -> conv -> critic -> Q [2, K, B]; the objective turns
+   (Q, y, features) into the critic loss, which also trains the conv stack;
+4. the actor works on the detached conv features of step 3 and the updated critic;
+5. temperature, then the EMA of the critic (trunk and heads) into the target critic.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from vibr_learner.agent.augment import random_shift
+from vibr_learner.agent.config import AgentConfig
+from vibr_learner.agent.networks import Actor, Critic, Encoder, sample_action
+from vibr_learner.agent.objectives import CriticTerms, get_objective
+
+METRICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean", "entropy")
+
+
+def default_device() -> torch.device:
+    """CUDA when present, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def adam(params: Any, lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam with the fused kernel (CPU and CUDA) -- one pass over all parameters."""
+    return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))
+
+
+class VIBRSAC:
+    """The agent: networks, optimizers, temperature, and its own random generator."""
+
+    def __init__(self, obs_shape: tuple[int, int, int] = (9, 84, 84), action_dim: int | None = None,
+                 num_views: int = 2, config: AgentConfig | None = None,
+                 device: str | torch.device | None = None) -> None:
+        if action_dim is None or action_dim < 1:
+            raise ValueError(f"action_dim must be a positive int, not {action_dim!r}")
+        self.config = config if config is not None else AgentConfig()
+        self.objective = get_objective(self.config.algo)
+        if num_views < self.objective.min_views:
+            raise ValueError(f"algo {self.config.algo!r} needs at least {self.objective.min_views} "
+                             f"views, got num_views={num_views}")
+        self.obs_shape = tuple(obs_shape)
+        self.action_dim = int(action_dim)
+        self.num_views = int(num_views)
+        self.device = torch.device(device) if device is not None else default_device()
+        cfg = self.config
+
+        with torch.random.fork_rng(devices=[]):  # seeded init, global RNG untouched
+            torch.manual_seed(cfg.seed)
+            self.encoder = Encoder(self.obs_shape, cfg.num_filters)
+            repr_dim = self.encoder.repr_dim
+            self.actor = Actor(repr_dim, self.action_dim, cfg.feature_dim, cfg.hidden_dim,
+                               cfg.log_std_min, cfg.log_std_max)
+            self.critic = Critic(repr_dim, self.action_dim, cfg.feature_dim, cfg.hidden_dim)
+        self.critic_target = copy.deepcopy(self.critic)
+        for p in self.critic_target.parameters():
+            p.requires_grad_(False)
+        memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
+        self.encoder.to(self.device, memory_format=memory_format)
+        for net in (self.actor, self.critic, self.critic_target):
+            net.to(self.device)
+        self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
+        self.target_entropy = float(cfg.target_entropy if cfg.target_entropy is not None else -self.action_dim)
+
+        self.critic_opt = adam([*self.encoder.parameters(), *self.critic.parameters()], cfg.critic_lr, self.device)
+        self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr, self.device)
+        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr, self.device)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.seed)
+        self.update_count = 0
+        self._critic_heads = [*self.critic.q1.parameters(), *self.critic.q2.parameters()]
+
+    # ---- helpers ---------------------------------------------------------------------
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.config.precision == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def _encode(self, images: torch.Tensor) -> torch.Tensor:
+        if self.config.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
+        return self.encoder(images)
+
+    def _sample(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, log_std = self.actor(conv)
+        noise = torch.randn(mu.shape, device=self.device, generator=self.generator, dtype=mu.dtype)
+        return sample_action(mu, log_std, noise)
+
+    def _stacks(self, stacks: np.ndarray | torch.Tensor) -> torch.Tensor:
+        obs = torch.as_tensor(stacks, device=self.device)
+        if obs.dtype != torch.uint8 or obs.dim() != 4 or tuple(obs.shape[1:]) != self.obs_shape:
+            raise ValueError(f"stacks must be [V, {', '.join(map(str, self.obs_shape))}] uint8, "
+                             f"got {tuple(obs.shape)} {obs.dtype}")
+        return obs
+
+    # ---- acting ----------------------------------------------------------------------
+
+    @torch.no_grad()
+    def act(self, stacks: np.ndarray | torch.Tensor, explore: bool) -> np.ndarray:
+        """Exploring: one sampled candidate per view, keep the one with the highest mean
+        min-Q over all views. Not exploring: the deterministic action from stacks[0]."""
+        obs = self._stacks(stacks)
+        if not explore:
+            return self.actor.mean_action(self._encode(obs[:1]))[0].cpu().numpy()
+        conv = self._encode(obs)
+        candidates, _ = self._sample(conv)
+        if len(candidates) == 1:
+            return candidates[0].cpu().numpy()
+        score = self.critic.mean_min_q(self.critic.trunk(conv), candidates)
+        return candidates[score.argmax()].cpu().numpy()
+
+    # ---- learning --------------------------------------------------------------------
+
+    def _check_batch(self, batch: Mapping[str, torch.Tensor]) -> None:
+        obs = batch["obs"]
+        expected = (self.num_views, *self.obs_shape)
+        for key in ("obs", "next_obs"):
+            t = batch[key]
+            if t.dtype != torch.uint8 or t.dim() != 5 or tuple(t.shape[1:]) != expected:
+                raise ValueError(f"batch[{key!r}] must be [B, {', '.join(map(str, expected))}] uint8, "
+                                 f"got {tuple(t.shape)} {t.dtype}")
+        b = obs.shape[0]
+        shapes = {"action": (b, self.action_dim), "reward": (b,), "discount": (b,)}
+        for key, shape in shapes.items():
+            if tuple(batch[key].shape) != shape:
+                raise ValueError(f"batch[{key!r}] must have shape {shape}, got {tuple(batch[key].shape)}")
+
+    def update(self, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
+        """One gradient step of critic (and encoder), actor and temperature; then the EMA."""
+        self._check_batch(batch)
+        cfg = self.config
+        dev = self.device
+        obs = batch["obs"].to(dev, non_blocking=True)
+        next_obs = batch["next_obs"].to(dev, non_blocking=True)
+        action = batch["action"].to(dev, torch.float32, non_blocking=True)
+        reward = batch["reward"].to(dev, torch.float32, non_blocking=True)
+        discount = batch["discount"].to(dev, torch.float32, non_blocking=True)
+        b, k = obs.shape[:2]
+        obs = random_shift(obs.flatten(0, 1), cfg.aug_pad, self.generator)  # [B*K, C, H, W]
+        next_obs = random_shift(next_obs.flatten(0, 1), cfg.aug_pad, self.generator)
+        alpha = self.log_alpha.detach().exp()
+
+        with self._autocast():
+            with torch.no_grad():
+                next_conv = self._encode(next_obs)
+                next_action, next_log_prob = self._sample(next_conv)
+                next_q = self.critic_target(next_conv, next_action).min(dim=0).values
+                soft_value = next_q.float() - alpha * next_log_prob.float().squeeze(-1)
+                target = reward[:, None] + cfg.gamma * discount[:, None] * soft_value.view(b, k)
+            conv = self._encode(obs)
+            features = self.critic.trunk(conv)
+            q = self.critic.heads(features, action.repeat_interleave(k, dim=0))
+        terms = CriticTerms(
+            q=q.float().view(2, b, k).transpose(1, 2),  # [2, K, B]
+            target=target.t(),  # [K, B]
+            features=features.float().view(b, k, -1).transpose(0, 1),  # [K, B, D]
+        )
+        critic_loss = self.objective.loss(terms, cfg.beta, cfg.fm_weight)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # Actor on detached conv features, against the updated critic; the critic's trunk
+        # runs without grad and its heads are frozen, so only the action carries gradient.
+        for p in self._critic_heads:
+            p.requires_grad_(False)
+        with self._autocast():
+            conv = conv.detach()
+            policy_action, log_prob = self._sample(conv)
+            with torch.no_grad():
+                critic_features = self.critic.trunk(conv)
+            policy_q = self.critic.heads(critic_features, policy_action).min(dim=0).values
+        log_prob = log_prob.float().squeeze(-1)
+        actor_loss = (alpha * log_prob - policy_q.float()).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        for p in self._critic_heads:
+            p.requires_grad_(True)
+
+        alpha_loss = (self.log_alpha.exp() * (-log_prob.detach() - self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.tau)
+        self.update_count += 1
+
+        values = torch.stack([critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), alpha,
+                              terms.q.detach().mean(), target.mean(), -log_prob.detach().mean()])
+        return dict(zip(METRICS, values.tolist()))
+
+    # ---- state -----------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: networks, optimizers, temperature, counter, generator, config."""
+        return {
+            "obs_shape": list(self.obs_shape),
+            "action_dim": self.action_dim,
+            "num_views": self.num_views,
+            "config": self.config.to_dict(),
+            "encoder": self.encoder.state_dict(),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "log_alpha": self.log_alpha.detach().cpu().clone(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "update_count": self.update_count,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restores a state_dict() of an agent with the same shapes."""
+        mine = (list(self.obs_shape), self.action_dim, self.num_views)
+        theirs = (list(state["obs_shape"]), state["action_dim"], state["num_views"])
+        if mine != theirs:
+            raise ValueError(f"state is for (obs_shape, action_dim, num_views)={theirs}, this agent is {mine}")
+        self.encoder.load_state_dict(state["encoder"])
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        self.update_count = int(state["update_count"])
+        self.generator.set_state(state["generator"])
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Any], device: str | torch.device | None = None) -> "VIBRSAC":
+        """Rebuilds an agent (config included) from a state_dict()."""
+        agent = cls(tuple(state["obs_shape"]), state["action_dim"], state["num_views"],
+                    AgentConfig.from_dict(state["config"]), device)
+        agent.load_state_dict(state)
+        return agent

@@ -1,0 +1,200 @@
+"""Multi-view replay: K views per time step, each frame stored once as uint8.
+
+Time steps go into a ring of `capacity + frame_stack` slots in the order dm_env yields
+them; a slot holds the K frames of one step, the action that led to it, its reward and
+discount, and its step index within the episode. Frame stacks are rebuilt from indices at
+sampling time (at an episode's start the first frame repeats, as in dm_env's frame
+stacking), so no frame is stored three times. The slot of an episode's first step holds
+frames but no transition.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from vibr_learner.checkpoint import atomic_write
+
+FORMAT_VERSION = 1
+
+
+class ReplayError(ValueError):
+    """Bad input to the buffer, or a replay file that cannot be loaded (names the file)."""
+
+
+class MultiViewReplay:
+    """Ring buffer of multi-view time steps; samples batches in the agent's layout."""
+
+    def __init__(self, capacity: int = 100_000, num_views: int = 2, frame_shape: tuple[int, int, int] = (84, 84, 3),
+                 action_dim: int | None = None, frame_stack: int = 3, seed: int = 0) -> None:
+        if action_dim is None or action_dim < 1:
+            raise ReplayError(f"action_dim must be a positive int, not {action_dim!r}")
+        if capacity < 1 or num_views < 1 or frame_stack < 1:
+            raise ReplayError(f"capacity, num_views, frame_stack must be >= 1: {capacity}, {num_views}, {frame_stack}")
+        if len(frame_shape) != 3 or frame_shape[2] != 3:
+            raise ReplayError(f"frame_shape must be (H, W, 3), not {frame_shape}")
+        self.capacity = int(capacity)
+        self.num_views = int(num_views)
+        self.frame_shape = tuple(int(x) for x in frame_shape)
+        self.action_dim = int(action_dim)
+        self.frame_stack = int(frame_stack)
+        self.rng = np.random.default_rng(seed)
+        slots = self.capacity + self.frame_stack  # the extra slots hold the oldest stacks' frames
+        self._frames = np.empty((slots, self.num_views, *self.frame_shape), np.uint8)
+        self._action = np.zeros((slots, self.action_dim), np.float32)
+        self._reward = np.zeros(slots, np.float32)
+        self._discount = np.zeros(slots, np.float32)
+        self._step = np.zeros(slots, np.int32)  # index within the episode; 0 = first step
+        self._total = 0  # time steps ever added; slot of step a is a % slots
+        self._episode_step = -1  # step index of the last added step; -1 before the first episode
+        self._firsts: list[int] = []  # absolute indices of episode starts (for len())
+
+    # ---- writing ---------------------------------------------------------------------
+
+    @property
+    def _slots(self) -> int:
+        return len(self._frames)
+
+    def add(self, views: np.ndarray, action: np.ndarray | None, reward: float, discount: float, first: bool) -> None:
+        """One time step as dm_env gives it; on `first` the action, reward, discount are ignored.
+        Everything is checked before anything is written, so bad input changes nothing."""
+        views = np.asarray(views)
+        expected = (self.num_views, *self.frame_shape)
+        if views.dtype != np.uint8 or views.shape != expected:
+            raise ReplayError(f"views must be {list(expected)} uint8, got {list(views.shape)} {views.dtype}")
+        if not first:
+            if self._episode_step < 0:
+                raise ReplayError("the first time step added must have first=True")
+            action = np.asarray(action, np.float32)
+            if action.shape != (self.action_dim,) or not np.all(np.isfinite(action)):
+                raise ReplayError(f"action must be {self.action_dim} finite numbers, got {action!r}")
+            if not (np.isfinite(reward) and np.isfinite(discount)):
+                raise ReplayError(f"reward and discount must be finite, got {reward}, {discount}")
+        slot = self._total % self._slots
+        self._frames[slot] = views
+        if first:
+            self._episode_step = 0
+            self._action[slot] = 0.0
+            self._reward[slot] = 0.0
+            self._discount[slot] = 0.0
+            self._firsts.append(self._total)
+        else:
+            self._episode_step += 1
+            self._action[slot] = action
+            self._reward[slot] = reward
+            self._discount[slot] = discount
+        self._step[slot] = self._episode_step
+        self._total += 1
+
+    # ---- reading ---------------------------------------------------------------------
+
+    def _window_start(self) -> int:
+        """Oldest absolute index whose transition still has all its stack frames."""
+        return max(0, self._total - self._slots + self.frame_stack)
+
+    def __len__(self) -> int:
+        """Transitions available for sampling."""
+        lo = self._window_start()
+        firsts = len(self._firsts) - bisect.bisect_left(self._firsts, lo)
+        return self._total - lo - firsts
+
+    @property
+    def bytes_per_transition(self) -> float:
+        """Bytes of storage per transition of capacity (frames and per-step data)."""
+        arrays = (self._frames, self._action, self._reward, self._discount, self._step)
+        return sum(a.nbytes for a in arrays) / self.capacity
+
+    def _stack_indices(self, index: np.ndarray) -> np.ndarray:
+        """Absolute indices [B, 2, F] of the obs and next_obs stacks of transitions `index`
+        (oldest frame first), the first frame repeated at an episode's start."""
+        step = self._step[index % self._slots].astype(np.int64)[:, None]  # >= 1
+        back = np.arange(self.frame_stack - 1, -1, -1)[None, :]
+        next_frames = index[:, None] - np.minimum(back, step)
+        obs_frames = index[:, None] - 1 - np.minimum(back, step - 1)
+        return np.stack([obs_frames, next_frames], axis=1)
+
+    def sample(self, batch_size: int, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+        """Uniform batch: obs, next_obs [B, K, 3F, H, W] uint8, action [B, A], reward [B], discount [B]."""
+        if len(self) == 0:
+            raise ReplayError("cannot sample from a replay buffer without transitions")
+        lo = self._window_start()
+        index = self.rng.integers(lo, self._total, size=batch_size)
+        while True:  # redraw episode starts (they hold no transition)
+            bad = self._step[index % self._slots] == 0
+            if not bad.any():
+                break
+            index[bad] = self.rng.integers(lo, self._total, size=int(bad.sum()))
+        slots = index % self._slots
+        frames = self._frames[self._stack_indices(index) % self._slots]  # [B, 2, F, K, H, W, 3]
+        h, w, c = self.frame_shape
+        stacks = (torch.from_numpy(frames).permute(1, 0, 3, 2, 6, 4, 5)  # [2, B, K, F, 3, H, W]
+                  .reshape(2, batch_size, self.num_views, self.frame_stack * c, h, w))
+        device = torch.device(device)
+        pin = device.type == "cuda"
+
+        def put(x: torch.Tensor) -> torch.Tensor:
+            return (x.pin_memory() if pin else x).to(device, non_blocking=pin)
+
+        return {
+            "obs": put(stacks[0]),
+            "next_obs": put(stacks[1]),
+            "action": put(torch.from_numpy(self._action[slots])),
+            "reward": put(torch.from_numpy(self._reward[slots])),
+            "discount": put(torch.from_numpy(self._discount[slots])),
+        }
+
+    # ---- persistence -----------------------------------------------------------------
+
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_VERSION, "capacity": self.capacity, "num_views": self.num_views,
+            "frame_shape": list(self.frame_shape), "action_dim": self.action_dim,
+            "frame_stack": self.frame_stack, "total": self._total, "episode_step": self._episode_step,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the buffer (and its sampling RNG) atomically as an uncompressed .npz."""
+        used = min(self._total, self._slots)
+        with atomic_write(path) as f:
+            np.savez(f, meta=np.array(json.dumps(self._meta())), frames=self._frames[:used],
+                     action=self._action[:used], reward=self._reward[:used],
+                     discount=self._discount[:used], step=self._step[:used])
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "MultiViewReplay":
+        """Reads a buffer written by save(); ReplayError naming the file if it is damaged."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                arrays = {k: data[k] for k in ("frames", "action", "reward", "discount", "step")}
+        except Exception as e:
+            raise ReplayError(f"{path}: cannot read replay buffer: {e}") from e
+        try:
+            if meta.get("format") != FORMAT_VERSION:
+                raise ValueError(f"format {meta.get('format')!r}, expected {FORMAT_VERSION}")
+            buffer = cls(meta["capacity"], meta["num_views"], tuple(meta["frame_shape"]),
+                         meta["action_dim"], meta["frame_stack"])
+            used = min(meta["total"], buffer._slots)
+            for name, array in arrays.items():
+                target = getattr(buffer, "_" + name)
+                if array.shape != (used, *target.shape[1:]) or array.dtype != target.dtype:
+                    raise ValueError(f"array {name!r} is {array.shape} {array.dtype}, "
+                                     f"expected {(used, *target.shape[1:])} {target.dtype}")
+                target[:used] = array
+            buffer._total = int(meta["total"])
+            buffer._episode_step = int(meta["episode_step"])
+            buffer.rng.bit_generator.state = meta["rng"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ReplayError(f"{path}: invalid replay buffer: {e}") from e
+        lo = max(0, buffer._total - buffer._slots)
+        present = np.arange(lo, buffer._total)
+        buffer._firsts = present[buffer._step[present % buffer._slots] == 0].tolist()
+        return buffer
