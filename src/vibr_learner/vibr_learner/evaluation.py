@@ -24,7 +24,7 @@ with warnings.catch_warnings():  # arch (rliable's bootstrap) warns about option
     from rliable import library as rly
     from rliable import metrics as rly_metrics
 
-from vibr_learner.atomic import write_atomic
+from vibr_learner.checkpoint import atomic_write
 
 DMC_MAX_RETURN = 1000.0  # every DMC task's reward is in [0, 1] per step over 1000 steps
 REFERENCE_DOMAIN = "C0"
@@ -165,16 +165,20 @@ def summary_markdown(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]]
     return "\n".join(lines)
 
 
-def _save_figure(fig, path: str | Path) -> Path:
+def save_figure(fig, path: str | Path) -> Path:
+    """Writes ``fig`` as PNG atomically and closes it."""
     import matplotlib.pyplot as plt
 
     try:
-        return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
+        with atomic_write(path) as f:
+            fig.savefig(f, format="png", dpi=120, bbox_inches="tight")
     finally:
         plt.close(fig)
+    return Path(path)
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (no display here)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,7 +191,7 @@ def plot_curriculum(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]],
                     title: str = "") -> Path:
     """The paper's Figure 3a: IQM (left) and gap (right) per domain, one marker per algo with its
     interval bar."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     algos = list(summary)
     width = 0.8 / max(len(algos), 1)
@@ -208,7 +212,7 @@ def plot_curriculum(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]],
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save_figure(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], path: str | Path,
@@ -217,7 +221,7 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
 
     ``curves[algo][domain] = (steps [P], scores [runs, tasks, P])``.
     """
-    plt = _pyplot()
+    plt = pyplot()
     domains = list(dict.fromkeys(d for c in curves.values() for d in c))
     fig, axes = plt.subplots(1, len(domains), figsize=(3.2 * len(domains), 3.0), squeeze=False)
     for ax, domain in zip(axes[0], domains):
@@ -235,4 +239,4 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
     axes[0][0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save_figure(fig, path)
+    return save_figure(fig, path)

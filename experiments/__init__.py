@@ -1,0 +1,1 @@
+"""Experiments of the paper reproduced on this stack; run each with ``python -m experiments.NAME``."""

@@ -1,0 +1,32 @@
+"""Keeps each experiment's part of docs/results.md up to date without touching the rest of the file."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from vibr_learner.checkpoint import atomic_write
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS_MD = REPO / "docs" / "results.md"
+
+
+def update_section(key: str, body: str, path: Path = RESULTS_MD) -> Path:
+    """Replaces the text between ``<!-- key:begin -->`` and ``<!-- key:end -->`` in ``path`` with
+    ``body`` (appending the marked block when it is not there yet), atomically."""
+    begin, end = f"<!-- {key}:begin -->", f"<!-- {key}:end -->"
+    block = f"{begin}\n{body.strip()}\n{end}"
+    text = path.read_text(encoding="utf-8") if path.exists() else "# Results\n"
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.DOTALL)
+    if pattern.search(text):
+        text = pattern.sub(lambda _: block, text)
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    write_text(path, text)
+    return path
+
+
+def write_text(path: Path, text: str) -> None:
+    """Writes ``text`` (UTF-8) to ``path`` atomically."""
+    with atomic_write(path) as f:
+        f.write(text.encode("utf-8"))
