@@ -1,0 +1,193 @@
+"""One dm_control task, one physics state, K observers: each agent step advances the physics
+by the task's action repeat and renders all K views of that one state (no ROS here)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from .backgrounds import open_background_source
+from .curriculum import check_split, get_domain
+from .observers import Observer, ObserverSpec, Scene
+from .rendering import ViewRenderer, check_quality
+from .tasks import get_task
+
+
+@dataclass
+class WorldStep:
+    """One agent step as dm_env gives it, with the K views of its state."""
+
+    images: list[np.ndarray]          # K arrays H x W x 3 uint8 (rgb8, top row first)
+    reward: float                     # summed over the action repeat; 0 on the first step
+    discount: float                   # 0 at a terminal state, else 1
+    first: bool
+    last: bool
+    episode_index: int                # episodes started since the world was made (0-based)
+    step_index: int                   # agent steps since the episode's first step
+    joint_names: list[str]
+    joint_positions: np.ndarray       # rad or m (REP-103)
+    joint_velocities: np.ndarray      # rad/s or m/s
+
+
+class ActionError(ValueError):
+    """An action the world refuses; ``kind`` is ``"length"`` or ``"nonfinite"``."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+def parse_observers(observers: Sequence[ObserverSpec | str]) -> list[ObserverSpec]:
+    """Specs from specs or strings; a string without a seed gets seed k+1 (k its position), so
+    that repeating a domain (``["C2", "C2"]``) gives different observers."""
+    if not observers:
+        raise ValueError("a world needs at least one observer, e.g. ['C0', 'C2']")
+    return [o if isinstance(o, ObserverSpec) else ObserverSpec.parse(o, default_seed=k + 1)
+            for k, o in enumerate(observers)]
+
+
+class World:
+    """The simulator core: ``reset()`` and ``step(action)`` return a ``WorldStep``.
+
+    Stepping after the last step of an episode starts the next one (its first step; the
+    action is ignored), as dm_env does. Episode e without an explicit seed is seeded from
+    (world seed, e), so a world made with the same arguments replays the same images.
+    """
+
+    def __init__(self, task: str, observers: Sequence[ObserverSpec | str], image_size: int | tuple[int, int] = 84,
+                 quality: str = "fast", seed: int = 0, background_dir: str | None = None) -> None:
+        from dm_control import suite  # heavy import, only when a world is made
+
+        self.spec = get_task(task)
+        self.task = task
+        self.quality = check_quality(quality)
+        specs = parse_observers(observers)
+        height, width = (image_size, image_size) if isinstance(image_size, (int, np.integer)) else image_size
+        if height < 1 or width < 1:
+            raise ValueError(f"image size must be positive, got {image_size!r}")
+        self.seed = int(seed)
+        self._env = suite.load(self.spec.domain, self.spec.task, task_kwargs={"random": np.random.RandomState(0)})
+        physics = self._env.physics
+        model: mujoco.MjModel = physics.model.ptr
+        data: mujoco.MjData = physics.data.ptr
+        needs_videos = any(get_domain(s.domain).num_videos for s in specs)
+        backgrounds = open_background_source(background_dir) if needs_videos or background_dir else None
+        grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
+        floors = [g for g in range(model.ngeom)
+                  if model.geom_matid[g] == grid and int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
+        self._renderer = ViewRenderer(model, int(height), int(width), quality)
+        self._scene = Scene(model, data, self._renderer, backgrounds, floors, self.spec.floor_alpha,
+                            self.spec.camera_upper_half)
+        try:
+            self._observers = [Observer(s, self._scene) for s in specs]
+        except Exception:
+            self._renderer.close()
+            raise
+        spec = self._env.action_spec()
+        self.action_low = np.asarray(spec.minimum, np.float64).copy()
+        self.action_high = np.asarray(spec.maximum, np.float64).copy()
+        self.action_dim = int(spec.shape[0])
+        self.action_repeat = self.spec.action_repeat
+        self.image_size = (int(height), int(width))
+        joints = [j for j in range(model.njnt)
+                  if int(model.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
+        self.joint_names = [model.joint(j).name for j in joints]
+        self._qpos_index = np.array([model.jnt_qposadr[j] for j in joints], int)
+        self._qvel_index = np.array([model.jnt_dofadr[j] for j in joints], int)
+        self._episode_index = -1
+        self._step_index = 0
+        self._last = True
+
+    @property
+    def observer_names(self) -> list[str]:
+        return [o.name for o in self._observers]
+
+    @property
+    def observers(self) -> list[ObserverSpec]:
+        return [o.spec for o in self._observers]
+
+    @property
+    def num_views(self) -> int:
+        return len(self._observers)
+
+    @property
+    def episode_index(self) -> int:
+        return self._episode_index
+
+    def reset(self, seed: int | None = None, domains: Sequence[str] | None = None,
+              split: str | None = None) -> WorldStep:
+        """Starts a new episode. ``domains`` (one per observer) and ``split`` replace the
+        observers' own for this and later episodes; ``seed`` fixes this episode's randomness."""
+        if domains is not None or split is not None:
+            self._reconfigure(domains, split)
+        self._episode_index += 1
+        if seed is None:
+            seed = int(np.random.SeedSequence([self.seed, self._episode_index]).generate_state(1)[0])
+        self._env.task.random.seed(int(seed) % 2**32)
+        self._env.reset()
+        for observer in self._observers:
+            observer.reset(int(seed))
+        self._step_index = 0
+        self._last = False
+        return self._make_step(reward=0.0, discount=1.0, first=True, last=False)
+
+    def _reconfigure(self, domains: Sequence[str] | None, split: str | None) -> None:
+        current = self.observers
+        if domains is not None and len(domains) not in (0, len(current)):
+            raise ValueError(f"got {len(domains)} domains for {len(current)} observers")
+        if split:
+            check_split(split)
+        specs = [ObserverSpec(d if domains else s.domain, split or s.split, s.camera, s.seed)
+                 for s, d in zip(current, domains or [None] * len(current))]
+        self._observers = [Observer(s, self._scene) for s in specs]  # validates before replacing
+
+    def check_action(self, action: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The action as float64 clipped to the bounds; ActionError for a wrong length or a
+        NaN/inf entry."""
+        a = np.asarray(action, np.float64).reshape(-1)
+        if a.shape[0] != self.action_dim:
+            raise ActionError("length", f"action has {a.shape[0]} entries, {self.task} takes {self.action_dim}")
+        if not np.all(np.isfinite(a)):
+            raise ActionError("nonfinite", f"action has NaN or inf entries: {a.tolist()}")
+        return np.clip(a, self.action_low, self.action_high)
+
+    def step(self, action: Sequence[float] | np.ndarray) -> WorldStep:
+        """Applies the (clipped) action for the task's action repeat and renders the K views."""
+        if self._last:
+            return self.reset()
+        a = self.check_action(action)
+        reward, discount, last = 0.0, 1.0, False
+        for _ in range(self.action_repeat):
+            ts = self._env.step(a)
+            reward += float(ts.reward or 0.0)
+            discount = float(ts.discount)
+            if ts.last():
+                last = True
+                break
+        self._step_index += 1
+        self._last = last
+        for observer in self._observers:
+            observer.step()
+        return self._make_step(reward=reward, discount=discount if last else 1.0, first=False, last=last)
+
+    def _make_step(self, reward: float, discount: float, first: bool, last: bool) -> WorldStep:
+        self._renderer.make_current()
+        images = [o.render() for o in self._observers]
+        data = self._scene.data
+        return WorldStep(images=images, reward=reward, discount=discount, first=first, last=last,
+                         episode_index=self._episode_index, step_index=self._step_index,
+                         joint_names=list(self.joint_names), joint_positions=data.qpos[self._qpos_index].copy(),
+                         joint_velocities=data.qvel[self._qvel_index].copy())
+
+    def close(self) -> None:
+        """Frees the renderer (idempotent)."""
+        self._renderer.close()
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
