@@ -13,14 +13,16 @@ import json
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from vibr_learner.agent.networks import Actor, Critic, Encoder
 from vibr_learner.checkpoint import atomic_write
+
+if TYPE_CHECKING:  # loading a policy must not need the training code
+    from vibr_learner.agent.networks import Actor, Critic, Encoder
 
 METADATA_FILE = "metadata.json"
 # TorchScript is deprecated in favour of torch.export, but it is what loads without the

@@ -238,9 +238,11 @@ class VIBRSAC:
         self.critic_target.load_state_dict(state["critic_target"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        # Optimizer.load_state_dict keeps the given tensors when dtype and device match;
+        # copy them so that this agent never shares Adam moments with the state's source.
+        self.critic_opt.load_state_dict(copy.deepcopy(state["critic_opt"]))
+        self.actor_opt.load_state_dict(copy.deepcopy(state["actor_opt"]))
+        self.alpha_opt.load_state_dict(copy.deepcopy(state["alpha_opt"]))
         self.update_count = int(state["update_count"])
         self.generator.set_state(state["generator"])
 

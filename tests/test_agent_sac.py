@@ -1,0 +1,141 @@
+"""The VIBR-SAC agent on small images: updates, acting, state, precision, devices."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from vibr_learner.agent import VIBRSAC, AgentConfig, task_defaults
+from vibr_learner.agent.sac import default_device
+
+OBS = (9, 32, 32)
+
+
+def small_config(**overrides) -> AgentConfig:
+    return AgentConfig(**{"hidden_dim": 32, "feature_dim": 8, "num_filters": 8, **overrides})
+
+
+def make_batch(batch_size: int, num_views: int, seed: int = 0, action_dim: int = 2) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "obs": torch.randint(0, 256, (batch_size, num_views, *OBS), dtype=torch.uint8, generator=g),
+        "next_obs": torch.randint(0, 256, (batch_size, num_views, *OBS), dtype=torch.uint8, generator=g),
+        "action": torch.rand(batch_size, action_dim, generator=g) * 2 - 1,
+        "reward": torch.rand(batch_size, generator=g),
+        "discount": (torch.rand(batch_size, generator=g) > 0.1).float(),
+    }
+
+
+def test_task_defaults_follow_the_paper_table():
+    assert task_defaults("walker_walk").beta == 5.0
+    assert task_defaults("ball_in_cup_catch").beta == 0.1
+    for task in ("cartpole_swingup", "cheetah_run", "finger_spin", "reacher_easy"):
+        assert task_defaults(task).beta == 1.0
+    assert task_defaults("walker_walk", algo="erm").algo == "erm"
+    with pytest.raises(ValueError, match="unknown task"):
+        task_defaults("humanoid_run")
+    config = AgentConfig()
+    assert (config.actor_lr, config.critic_lr, config.alpha_lr, config.init_temperature, config.tau,
+            config.hidden_dim, config.feature_dim) == (3e-4, 3e-4, 3e-4, 0.1, 5e-3, 512, 50)
+
+
+def test_update_trains_critic_encoder_actor_and_moves_the_target_by_tau():
+    agent = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    before = copy.deepcopy(agent.state_dict())
+    metrics = agent.update(make_batch(8, 2))
+    assert set(metrics) >= {"critic_loss", "actor_loss", "alpha_loss", "alpha"}
+    assert all(np.isfinite(v) for v in metrics.values())
+    for name in ("encoder", "critic", "actor"):
+        changed = [not torch.equal(before[name][k], v) for k, v in getattr(agent, name).state_dict().items()
+                   if v.is_floating_point()]
+        assert any(changed), name
+    tau = agent.config.tau
+    for key, target in agent.critic_target.state_dict().items():
+        expected = before["critic_target"][key] * (1 - tau) + agent.critic.state_dict()[key] * tau
+        assert torch.allclose(target, expected, atol=1e-6), key
+    assert agent.update_count == 1
+
+
+@pytest.mark.parametrize("algo", ["erm", "minmax", "drq"])
+def test_with_one_view_every_objective_is_sac(algo):
+    batch = make_batch(8, 1)
+    reference = VIBRSAC(OBS, 2, 1, small_config(algo="vibr", beta=5.0), "cpu").update(batch)
+    other = VIBRSAC(OBS, 2, 1, small_config(algo=algo), "cpu").update(batch)
+    assert other["critic_loss"] == pytest.approx(reference["critic_loss"], rel=1e-6)
+
+
+def test_every_objective_updates_with_two_views():
+    for algo in ("vibr", "erm", "minmax", "drq", "fm"):
+        metrics = VIBRSAC(OBS, 2, 2, small_config(algo=algo), "cpu").update(make_batch(4, 2))
+        assert np.isfinite(metrics["critic_loss"]), algo
+
+
+def test_unsupported_algo_and_bad_batches_are_clear_errors():
+    with pytest.raises(ValueError, match="not implemented yet"):
+        VIBRSAC(OBS, 2, 2, small_config(algo="curl"), "cpu")
+    with pytest.raises(ValueError, match="at least 2 views"):
+        VIBRSAC(OBS, 2, 1, small_config(algo="fm"), "cpu")
+    agent = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    batch = make_batch(4, 2)
+    with pytest.raises(ValueError, match=r"batch\['obs'\]"):
+        agent.update({**batch, "obs": batch["obs"][:, :1]})
+    with pytest.raises(ValueError, match=r"batch\['action'\]"):
+        agent.update({**batch, "action": batch["action"][:, :1]})
+    assert agent.update_count == 0
+
+
+def test_deterministic_acting_uses_the_first_view_only():
+    agent = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    stacks = make_batch(1, 2)["obs"][0].numpy()
+    other = stacks.copy()
+    other[1] = 255 - other[1]
+    first = agent.act(stacks, explore=False)
+    assert np.array_equal(first, agent.act(other, explore=False))
+    assert np.array_equal(first, agent.act(stacks[:1], explore=False))
+    assert first.shape == (2,) and np.all(np.abs(first) <= 1)
+
+
+def test_exploring_keeps_the_candidate_with_the_highest_mean_q_over_views():
+    agent = VIBRSAC(OBS, 2, 3, small_config(), "cpu")
+    stacks = torch.randint(0, 256, (3, *OBS), dtype=torch.uint8)
+    state = agent.generator.get_state()
+    chosen = agent.act(stacks.numpy(), explore=True)
+    agent.generator.set_state(state)
+    with torch.no_grad():
+        conv = agent.encoder(stacks)
+        mu, log_std = agent.actor(conv)
+        noise = torch.randn(mu.shape, generator=agent.generator)
+        candidates = torch.tanh(mu + log_std.exp() * noise)
+        features = agent.critic.trunk(conv)
+        scores = [torch.stack([agent.critic.heads(features[v:v + 1], candidates[c:c + 1]).min()
+                               for v in range(3)]).mean() for c in range(3)]
+    best = candidates[int(torch.stack(scores).argmax())].numpy()
+    assert np.allclose(chosen, best, atol=1e-6)
+
+
+def test_state_dict_round_trip_rebuilds_the_same_agent():
+    agent = VIBRSAC(OBS, 2, 2, small_config(beta=2.5), "cpu")
+    agent.update(make_batch(4, 2))
+    clone = VIBRSAC.from_state_dict(agent.state_dict(), "cpu")
+    assert clone.config == agent.config and clone.update_count == 1
+    batch = make_batch(4, 2, seed=5)
+    assert clone.update(batch) == agent.update(batch)
+    with pytest.raises(ValueError, match="num_views"):
+        VIBRSAC(OBS, 2, 3, small_config(), "cpu").load_state_dict(agent.state_dict())
+
+
+def test_bf16_update_stays_close_to_fp32():
+    batch = make_batch(16, 2)
+    fp32 = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    bf16 = VIBRSAC(OBS, 2, 2, small_config(precision="bf16"), "cpu")
+    for _ in range(3):
+        a, b = fp32.update(batch), bf16.update(batch)
+        assert b["critic_loss"] == pytest.approx(a["critic_loss"], rel=0.05)
+
+
+def test_device_is_cuda_when_present():
+    assert default_device().type == ("cuda" if torch.cuda.is_available() else "cpu")
+    agent = VIBRSAC(OBS, 2, 2, small_config())
+    assert agent.device == default_device()
+    assert next(agent.encoder.parameters()).device.type == agent.device.type
