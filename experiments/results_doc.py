@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from vibr_learner.checkpoint import atomic_write
+from vibr_learner.run_dir import write_text_atomic
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS_MD = REPO / "docs" / "results.md"
@@ -22,11 +22,5 @@ def update_section(key: str, body: str, path: Path = RESULTS_MD) -> Path:
         text = pattern.sub(lambda _: block, text)
     else:
         text = text.rstrip("\n") + "\n\n" + block + "\n"
-    write_text(path, text)
+    write_text_atomic(path, text)
     return path
-
-
-def write_text(path: Path, text: str) -> None:
-    """Writes ``text`` (UTF-8) to ``path`` atomically."""
-    with atomic_write(path) as f:
-        f.write(text.encode("utf-8"))

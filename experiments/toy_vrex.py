@@ -22,8 +22,9 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import minimize
 
-from experiments.results_doc import REPO, RESULTS_MD, update_section, write_text
+from experiments.results_doc import REPO, RESULTS_MD, update_section
 from vibr_learner.evaluation import pyplot, save_figure
+from vibr_learner.run_dir import write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     rows = minima_table()
-    write_text(args.json, json.dumps({"domains": [d.__dict__ for d in DOMAINS], "minima": rows}, indent=2))
+    write_text_atomic(args.json, json.dumps({"domains": [d.__dict__ for d in DOMAINS], "minima": rows}, indent=2))
     plot_landscapes(rows, args.figure)
     table = table_markdown(rows)
     print(table)

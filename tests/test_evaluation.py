@@ -94,15 +94,18 @@ def test_gap_interval_contains_point_and_is_zero_width_for_constants():
 def test_curriculum_summary_aggregates_shifted_domains():
     scores = {"C0": SCORES, "C1": SCORES * 0.9, "C2": SCORES * 0.5}
     summary = ev.curriculum_summary(scores, reps=300)
-    assert set(summary["iqm"]) == {"C0", "C1", "C2", ev.AGGREGATE}
-    assert set(summary["gap"]) == {"C1", "C2", ev.AGGREGATE}
+    assert set(summary["iqm"]) == {"C0", "C1", "C2", "C1+C2"}
+    assert set(summary["gap"]) == {"C1", "C2", "C1+C2"}
     agg = np.concatenate([SCORES * 0.9, SCORES * 0.5], axis=1)
-    assert summary["iqm"][ev.AGGREGATE].point == pytest.approx(ev.iqm(agg))
+    assert summary["iqm"]["C1+C2"].point == pytest.approx(ev.iqm(agg))
     assert summary["gap"]["C2"].point == pytest.approx(0.5)
-    assert summary["gap"][ev.AGGREGATE].point == pytest.approx(1 - ev.iqm(agg) / SCORES_IQM)
+    assert summary["gap"]["C1+C2"].point == pytest.approx(1 - ev.iqm(agg) / SCORES_IQM)
     for by_domain in summary.values():
         for e in by_domain.values():
             assert e.low <= e.point + 1e-12 and e.point <= e.high + 1e-12
+    full = ev.curriculum_summary({d: SCORES for d in ("C0", "C1", "C2", "C3", "C4")}, reps=50)
+    assert ev.AGGREGATE in full["gap"] and full["gap"][ev.AGGREGATE].point == pytest.approx(0.0)
+    assert set(ev.curriculum_summary({"C0": SCORES, "C3": SCORES}, reps=50)["gap"]) == {"C3"}
     with pytest.raises(ValueError, match="C0"):
         ev.curriculum_summary({"C1": SCORES})
 
@@ -120,7 +123,7 @@ def test_table_json_and_plots(tmp_path):
     summary = {algo: ev.curriculum_summary({"C0": SCORES, "C1": SCORES * f}, reps=200)
                for algo, f in (("vibr", 0.9), ("drq", 0.6))}
     table = ev.summary_markdown(summary)
-    assert "| vibr |" in table and "| drq |" in table and ev.AGGREGATE in table
+    assert "| vibr |" in table and "| drq |" in table and "| C1 |" in table
     assert f"{SCORES_IQM:.3f}" in table
     data = json.loads(json.dumps(ev.summary_to_dict(summary)))
     assert data["drq"]["gap"]["C1"]["point"] == pytest.approx(0.4)
@@ -130,3 +133,89 @@ def test_table_json_and_plots(tmp_path):
     for p in (png, eff):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
     assert sorted(x.name for x in tmp_path.iterdir()) == ["curriculum.png", "efficiency.png"]  # no temp files left
+
+
+# --- the evaluate command, end to end on real exported policies ---------------------------
+
+from vibr_learner import evaluate_cli  # noqa: E402
+from vibr_learner.agent.config import AgentConfig  # noqa: E402
+from vibr_learner.agent.sac import VIBRSAC  # noqa: E402
+from vibr_learner.export import export_policy  # noqa: E402
+from vibr_learner.run_dir import RunDir  # noqa: E402
+
+TASK = "cartpole_swingup"  # the shortest episodes: 1000 physics steps / action repeat 8 = 125 agent steps
+
+
+def make_policy(path, algo: str, seed: int):
+    """A freshly initialised small agent of ``algo``, exported as a deployable single-view policy."""
+    config = AgentConfig(algo=algo, hidden_dim=32, feature_dim=16, num_filters=8, seed=seed)
+    agent = VIBRSAC((9, 32, 32), action_dim=1, num_views=2, config=config, device="cpu")
+    export_policy(agent, path, {"task": TASK, "action_low": [-1.0], "action_high": [1.0],
+                                "observer": "C0-train-cam0-seed1", "step": 1000})
+    return path
+
+
+def test_score_matrices_group_by_algo_and_task():
+    def run(algo, task, c0, c1):
+        return evaluate_cli.RunResult("src", "p", algo, task, 0, 0, {"C0": c0, "C1": c1})
+
+    runs = [run("vibr", "a", [1000.0, 0.0], [250.0]), run("vibr", "b", [100.0], [50.0]),
+            run("vibr", "a", [200.0], [200.0]), run("vibr", "b", [300.0], [0.0]), run("drq", "a", [400.0], [0.0])]
+    m = evaluate_cli.score_matrices(runs, ["C0", "C1"])
+    np.testing.assert_allclose(m["vibr"]["C0"], [[0.5, 0.1], [0.2, 0.3]])  # [runs, tasks (a, b)]
+    np.testing.assert_allclose(m["vibr"]["C1"], [[0.25, 0.05], [0.2, 0.0]])
+    assert m["drq"]["C0"].shape == (1, 1)
+    with pytest.raises(ValueError, match="unequal runs per task"):
+        evaluate_cli.score_matrices(runs[:3], ["C0"])
+
+
+def test_evaluate_two_runs_end_to_end(tmp_path, processes):
+    # A run directory (policy.pt + the evaluations its training logged) and two policy files.
+    run = RunDir(tmp_path / "run_vibr_0")
+    make_policy(run.policy_path, "vibr", seed=0)
+    for step, ret in ((0, 10.0), (500, 40.0), (1000, 80.0)):
+        for domain in ("C0", "C1"):
+            run.eval_log.append({"step": step, "frames": step * 8, "domain": domain, "episode": 0,
+                                 "return": ret, "length": 125})
+    run.close()
+    vibr_file = make_policy(tmp_path / "vibr_1.pt", "vibr", seed=1)
+    drq_file = make_policy(tmp_path / "drq_0.pt", "drq", seed=2)
+    out = tmp_path / "eval"
+    # What `ros2 run vibr_learner evaluate ...` runs.
+    proc = processes.executable("vibr_learner", "evaluate", [
+        str(run.path), str(vibr_file), str(drq_file), "--episodes", "1", "--domains", "C0", "C1",
+        "--out", str(out), "--reps", "200", "--threads", "1"])
+    output, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 0, output
+    assert "episode/s" in output or "s/episode" in output  # the progress bar with its rate
+
+    episodes = json.loads((out / "episodes.json").read_text())
+    assert [r["algo"] for r in episodes["runs"]] == ["vibr", "vibr", "drq"]
+    for r in episodes["runs"]:
+        assert r["task"] == TASK and r["step"] == 1000 and r["camera"] == 0
+        assert set(r["returns"]) == {"C0", "C1"}
+        for returns in r["returns"].values():  # one real episode: a return within DMC's [0, 1000]
+            assert len(returns) == 1 and 0.0 <= returns[0] <= 1000.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs_per_algo"] == {"vibr": 2, "drq": 1}
+    for algo in ("vibr", "drq"):
+        scores = {d: np.array([[evaluate_cli.RunResult(**r).mean_score(d)] for r in episodes["runs"]
+                               if r["algo"] == algo]) for d in ("C0", "C1")}
+        s = summary["summary"][algo]
+        assert s["iqm"]["C0"]["point"] == pytest.approx(ev.iqm(scores["C0"]))
+        if ev.iqm(scores["C0"]) > 0:
+            assert s["gap"]["C1"]["point"] == pytest.approx(ev.gap(scores["C0"], scores["C1"]))
+    drq_c0 = summary["summary"]["drq"]["iqm"]["C0"]  # one run: nothing to resample
+    assert drq_c0["low"] == drq_c0["point"] == drq_c0["high"]
+    table = (out / "summary.md").read_text()
+    assert "| vibr |" in table and "| drq |" in table and "vibr (2 runs)" in table
+    for png in ("curriculum.png", "sample_efficiency.png"):  # curves from the run directory's eval.csv
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_evaluate_rejects_what_it_cannot_evaluate(tmp_path, capsys):
+    (tmp_path / "empty_run").mkdir()
+    assert evaluate_cli.main([str(tmp_path / "empty_run")]) == 2
+    assert "without policy.pt" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluate_cli.main([str(tmp_path), "--domains", "C1", "C2"])  # the gap needs C0 first

@@ -28,7 +28,7 @@ from vibr_learner.checkpoint import atomic_write
 
 DMC_MAX_RETURN = 1000.0  # every DMC task's reward is in [0, 1] per step over 1000 steps
 REFERENCE_DOMAIN = "C0"
-AGGREGATE = "C1-C4"  # the name of the aggregate over the distracting domains
+AGGREGATE = "C1-C4"  # the aggregate over all the distracting domains
 DEFAULT_REPS = 2000  # bootstrap replications; rliable's default 50 000 is slow for little gain
 
 
@@ -119,20 +119,26 @@ def iqm_curve(scores: np.ndarray, reps: int = DEFAULT_REPS, confidence: float = 
     return points["x"], intervals["x"][0], intervals["x"][1]
 
 
+def aggregate_name(shifted: Sequence[str]) -> str:
+    """``C1-C4`` for the whole curriculum, else the domains joined by ``+`` (``C2+C4``)."""
+    return AGGREGATE if list(shifted) == ["C1", "C2", "C3", "C4"] else "+".join(shifted)
+
+
 def curriculum_summary(scores: Mapping[str, np.ndarray], reps: int = DEFAULT_REPS,
                        confidence: float = 0.95, seed: int = 0) -> dict[str, dict[str, Estimate]]:
     """IQM per domain and over C1-C4, and the gap of each non-reference domain and of C1-C4.
 
-    ``scores`` maps a domain name (``C0`` must be one) to its ``[runs, tasks]`` matrix; the
-    aggregate over the other domains concatenates their tasks, so each (domain, task) is a stratum.
+    ``scores`` maps a domain name (``C0`` must be one) to its ``[runs, tasks]`` matrix. With two
+    or more other domains, their aggregate (``aggregate_name``) concatenates their tasks, so each
+    (domain, task) is a stratum.
     Returns ``{"iqm": {domain: Estimate}, "gap": {domain: Estimate}}``.
     """
     if REFERENCE_DOMAIN not in scores:
         raise ValueError(f"the gap needs the reference domain {REFERENCE_DOMAIN}; got {sorted(scores)}")
     shifted = [d for d in scores if d != REFERENCE_DOMAIN]
     matrices = {d: _check_scores(scores[d], d) for d in scores}
-    if shifted:
-        matrices[AGGREGATE] = np.concatenate([matrices[d] for d in shifted], axis=1)
+    if len(shifted) > 1:
+        matrices[aggregate_name(shifted)] = np.concatenate([matrices[d] for d in shifted], axis=1)
     reference = matrices[REFERENCE_DOMAIN]
     return {
         "iqm": {d: iqm_estimate(m, reps, confidence, seed) for d, m in matrices.items()},

@@ -1,0 +1,238 @@
+"""``evaluate``: the curriculum evaluation of trained policies, as deployed.
+
+For each run directory (its ``policy.pt``) or exported policy file, N deterministic episodes in
+each domain of the eval split, seen from the single camera the policy was trained for, in an
+in-process ``vibr_sim.world.World``. Runs are grouped by algo (policy metadata); each algo gets
+the IQM per domain and over C1-C4 and the generalization gap, with 95% stratified bootstrap
+intervals. Writes ``episodes.json``, ``summary.json``, ``summary.md``, ``curriculum.png`` (the
+paper's Figure 3a) and, for run directories with evaluations logged during training,
+``sample_efficiency.png``.
+
+    ros_ws/run vibr_learner evaluate runs/a runs/b policy.pt --episodes 10 --out eval/
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from vibr_learner import evaluation as ev
+from vibr_learner.run_dir import EVAL_COLUMNS, CsvLog, write_text_atomic
+
+ALL_DOMAINS = ("C0", "C1", "C2", "C3", "C4")
+POLICY_FILE = "policy.pt"  # what a run directory exports (vibr_learner.run_dir.RunDir.policy_path)
+EVAL_LOG = "eval.csv"  # a run directory's evaluations during training (vibr_learner.run_dir)
+
+
+@dataclass
+class RunResult:
+    """One policy's episodes: where it came from, its metadata, its returns per domain."""
+
+    source: str
+    policy: str
+    algo: str
+    task: str
+    step: int
+    camera: int | str
+    returns: dict[str, list[float]] = field(default_factory=dict)
+
+    def mean_score(self, domain: str) -> float:
+        """Mean normalized return over this run's episodes in ``domain``."""
+        return float(np.mean(ev.normalized_returns(self.returns[domain])))
+
+
+def policy_path(source: str | os.PathLike) -> Path:
+    """The exported policy of a run directory, or the file itself."""
+    path = Path(source)
+    if path.is_dir():
+        path = path / POLICY_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"{source} is a directory without {POLICY_FILE}: not a finished run")
+    elif not path.is_file():
+        raise FileNotFoundError(f"{source}: no such run directory or policy file")
+    return path
+
+
+def policy_camera(metadata: Mapping) -> int | str:
+    """The camera of the observer the policy was exported for (camera 0 when it does not say)."""
+    from vibr_sim.observers import ObserverSpec
+
+    observer = metadata.get("observer")
+    if isinstance(observer, Mapping):
+        return observer.get("camera", 0)
+    return ObserverSpec.parse(observer).camera if isinstance(observer, str) and observer else 0
+
+
+def evaluate_policy(source: str, domains: Sequence[str], episodes: int, seed: int, quality: str,
+                    background_dir: str | None, bar: tqdm) -> RunResult:
+    """``episodes`` episodes per domain, each domain from a world with one eval-split observer of
+    it; episode i has seed ``seed + i`` in every domain and for every policy, so policies meet
+    the same episodes."""
+    from vibr_learner.export import load_policy
+    from vibr_learner.rollout import run_episode
+    from vibr_sim.observers import ObserverSpec
+    from vibr_sim.world import World
+
+    path = policy_path(source)
+    policy = load_policy(path)
+    meta = policy.metadata
+    camera = policy_camera(meta)
+    result = RunResult(source=str(source), policy=str(path), algo=str(meta.get("algo", "unknown")),
+                       task=str(meta["task"]), step=int(meta.get("step", 0)), camera=camera)
+    for domain in domains:  # one world per domain: one observer of it, as deployed
+        observer = ObserverSpec(domain=domain, split="eval", camera=camera, seed=seed)
+        returns = []
+        with World(result.task, [observer], image_size=policy.image_size, quality=quality, seed=seed,
+                   background_dir=background_dir) as world:
+            for i in range(episodes):
+                bar.set_postfix_str(f"{Path(source).name} {domain} ep {i}", refresh=False)
+                episode = run_episode(world, policy.act, policy.frame_stack, views=[0], reset_kwargs={"seed": seed + i})
+                returns.append(episode.return_)
+                bar.update(1)
+        result.returns[domain] = returns
+    return result
+
+
+def score_matrices(runs: Sequence[RunResult], domains: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
+    """``{algo: {domain: [runs, tasks]}}`` of mean normalized returns, tasks sorted by name.
+
+    rliable needs as many runs of an algo on each of its tasks; a ValueError says when not."""
+    by_algo: dict[str, dict[str, list[RunResult]]] = defaultdict(lambda: defaultdict(list))
+    for run in runs:
+        by_algo[run.algo][run.task].append(run)
+    matrices: dict[str, dict[str, np.ndarray]] = {}
+    for algo, by_task in by_algo.items():
+        counts = {task: len(r) for task, r in by_task.items()}
+        if len(set(counts.values())) != 1:
+            raise ValueError(f"algo {algo!r} has unequal runs per task {counts}: give every task as many runs")
+        tasks = sorted(by_task)
+        matrices[algo] = {d: np.array([[r.mean_score(d) for r in by_task[t]] for t in tasks]).T for d in domains}
+    return matrices
+
+
+def training_curves(runs: Sequence[RunResult]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Sample-efficiency data from the run directories' ``eval.csv``:
+    ``{algo: {domain: (steps [P], scores [runs, tasks, P])}}`` over the steps every run of the
+    algo evaluated at (mean normalized return per step)."""
+    per_run: dict[str, dict[str, list[tuple[str, dict[int, float]]]]] = defaultdict(lambda: defaultdict(list))
+    for run in runs:
+        log = Path(run.source) / EVAL_LOG
+        if not Path(run.source).is_dir() or not log.is_file():
+            continue
+        sums: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+        for row in CsvLog(log, EVAL_COLUMNS).rows():
+            sums[row["domain"]][int(row["step"])].append(float(row["return"]))
+        for domain, by_step in sums.items():
+            means = {s: float(np.mean(ev.normalized_returns(v))) for s, v in by_step.items()}
+            per_run[run.algo][domain].append((run.task, means))
+    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+    for algo, by_domain in per_run.items():
+        for domain, entries in by_domain.items():
+            steps = sorted(set.intersection(*(set(m) for _, m in entries)))
+            by_task: dict[str, list[dict[int, float]]] = defaultdict(list)
+            for task, means in entries:
+                by_task[task].append(means)
+            if not steps or len({len(v) for v in by_task.values()}) != 1:
+                continue  # no common steps, or unequal runs per task: no stratified curve
+            tasks = sorted(by_task)
+            scores = np.array([[[m[s] for s in steps] for m in by_task[t]] for t in tasks])  # [tasks, runs, P]
+            curves.setdefault(algo, {})[domain] = (np.array(steps), scores.transpose(1, 0, 2))
+    return curves
+
+
+def write_report(out: Path, runs: Sequence[RunResult], domains: Sequence[str], settings: dict,
+                 reps: int, seed: int) -> dict[str, Path]:
+    """episodes.json, summary.json, summary.md, curriculum.png (+ sample_efficiency.png)."""
+    matrices = score_matrices(runs, domains)
+    summary = {algo: ev.curriculum_summary(m, reps=reps, seed=seed) for algo, m in matrices.items()}
+    runs_per_algo = {algo: int(next(iter(m.values())).size) for algo, m in matrices.items()}
+    paths = {"episodes": out / "episodes.json", "summary": out / "summary.json",
+             "table": out / "summary.md", "curriculum": out / "curriculum.png"}
+    write_text_atomic(paths["episodes"], json.dumps({"settings": settings, "runs": [asdict(r) for r in runs]}, indent=2))
+    write_text_atomic(paths["summary"], json.dumps({"settings": settings, "runs_per_algo": runs_per_algo,
+                                              "summary": ev.summary_to_dict(summary)}, indent=2))
+    tasks = sorted({r.task for r in runs})
+    header = (f"Curriculum evaluation: {', '.join(f'{a} ({n} runs)' for a, n in runs_per_algo.items())}; "
+              f"tasks {', '.join(tasks)}; {settings['episodes']} episodes per domain, eval split, single camera; "
+              f"seed {settings['seed']}, quality {settings['quality']}, {reps} bootstrap reps.\n\n")
+    write_text_atomic(paths["table"], header + ev.summary_markdown(summary))
+    ev.plot_curriculum(summary, paths["curriculum"], title=", ".join(tasks))
+    curves = training_curves(runs)
+    if curves:
+        paths["sample_efficiency"] = ev.plot_sample_efficiency(curves, out / "sample_efficiency.png", reps=reps,
+                                                               seed=seed, title=", ".join(tasks))
+    return paths
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("sources", nargs="+", metavar="RUN_OR_POLICY",
+                        help="run directories (with policy.pt) or exported policy files")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per domain and policy")
+    parser.add_argument("--domains", nargs="+", default=list(ALL_DOMAINS), help="curriculum domains (C0 first)")
+    parser.add_argument("--out", type=Path, default=Path("evaluation"), help="output folder")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episodes and of the bootstrap")
+    parser.add_argument("--quality", default="fast", choices=("fast", "standard"), help="rendering quality")
+    parser.add_argument("--background-dir", default=None, help="DAVIS-style video folder (default: built-in set)")
+    parser.add_argument("--reps", type=int, default=ev.DEFAULT_REPS, help="bootstrap replications")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.episodes < 1:
+        build_parser().error("--episodes must be at least 1")
+    if args.domains[0] != ev.REFERENCE_DOMAIN:
+        build_parser().error(f"--domains must start with {ev.REFERENCE_DOMAIN}, the gap's reference")
+    from vibr_sim.curriculum import get_domain
+
+    for domain in args.domains:
+        try:
+            get_domain(domain)
+        except ValueError as err:
+            build_parser().error(str(err))
+    try:
+        for source in args.sources:
+            policy_path(source)
+    except FileNotFoundError as err:
+        print(f"evaluate: {err}", file=sys.stderr)
+        return 2
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    started = time.monotonic()
+    total = len(args.sources) * len(args.domains) * args.episodes
+    runs = []
+    with tqdm(total=total, unit="episode", dynamic_ncols=True, desc="evaluate") as bar:
+        for source in args.sources:
+            runs.append(evaluate_policy(source, args.domains, args.episodes, args.seed, args.quality,
+                                        args.background_dir, bar))
+    settings = {"episodes": args.episodes, "domains": list(args.domains), "seed": args.seed, "quality": args.quality,
+                "background_dir": args.background_dir, "reps": args.reps, "machine": platform.node(),
+                "platform": platform.platform(), "wall_s": round(time.monotonic() - started, 1)}
+    try:
+        paths = write_report(args.out, runs, args.domains, settings, args.reps, args.seed)
+    except ValueError as err:
+        print(f"evaluate: {err}", file=sys.stderr)
+        return 2
+    print((args.out / "summary.md").read_text(encoding="utf-8"))
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
