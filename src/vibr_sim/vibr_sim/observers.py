@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -161,23 +162,22 @@ class Observer:
                 image, _ = scene.renderer.render(data, self.camera_id)
                 return image
             image, depth = scene.renderer.render(data, self.camera_id, skybox=False, with_depth=True)
-            weights = scene.renderer.background_weights(depth, scene.floor_geoms, data, scene.floor_alpha)
+            replace, blend = scene.renderer.background_masks(depth, scene.floor_geoms, data, scene.floor_alpha)
         finally:
             if saved_rgb is not None:
                 model.mat_rgba[:, :3] = saved_rgb
             if saved_pos is not None:
                 data.cam_xpos[self.camera_id] = saved_pos
                 data.cam_xmat[self.camera_id] = saved_mat
-        if weights is not None:
-            _composite(image, self.background.frame, weights)
+        _composite(image, self.background.frame, replace, blend, scene.floor_alpha)
         return image
 
 
-def _composite(image: np.ndarray, background: np.ndarray, weights: np.ndarray) -> None:
-    """``image = image + weights * (background - image)`` in place, where weights > 0."""
-    full = weights >= 1.0
-    image[full] = background[full]
-    partial = (weights > 0.0) & ~full
-    if partial.any():
-        w = weights[partial][:, None]
-        image[partial] = (image[partial] * (1.0 - w) + background[partial] * w + 0.5).astype(np.uint8)
+def _composite(image: np.ndarray, background: np.ndarray, replace: np.ndarray, blend: np.ndarray | None,
+               alpha: float) -> None:
+    """In place: the background where ``replace``, ``alpha * image + (1 - alpha) * background``
+    where ``blend`` (DCS's semi-transparent floor over the video)."""
+    if blend is not None:
+        mixed = cv2.addWeighted(image, alpha, background, 1.0 - alpha, 0.0)
+        np.copyto(image, mixed, where=blend[:, :, None])
+    np.copyto(image, background, where=replace[:, :, None])

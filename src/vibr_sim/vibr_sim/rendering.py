@@ -16,9 +16,10 @@ from mujoco import gl_context
 
 QUALITIES = ("fast", "standard")
 
-# A pixel is on a floor plane when its depth is within this fraction of the plane's depth
-# along the pixel's ray (the depth buffer resolves ~1e-4 relative at 100 m here).
-_FLOOR_DEPTH_TOLERANCE = 3e-3
+# A pixel is on a floor plane when its raw depth is within this fraction of the plane's
+# along the pixel's ray (measured: floor pixels agree to < 3e-5; a wall 2 cm above reacher's
+# floor is > 3e-4 away at grazing views).
+_FLOOR_DEPTH_TOLERANCE = 3e-4
 
 
 def check_quality(quality: str) -> str:
@@ -92,17 +93,19 @@ class ViewRenderer:
         n, f = self._near, self._far
         return (f * n) / (raw.astype(np.float64) * (f - n) + n)
 
-    def background_weights(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
-                           floor_alpha: float) -> np.ndarray | None:
-        """Per-pixel weight of the background in the last rendered view, ``H x W`` float32:
-        1 where the sky shows, ``1 - floor_alpha`` on the floor planes ``floor_geoms``, 0 on
-        everything else. None when no pixel shows background."""
+    def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
+                         floor_alpha: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """Where the background goes in the last rendered view: ``(replace, blend)`` boolean
+        ``H x W`` masks, ``replace`` where it shows fully (the sky, and the floor planes
+        ``floor_geoms`` when ``floor_alpha`` is 0), ``blend`` on the floor planes when
+        0 < ``floor_alpha`` < 1 (else None)."""
         sky = raw_depth <= 0.0
-        weights = sky.astype(np.float32)
-        if floor_alpha < 1.0 and floor_geoms:
-            floor = self._plane_pixels(raw_depth, floor_geoms, data) & ~sky
-            weights[floor] = 1.0 - floor_alpha
-        return weights if weights.any() else None
+        if floor_alpha >= 1.0 or not floor_geoms:
+            return sky, None
+        floor = self._plane_pixels(raw_depth, floor_geoms, data)
+        if floor_alpha <= 0.0:
+            return sky | floor, None
+        return sky, floor
 
     def _plane_pixels(self, raw_depth: np.ndarray, plane_geoms: list[int], data: mujoco.MjData) -> np.ndarray:
         """Pixels whose depth is that of one of the planes, ray by ray through the GL camera
@@ -115,19 +118,21 @@ class ViewRenderer:
         right = np.cross(forward, up)
         near, top, bottom = float(cam.frustum_near), float(cam.frustum_top), float(cam.frustum_bottom)
         half_width = float(cam.frustum_width) or 0.5 * self.width / self.height * (top - bottom)
-        x = float(cam.frustum_center) + half_width * self._ndc_x                      # 1 x W
-        y = 0.5 * (top + bottom) + 0.5 * (top - bottom) * self._ndc_y                   # H x 1
-        depth = self.metric_depth(raw_depth)
+        x = (float(cam.frustum_center) + half_width * self._ndc_x).astype(np.float32)     # 1 x W
+        y = (0.5 * (top + bottom) + 0.5 * (top - bottom) * self._ndc_y).astype(np.float32)  # H x 1
+        n, f = self._near, self._far
         mask = np.zeros(raw_depth.shape, bool)
         for geom in plane_geoms:
             normal = data.geom_xmat[geom].reshape(3, 3)[:, 2]
             offset = float(normal @ (data.geom_xpos[geom] - pos))
-            # A ray is near*forward + x*right + y*up; its axis depth at the plane is
-            # near * offset / (normal . ray).
-            denom = near * float(normal @ forward) + x * float(normal @ right) + y * float(normal @ up)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                plane_depth = near * offset / denom
-            mask |= (plane_depth > 0) & (np.abs(depth - plane_depth) <= _FLOOR_DEPTH_TOLERANCE * plane_depth)
+            if abs(offset) < 1e-9:
+                continue  # the camera is in the plane: it sees the plane edge-on
+            # A pixel's ray is near*forward + x*right + y*up; the plane's axis depth d along it
+            # is near * offset / (normal . ray). Compare in raw depth: raw = (f n / d - n) / (f - n).
+            inverse_depth = (np.float32(near * float(normal @ forward)) + x * np.float32(normal @ right)
+                             + y * np.float32(normal @ up)) * np.float32(1.0 / (near * offset))
+            plane_raw = (inverse_depth * np.float32(f * n) - np.float32(n)) * np.float32(1.0 / (f - n))
+            mask |= (plane_raw > 0) & (np.abs(raw_depth - plane_raw) <= _FLOOR_DEPTH_TOLERANCE * plane_raw)
         return mask
 
     def close(self) -> None:

@@ -1,0 +1,280 @@
+"""The simulator core without ROS: K observers of one physics state, DCS distractions,
+reproducibility, bad input."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from vibr_sim.curriculum import DOMAINS
+from vibr_sim.observers import ObserverSpec
+from vibr_sim.tasks import TASKS
+from vibr_sim.world import ActionError, World
+
+
+def _run(world: World, steps: int, seed: int = 0, reset_seed: int | None = None) -> list[list[np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    frames = [world.reset(seed=reset_seed).images]
+    for _ in range(steps):
+        frames.append(world.step(rng.uniform(world.action_low, world.action_high)).images)
+    return frames
+
+
+@pytest.fixture(scope="module")
+def cartpole_c0_c2():
+    with World("cartpole_swingup", ["C0", "C2"]) as world:
+        yield world
+
+
+def test_world_contract_attributes(cartpole_c0_c2: World) -> None:
+    w = cartpole_c0_c2
+    assert w.task == "cartpole_swingup" and w.action_repeat == TASKS["cartpole_swingup"].action_repeat == 8
+    assert w.action_dim == 1 and w.num_views == 2
+    np.testing.assert_array_equal(w.action_low, [-1.0])
+    np.testing.assert_array_equal(w.action_high, [1.0])
+    assert w.observer_names == ["C0-train-cam0-seed1", "C2-train-cam0-seed2"]
+    step = w.reset()
+    assert step.first and not step.last and step.step_index == 0 and step.reward == 0.0 and step.discount == 1.0
+    assert len(step.images) == 2
+    for image in step.images:
+        assert image.shape == (84, 84, 3) and image.dtype == np.uint8 and image.flags.c_contiguous
+    assert step.joint_names == ["slider", "hinge_1"]
+    physics = w._env.physics
+    np.testing.assert_allclose(step.joint_positions, physics.data.qpos)
+    np.testing.assert_allclose(step.joint_velocities, physics.data.qvel)
+
+
+def test_two_c0_observers_on_one_camera_give_identical_images() -> None:
+    with World("walker_walk", [ObserverSpec("C0", seed=1), ObserverSpec("C0", seed=9)]) as world:
+        for views in _run(world, 5):
+            np.testing.assert_array_equal(views[0], views[1])
+
+
+def test_two_c2_observers_with_different_seeds_see_the_same_state_differently() -> None:
+    with World("cartpole_swingup", [ObserverSpec("C2", seed=1), ObserverSpec("C2", seed=2)]) as world:
+        for views in _run(world, 5):
+            assert np.abs(views[0].astype(int) - views[1].astype(int)).mean() > 5.0
+
+
+def test_same_seed_gives_the_same_images_again() -> None:
+    observers = ["C0", "C2", "C4"]
+    with World("finger_spin", observers, seed=3) as a:
+        first = _run(a, 6)
+        again = _run(a, 6, reset_seed=1234)
+        repeat = _run(a, 6, reset_seed=1234)
+    with World("finger_spin", observers, seed=3) as b:
+        second = _run(b, 6)
+    for x, y in zip(first, second):
+        for u, v in zip(x, y):
+            np.testing.assert_array_equal(u, v)
+    for x, y in zip(again, repeat):
+        for u, v in zip(x, y):
+            np.testing.assert_array_equal(u, v)
+    assert any(np.any(u != v) for x, y in zip(first, again) for u, v in zip(x, y))
+
+
+def test_distractions_change_every_step(cartpole_c0_c2: World) -> None:
+    frames = _run(cartpole_c0_c2, 3)
+    observer = cartpole_c0_c2._observers[1]
+    assert observer.background is not None and observer.colours is not None and observer.camera is not None
+    # The C2 view changes between steps also where the cart is not (background, camera).
+    assert np.abs(frames[2][1].astype(int) - frames[3][1].astype(int)).mean() > 1.0
+
+
+def test_nothing_leaks_between_observers() -> None:
+    """A C0 view is the same whether or not a distracted observer rendered just before it,
+    and the model and data are as the physics left them after a step."""
+    with World("cheetah_run", ["C0"], seed=5) as alone, World("cheetah_run", ["C4", "C0"], seed=5) as after:
+        model = after._scene.model
+        rgba = model.mat_rgba.copy()
+        for views_alone, views_after in zip(_run(alone, 4), _run(after, 4)):
+            np.testing.assert_array_equal(views_alone[0], views_after[1])
+            np.testing.assert_array_equal(model.mat_rgba, rgba)
+        data = after._scene.data
+        cam_xpos = data.cam_xpos.copy()
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
+        np.testing.assert_allclose(data.cam_xpos, cam_xpos)
+
+
+def test_colours_stay_within_their_alpha_box() -> None:
+    with World("ball_in_cup_catch", ["C4"]) as world:
+        observer = world._observers[0]
+        original = world._scene.model.mat_rgba[:, :3].copy()
+        alpha = DOMAINS["C4"].color_alpha
+        world.reset()
+        seen = []
+        for _ in range(200):
+            observer.step()  # the walk alone; the physics is not needed for it
+            rgb = observer.colours.rgb
+            seen.append(rgb.copy())
+            assert np.all(rgb >= np.clip(original - alpha, 0, 1) - 1e-12)
+            assert np.all(rgb <= np.clip(original + alpha, 0, 1) + 1e-12)
+        assert np.ptp(np.array(seen), axis=0).max() > 0.01  # it does walk
+
+
+@pytest.mark.parametrize("task, camera", [("cartpole_swingup", 0), ("walker_walk", 0), ("reacher_easy", 0)])
+def test_camera_stays_within_its_bounds(task: str, camera: int) -> None:
+    with World(task, [ObserverSpec("C4", camera=camera)]) as world:
+        observer = world._observers[0]
+        world.reset()
+        walk = observer.camera
+        b = walk.bounds
+        alpha = DOMAINS["C4"].camera_alpha
+        assert b.roll == pytest.approx((-np.pi / 2 * alpha, np.pi / 2 * alpha))
+        if TASKS[task].camera_upper_half:
+            assert b.polar[1] <= np.pi / 2 + 1e-12
+        radii = []
+        for _ in range(300):
+            observer.step()
+            assert b.contains(walk.radius, walk.azimuth, walk.polar, walk.roll)
+            pos, mat = observer._pose
+            np.testing.assert_allclose(mat @ mat.T, np.eye(3), atol=1e-3)
+            centre = walk._target if walk.fixed else world._scene.data.subtree_com[1]
+            if walk.fixed:
+                radii.append(np.linalg.norm(pos))
+            else:
+                radii.append(np.linalg.norm(pos - centre))
+            assert b.radius[0] - 1e-9 <= radii[-1] <= b.radius[1] + 1e-9
+        assert np.ptp(radii) > 0.0
+
+
+def _segmentation(world: World, camera_id: int) -> np.ndarray:
+    """Geom id per pixel (-1 for none) from MuJoCo's segmentation render of the current pose."""
+    r = world._renderer
+    flags = r._scene.flags
+    flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+    try:
+        seg, _ = r.render(world._scene.data, camera_id, skybox=False)
+    finally:
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 0
+    ids = seg[..., 0].astype(int) + 256 * seg[..., 1].astype(int) + 65536 * seg[..., 2].astype(int)
+    geoms = r._scene.geoms
+    lookup = np.array([-1] + [geoms[i].objid if geoms[i].objtype == mujoco.mjtObj.mjOBJ_GEOM else -2
+                              for i in range(r._scene.ngeom)])
+    return lookup[ids]
+
+
+@pytest.mark.parametrize("task", ["cartpole_swingup", "reacher_easy", "finger_spin", "walker_walk"])
+def test_background_goes_exactly_where_sky_and_floor_show(task: str) -> None:
+    """The depth-based sky/floor masks equal MuJoCo's segmentation, also for a moved camera;
+    the segmentation pass also draws planes seen from behind, which the colour pass (whose
+    depth the masks use) leaves out, so those pixels are not compared."""
+    with World(task, ["C4"]) as world:
+        observer = world._observers[0]
+        scene = world._scene
+        world.reset()
+        for _ in range(5):
+            world.step(np.zeros(world.action_dim))
+        data = scene.data
+        data.cam_xpos[observer.camera_id], mat = observer._pose
+        data.cam_xmat[observer.camera_id] = mat.reshape(-1)
+        world._renderer.render(data, observer.camera_id, skybox=False, with_depth=True)
+        _, raw = world._renderer.render(data, observer.camera_id, skybox=False, with_depth=True)
+        raw = raw.copy()
+        floor = world._renderer._plane_pixels(raw, scene.floor_geoms, data)
+        truth = _segmentation(world, observer.camera_id)
+        assert np.array_equal(raw <= 0, truth == -1)
+        on_floor = np.isin(truth, scene.floor_geoms)
+        assert on_floor.sum() > 100
+        model, cam = scene.model, data.cam_xpos[observer.camera_id]
+        behind = [g for g in range(model.ngeom) if int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)
+                  and data.geom_xmat[g].reshape(3, 3)[:, 2] @ (cam - data.geom_xpos[g]) < 0]
+        compared = ~np.isin(truth, behind)
+        # Objects touching the floor may share a few boundary pixels with it.
+        assert (floor != on_floor)[compared].sum() <= 3
+
+
+def test_background_plays_forward_then_backward_in_the_world() -> None:
+    with World("cartpole_swingup", ["C1"]) as world:
+        world.reset(seed=11)
+        playback = world._observers[0].background
+        n = len(playback.frames)
+        indices = [playback.index]
+        for _ in range(2 * n + 5):
+            world.step([0.0])
+            indices.append(playback.index)
+        steps = np.diff(indices)
+        assert set(steps.tolist()) <= {-1, 0, 1}
+        assert 1 in steps and -1 in steps
+        assert min(indices) == 0 and max(indices) == n - 1
+        shown = world.step([0.0]).images[0]
+        assert shown.shape == (84, 84, 3)
+
+
+def test_episode_ends_and_the_next_starts_by_itself() -> None:
+    with World("cartpole_swingup", ["C0"], image_size=16) as world:
+        world.reset()
+        steps = 0
+        while True:
+            s = world.step([0.5])
+            steps += 1
+            if s.last:
+                break
+        assert steps == 1000 // 8 + (1000 % 8 > 0)  # 10 s at 0.01 s, action repeat 8
+        assert s.discount == 1.0 and s.episode_index == 0
+        nxt = world.step([0.5])
+        assert nxt.first and nxt.step_index == 0 and nxt.episode_index == 1 and nxt.reward == 0.0
+
+
+def test_actions_are_clipped_and_bad_actions_refused() -> None:
+    with World("reacher_easy", ["C0"], image_size=16) as world:
+        world.reset()
+        np.testing.assert_array_equal(world.check_action([5.0, -7.0]), [1.0, -1.0])
+        with pytest.raises(ActionError) as length:
+            world.step([0.1])
+        assert length.value.kind == "length" and "takes 2" in str(length.value)
+        for bad in ([np.nan, 0.0], [0.0, np.inf]):
+            with pytest.raises(ActionError) as nonfinite:
+                world.step(bad)
+            assert nonfinite.value.kind == "nonfinite"
+        assert world.step([5.0, -7.0]).step_index == 1  # refused actions did not step
+
+
+def test_unknown_names_list_the_valid_choices(tmp_path) -> None:
+    with pytest.raises(ValueError, match="valid tasks: cartpole_swingup, walker_walk"):
+        World("cartpole_balance", ["C0"])
+    with pytest.raises(ValueError, match="valid domains: C0, C1, C2, C3, C4"):
+        World("cartpole_swingup", ["C9"])
+    with pytest.raises(ValueError, match="valid splits: train, eval"):
+        World("cartpole_swingup", ["C2-test"])
+    with pytest.raises(ValueError, match=r"valid cameras: 0 \(fixed\), 1 \(lookatcart\)"):
+        World("cartpole_swingup", [ObserverSpec("C0", camera=4)])
+    with pytest.raises(ValueError, match="does not exist"):
+        World("cartpole_swingup", ["C2"], background_dir=str(tmp_path / "missing"))
+    with pytest.raises(ValueError, match="valid render qualities|valid qualities"):
+        World("cartpole_swingup", ["C0"], quality="ultra")
+
+
+def test_reset_can_change_domains_and_split() -> None:
+    with World("cartpole_swingup", ["C0", "C2"], image_size=32) as world:
+        world.reset(domains=["C1", "C3"], split="eval")
+        assert world.observer_names == ["C1-eval-cam0-seed1", "C3-eval-cam0-seed2"]
+        with pytest.raises(ValueError, match="valid domains"):
+            world.reset(domains=["C1", "C7"])
+        assert world.observer_names == ["C1-eval-cam0-seed1", "C3-eval-cam0-seed2"]  # unchanged
+        with pytest.raises(ValueError, match="3 domains for 2 observers"):
+            world.reset(domains=["C1", "C2", "C3"])
+
+
+def test_observer_names_parse_back() -> None:
+    spec = ObserverSpec("C3", "eval", 1, 7)
+    assert ObserverSpec.parse(spec.name) == spec
+    assert ObserverSpec.parse("C2") == ObserverSpec("C2", "train", 0, 1)
+    assert ObserverSpec.parse("C2-camlookatcart") == ObserverSpec("C2", "train", "lookatcart", 1)
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_every_task_renders_every_domain(task: str) -> None:
+    with World(task, list(DOMAINS), image_size=48) as world:
+        views = _run(world, 2)[-1]
+        assert all(v.shape == (48, 48, 3) for v in views)
+        assert all(v.std() > 1.0 for v in views)
+
+
+def test_standard_and_fast_quality_differ_slightly() -> None:
+    with World("walker_walk", ["C0"], quality="standard") as standard, World("walker_walk", ["C0"]) as fast:
+        for s, f in zip(_run(standard, 3), _run(fast, 3)):
+            diff = np.abs(s[0].astype(int) - f[0].astype(int))
+            assert 0.0 < diff.mean() < 25.0
