@@ -27,8 +27,8 @@ PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "re
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps).
 PRESETS: dict[str, dict[str, Any]] = {
-    "cpu": {"steps": 1500, "initial_steps": 1000, "updates_per_step": 0.25, "batch_size": 32,
-            "replay_capacity": 10_000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 500},
+    "cpu": {"steps": 3000, "initial_steps": 1000, "updates_per_step": 0.25, "batch_size": 32,
+            "replay_capacity": 10_000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 1000},
     "paper": {"steps": 525_000, "initial_steps": 25_000, "updates_per_step": 1.0, "batch_size": 128,
               "replay_capacity": 100_000, "eval_every": 50_000, "eval_episodes": 10,
               "checkpoint_every": 10_000},

@@ -65,6 +65,7 @@ class LoopState:
     failed_episodes: int = 0  # episodes given up in total
     next_eval: int = 0
     next_checkpoint: int = 0
+    prefilled: int = 0  # transitions loaded from MCAP episodes; they count towards the initial collection
 
 
 class Trainer:
@@ -129,8 +130,12 @@ class Trainer:
         return self.action_low + (np.asarray(unit_action, dtype=np.float64) + 1.0) * 0.5 * (
             self.action_high - self.action_low)
 
+    def _learning(self) -> bool:
+        """Past the initial collection (random steps plus transitions loaded from a dataset)."""
+        return self.state.step + self.state.prefilled >= self.config.initial_steps
+
     def _explore(self, stacks: np.ndarray) -> np.ndarray:
-        if self.state.step < self.config.initial_steps:
+        if not self._learning():
             unit = self.rng.uniform(-1.0, 1.0, size=self._last_unit_action.shape)
         else:
             unit = self.agent.act(stacks, explore=True)
@@ -149,7 +154,7 @@ class Trainer:
         self.state.step += 1
         if self._bar is not None:
             self._bar.update(1)
-        if self.state.step > self.config.initial_steps:
+        if self._learning():
             self.state.update_debt += self.config.updates_per_step
             while self.state.update_debt >= 1.0 and not self._stop:
                 self._update()
@@ -278,6 +283,22 @@ class Trainer:
                      + ", ".join(f"{d} {v:.1f}" for d, v in means.items()))
             self.run.plot_curve(f"{cfg.algo} on {cfg.task}")
         return means
+
+    def load_dataset(self, paths: Sequence[str]) -> int:
+        """Fills the replay with the MCAP episodes of ``paths``; returns the transitions added."""
+        from vibr_learner.episodes import McapError, fill_replay, iter_episodes
+
+        try:
+            added = fill_replay(iter_episodes(paths, num_views=self.num_views), self.replay,
+                                action_low=self.action_low, action_high=self.action_high,
+                                frame_size=(self.config.image_size, self.config.image_size))
+        except (McapError, OSError) as err:
+            raise TrainingError(f"cannot read the dataset: {err}") from err
+        if added == 0:
+            raise TrainingError(f"no transitions in the dataset {' '.join(map(str, paths))}")
+        self.state.prefilled += added
+        self.log(f"replay filled with {added} transitions from {len(paths)} dataset path(s)")
+        return added
 
     # --- persistence ---------------------------------------------------------------------
     def checkpoint(self) -> None:

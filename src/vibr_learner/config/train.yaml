@@ -1,0 +1,37 @@
+# Defaults of the learner node (ros2 run vibr_learner train), one per parameter of
+# vibr_learner.config.TrainConfig (tests/test_training.py checks that they agree).
+# Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
+# Budget parameters (steps .. checkpoint_every) left unset take the preset's value, and empty
+# lists stay commented out (a ROS params file cannot give an empty array a type);
+# presets: cpu: steps=3000, initial_steps=1000, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=1000, eval_episodes=1, checkpoint_every=1000; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000
+/**:
+  ros__parameters:
+    preset: auto  # budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), paper (appendix F budget), auto (paper on CUDA, cpu otherwise)
+    task: cartpole_swingup  # DCS task
+    observers: [C0, C2]  # curriculum domain of each training observer (K = their number)
+    split: train  # curriculum split of the training observers
+    algo: vibr  # critic objective: vibr, erm, minmax, drq, fm, curl, spr, dbc
+    beta: -1.0  # VIBR variance weight; negative: the task's default from the paper
+    precision: fp32  # agent's forward passes: fp32, or bf16 autocast (faster on recent CPUs)
+    # steps:  # agent steps in total (random ones included)
+    # initial_steps:  # agent steps with uniform random actions before learning
+    # updates_per_step:  # gradient updates per agent step after the initial collection
+    # batch_size:  # transitions per update
+    # replay_capacity:  # transitions the replay holds
+    # eval_every:  # agent steps between evaluations (0: only at the end)
+    # eval_episodes:  # deterministic episodes per evaluation domain
+    # checkpoint_every:  # agent steps between checkpoints (also on SIGINT/SIGTERM and at the end)
+    eval_domains: [C0, C2]  # domains evaluated (eval split, single view 0)
+    frame_stack: 3  # frames stacked per observation
+    image_size: 84  # side of the square images the policy sees
+    seed: 0  # seed of the agent, the replay sampling and the simulator's episodes
+    device: auto  # torch device: auto (cuda if available), cpu, cuda, cuda:1, ...
+    run_dir: ''  # run directory; empty: runs/<task>-<algo>-seed<seed>-<time>
+    resume: ''  # run directory to continue from its last checkpoint (its config is used)
+    # attach: []  # namespaces of running simulator nodes to train from ("/" for none); empty: start an own simulator node
+    sim_mode: lockstep  # simulator mode of the own simulator node
+    quality: fast  # render quality of the own simulator node
+    step_timeout_s: 5.0  # seconds to wait for the next synced step before giving the episode up
+    max_failures: 5  # consecutive failed episodes (timeouts) before training stops with an error
+    # dataset: []  # MCAP episode files that fill the replay before training
+    progress: true  # show a progress bar

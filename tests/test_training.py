@@ -1,0 +1,158 @@
+"""The ROS-free training loop on a real in-process World: rollout, run directory, resume,
+and the one configuration that flags, YAML files and ROS parameters share."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vibr_learner.config import PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
+from vibr_learner.run_dir import CsvLog, RunDir
+from vibr_learner.training import Trainer, TrainingError  # imported before any World renders (triton)
+
+REPO = Path(__file__).resolve().parents[1]
+IMAGE = 48  # small frames keep the agent's updates cheap
+
+
+@pytest.fixture(scope="module")
+def world():
+    from vibr_sim.world import World
+
+    w = World("cartpole_swingup", ["C0", "C2"], image_size=IMAGE, seed=3)
+    yield w
+    w.close()
+
+
+def tiny(**overrides) -> TrainConfig:
+    base = dict(steps=160, initial_steps=100, updates_per_step=0.1, batch_size=8, replay_capacity=600,
+                eval_every=0, eval_episodes=1, checkpoint_every=60, eval_domains=["C0"], image_size=IMAGE,
+                progress=False, device="cpu")
+    base.update(overrides)
+    return TrainConfig(**base).resolve(cuda_available=False)
+
+
+# --- rollout -----------------------------------------------------------------------------
+def test_run_episode_feeds_chosen_views_and_reports_every_step(world):
+    from vibr_learner.rollout import run_episode
+
+    shapes, seen = [], []
+    result = run_episode(world, lambda stacks: (shapes.append(stacks.shape), np.zeros(1))[1], frame_stack=3,
+                         views=[1], reset_kwargs={"seed": 5}, on_step=lambda step, a: seen.append(a is None) and False)
+    assert result.completed and result.length == 1000 // world.action_repeat
+    assert set(shapes) == {(1, 9, IMAGE, IMAGE)}
+    assert seen[0] is True and not any(seen[1:]) and len(seen) == result.length + 1
+
+    stopped = run_episode(world, lambda s: np.zeros(1), 3, on_step=lambda step, a: step.step_index >= 7)
+    assert not stopped.completed and stopped.length == 7
+
+
+# --- training, run directory, resume -----------------------------------------------------
+def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
+    from vibr_learner.export import load_policy
+
+    run = RunDir(tmp_path / "run")
+    logs: list[str] = []
+    summary = Trainer(tiny(), [world], run, log=logs.append).train()
+    assert summary["steps"] == 160 and summary["updates"] == 6
+    for name in ("train.csv", "eval.csv", "updates.csv", "curve.png", "policy.pt", "summary.json"):
+        assert (run.path / name).stat().st_size > 0, name
+    assert run.checkpoint_steps() == [160, 120]  # the last two are kept
+    assert any((run.path / "tb").iterdir())
+    eval_rows = run.eval_log.rows()
+    assert [r["domain"] for r in eval_rows] == ["C0"] and int(eval_rows[0]["step"]) == 160
+    policy = load_policy(run.policy_path, device="cpu")
+    assert policy.metadata["task"] == "cartpole_swingup" and policy.metadata["step"] == 160
+    action = policy.act(np.zeros((1, 9, IMAGE, IMAGE), np.uint8))
+    assert action.shape == (1,) and -1.0 <= action[0] <= 1.0
+
+    # A crash after the checkpoint of step 120: the newest checkpoint never landed, a metrics
+    # row was logged after the checkpoint and the last row was cut in half.
+    run.checkpoint_path(160).unlink()
+    run.replay_path(160).unlink()
+    with open(run.path / "train.csv", "a") as f:
+        f.write("170,1360,9,0,12.")
+    run.close()
+
+    run2 = RunDir(tmp_path / "run")
+    trainer = Trainer(tiny(steps=200), [world], run2, log=logs.append)
+    assert trainer.restore() == 120
+    assert trainer.state.step == 120 and trainer.state.updates == 2 and len(trainer.replay) > 0
+    summary = trainer.train()
+    assert summary["resumed_from"] == 120 and summary["steps"] == 200 and summary["updates"] == 10
+    steps = [int(r["step"]) for r in run2.train_log.rows()]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps) and steps[-1] == 200
+    with open(run2.path / "train.csv") as f:
+        assert all(len(row) == 8 for row in csv.reader(f))  # no cut row left
+
+
+def test_a_corrupt_checkpoint_falls_back_to_the_previous_one(world, tmp_path):
+    run = RunDir(tmp_path / "run")
+    Trainer(tiny(steps=120, checkpoint_every=60, initial_steps=200), [world], run).train()
+    newest = run.checkpoint_path(120)
+    newest.write_bytes(newest.read_bytes()[:100])
+    logs: list[str] = []
+    assert Trainer(tiny(steps=180), [world], run, log=logs.append).restore() == 60
+    assert any("step 120" in m and str(newest) in m for m in logs)
+
+    for step in run.checkpoint_steps():
+        run.checkpoint_path(step).write_bytes(b"garbage")
+    with pytest.raises(TrainingError, match="no usable checkpoint"):
+        Trainer(tiny(), [world], run).restore()
+
+
+def test_views_must_match_the_configured_observers(world, tmp_path):
+    with pytest.raises(ValueError, match="3 observers"):
+        Trainer(tiny(observers=["C0", "C1", "C2"]), [world], RunDir(tmp_path))
+
+
+def test_csv_log_truncates_to_a_step(tmp_path):
+    log = CsvLog(tmp_path / "m.csv", ("step", "value"))
+    for step in (1, 2, 3):
+        log.append({"step": step, "value": step / 3})
+    log.truncate(2)
+    assert [r["step"] for r in log.rows()] == ["1", "2"]
+    log.append({"step": 3, "value": 0.5})
+    assert [r["step"] for r in log.rows()] == ["1", "2", "3"]
+
+
+# --- configuration -----------------------------------------------------------------------
+def test_flags_override_yaml_and_presets_fill_the_budget(tmp_path):
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text("steps: 50\nalgo: drq\nobservers: [C0, C3]\n")
+    config = parse_args(["--config", str(cfg_file), "--steps", "70", "--preset", "cpu", "--no-progress"])
+    assert (config.steps, config.algo, config.observers, config.progress) == (70, "drq", ["C0", "C3"], False)
+    resolved = config.resolve(cuda_available=False)
+    assert resolved.steps == 70 and resolved.batch_size == PRESETS["cpu"]["batch_size"]
+    assert TrainConfig().resolve(cuda_available=True).preset == "paper"
+    assert TrainConfig().resolve(cuda_available=True).updates_per_step == 1.0
+
+
+def test_bad_parameters_are_named(tmp_path):
+    with pytest.raises(ValueError, match="unknown parameter 'stepz'"):
+        from_mapping({"stepz": 3})
+    with pytest.raises(ValueError, match="'steps'.*int"):
+        from_mapping({"steps": "many"})
+    with pytest.raises(ValueError, match="batch_size=0"):
+        TrainConfig(batch_size=0).resolve(False)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("steps: [1\n")
+    with pytest.raises(ValueError, match="cannot read config file"):
+        load_yaml(bad)
+
+
+def test_help_lists_every_parameter_with_its_default():
+    text = build_parser().format_help()
+    for f in dataclasses.fields(TrainConfig):
+        assert "--" + f.name.replace("_", "-") in text
+    assert "cpu: 3000, paper: 525000" in " ".join(text.split())
+
+
+def test_package_yaml_holds_the_defaults():
+    values = load_yaml(REPO / "src/vibr_learner/config/train.yaml")
+    assert from_mapping(values) == TrainConfig()
+    commented = {f.name for f in dataclasses.fields(TrainConfig)} - set(values)
+    assert commented == {"attach", "dataset", *PRESETS["cpu"]}
