@@ -1,0 +1,238 @@
+"""The policy node (executable ``policy``): serves an exported policy from camera images.
+
+Thin by design: it maps parameters, topics and timers onto ``vibr_learner.serving`` (frame
+preparation, joining, frame stack, guarded action) and ``vibr_learner.latency``; see
+docs/deployment.md for running it beside real cameras.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_share_directory
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float64MultiArray, Header
+from vibr_msgs.msg import ActionCommand, StepInfo
+
+from vibr_learner.latency import LatencyStats
+from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
+
+# Every parameter's description; the defaults live in config/policy.yaml.
+PARAMETERS: dict[str, str] = {
+    "policy": "path of the exported policy file (vibr_learner.export); required",
+    "image_topics": "sensor_msgs/Image topics, one per view; one normally, several are joined by "
+                    "header.stamp and ensembled as the learner acts",
+    "step_info_topic": "vibr_msgs/StepInfo topic of a simulator; while it has a publisher, each image waits "
+                       "for the step info of its stamp (episode start, step index); empty to ignore",
+    "action_topic": "vibr_msgs/ActionCommand output (header.stamp copied from the image)",
+    "command_topic": "std_msgs/Float64MultiArray output, as ros2_control forward command controllers take "
+                     "(<controller>/commands); empty to disable",
+    "image_timeout_s": "watchdog: when no usable image arrived for this long (s), the safe action is published",
+    "watchdog_period_s": "period (s) of the watchdog check; while the camera is silent the safe action is "
+                         "republished at this period",
+    "gap_timeout_s": "the frame stack restarts when more than this (s) passed between two observations",
+    "diagnostics_period_s": "period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics",
+    "latency_window": "number of most recent observations the latency percentiles cover",
+    "num_threads": "torch intra-op threads for inference",
+}
+SAFE_ACTION_DESCRIPTION = ("action (task units, one value per actuator, within the bounds) published by the "
+                           "watchdog and instead of a non-finite policy output; default zeros")
+
+
+def yaml_defaults(path: Path | None = None) -> dict[str, Any]:
+    """The ``/**: ros__parameters`` of config/policy.yaml (installed in the package's share)."""
+    path = path or Path(get_package_share_directory("vibr_learner")) / "config" / "policy.yaml"
+    with open(path) as f:
+        return yaml.safe_load(f)["/**"]["ros__parameters"]
+
+
+def stamp_ns(header: Header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+class PolicyNode(Node):
+    """Subscribes to the image topics (and a simulator's step info), publishes guarded actions,
+    a watchdog's safe action and latency diagnostics."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("policy", **kwargs)
+        defaults = yaml_defaults()
+        for name, description in PARAMETERS.items():
+            if name not in defaults:
+                raise ValueError(f"config/policy.yaml lacks a default for parameter {name!r}")
+            self.declare_parameter(name, defaults[name], ParameterDescriptor(description=description))
+        self.declare_parameter("safe_action", Parameter.Type.DOUBLE_ARRAY,
+                               ParameterDescriptor(description=SAFE_ACTION_DESCRIPTION))
+        value = lambda name: self.get_parameter(name).value  # noqa: E731
+
+        policy_path = value("policy")
+        if not policy_path:
+            raise ValueError("parameter 'policy' (the exported policy file) is required: "
+                             "--ros-args -p policy:=<file>")
+        import torch  # imported late: a missing parameter should not wait for torch to load
+
+        torch.set_num_threads(max(1, int(value("num_threads"))))
+        from vibr_learner.export import load_policy
+
+        self.image_topics: list[str] = list(value("image_topics"))
+        if not self.image_topics:
+            raise ValueError("parameter 'image_topics' must name at least one topic")
+        self.image_timeout_s = float(value("image_timeout_s"))
+        self.server = PolicyServer(load_policy(policy_path), gap_timeout_s=float(value("gap_timeout_s")),
+                                   safe_action=self._safe_action_parameter())
+        self.joiner = ObservationJoiner(len(self.image_topics))
+        self.latency = LatencyStats(int(value("latency_window")))
+        self.counts = {"images": 0, "images_rejected": 0, "actions": 0, "safe_actions_watchdog": 0}
+        self._rejected: set[tuple[str, str]] = set()
+        self._last_image_s = time.monotonic()
+        self._silent = False
+        self._last_decision: Decision | None = None
+        self._nonfinite_reported = 0
+
+        self.action_pub = self.create_publisher(ActionCommand, value("action_topic"), 10)
+        command_topic = value("command_topic")
+        self.command_pub = self.create_publisher(Float64MultiArray, command_topic, 10) if command_topic else None
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        for view, topic in enumerate(self.image_topics):
+            self.create_subscription(Image, topic, lambda msg, v=view, t=topic: self._on_image(v, t, msg),
+                                     qos_profile_sensor_data)
+        step_info_topic = value("step_info_topic")
+        self.step_info_sub = (self.create_subscription(StepInfo, step_info_topic, self._on_step_info, 10)
+                              if step_info_topic else None)
+        self.create_timer(float(value("watchdog_period_s")), self._watchdog)
+        self.create_timer(float(value("diagnostics_period_s")), self._publish_diagnostics)
+        meta = self.server.policy.metadata
+        self.get_logger().info(
+            f"serving {policy_path} (task {meta.get('task')}, image {self.server.policy.image_size}, "
+            f"frame stack {self.server.policy.frame_stack}) from {', '.join(self.image_topics)}")
+
+    def _safe_action_parameter(self) -> list[float] | None:
+        """The ``safe_action`` parameter, None when it was not given (zeros then)."""
+        try:
+            return list(self.get_parameter("safe_action").value)
+        except ParameterUninitializedException:
+            return None
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def _on_image(self, view: int, topic: str, msg: Image) -> None:
+        received = time.perf_counter()
+        try:
+            frame = self.server.frame(msg.encoding, msg.height, msg.width, msg.step, msg.data)
+        except ValueError as err:
+            self.counts["images_rejected"] += 1
+            if (topic, msg.encoding) not in self._rejected:
+                self._rejected.add((topic, msg.encoding))
+                self.get_logger().error(f"rejecting images on {self.resolve_topic_name(topic)}: {err}")
+            return
+        self.counts["images"] += 1
+        self._last_image_s = time.monotonic()
+        if self._silent:
+            self._silent = False
+            self.get_logger().info("images arrive again; serving the policy")
+        need_step = self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0
+        observation = self.joiner.add_frame(view, stamp_ns(msg.header), frame, need_step)
+        if observation is not None:
+            self._act(observation, msg.header, received)
+
+    def _on_step_info(self, msg: StepInfo) -> None:
+        received = time.perf_counter()
+        mark = StepMark(int(msg.episode_index), int(msg.step_index), bool(msg.first), bool(msg.last))
+        observation = self.joiner.add_step(stamp_ns(msg.header), mark)
+        if observation is not None:
+            self._act(observation, msg.header, received)
+
+    # --- outputs ------------------------------------------------------------------------------
+
+    def _act(self, observation: Observation, header: Header, received: float) -> None:
+        decision = self.server.act(observation, time.monotonic())
+        if decision.safe:
+            self.get_logger().error(decision.error, throttle_duration_sec=1.0)
+        self._publish(decision.action, header, decision.episode_index, decision.step_index)
+        self.latency.add(time.perf_counter() - received)
+        self._last_decision = decision
+
+    def _publish(self, action: np.ndarray, header: Header, episode_index: int, step_index: int) -> None:
+        data = action.tolist()
+        msg = ActionCommand(header=Header(stamp=header.stamp, frame_id=header.frame_id),
+                            episode_index=max(0, episode_index), step_index=max(0, step_index), data=data)
+        self.action_pub.publish(msg)
+        if self.command_pub is not None:
+            self.command_pub.publish(Float64MultiArray(data=data))
+        self.counts["actions"] += 1
+
+    def _watchdog(self) -> None:
+        silent_s = time.monotonic() - self._last_image_s
+        if silent_s <= self.image_timeout_s:
+            return
+        if not self._silent:
+            self._silent = True
+            self.get_logger().warn(f"no usable image for {silent_s:.2f} s (timeout {self.image_timeout_s} s); "
+                                   f"publishing the safe action {self.server.safe_action.tolist()}")
+        else:
+            self.get_logger().warn(f"still no image for {silent_s:.1f} s; publishing the safe action",
+                                   throttle_duration_sec=5.0)
+        last = self._last_decision
+        header = Header(stamp=self.get_clock().now().to_msg())
+        self._publish(self.server.safe_action, header,
+                      last.episode_index if last else 0, last.step_index if last else 0)
+        self.counts["safe_actions_watchdog"] += 1
+
+    def _publish_diagnostics(self) -> None:
+        summary = self.latency.summary()
+        if self._silent:
+            level, message = DiagnosticStatus.WARN, "no image within the timeout: publishing the safe action"
+        elif self.server.nonfinite > self._nonfinite_reported:
+            level, message = DiagnosticStatus.ERROR, "the policy produced non-finite actions (safe action sent)"
+        else:
+            level, message = DiagnosticStatus.OK, "serving"
+        values = {
+            "latency_p50_ms": f"{summary.p50_ms:.3f}", "latency_p99_ms": f"{summary.p99_ms:.3f}",
+            "latency_max_ms": f"{summary.max_ms:.3f}", "latency_samples": str(summary.count),
+            **{name: str(count) for name, count in self.counts.items()},
+            "nonfinite_outputs": str(self.server.nonfinite),
+            "frame_stack_restarts": str(self.server.restarts),
+            "observations_dropped": str(self.joiner.dropped),
+            "image_topics": ", ".join(self.resolve_topic_name(t) for t in self.image_topics),
+        }
+        self._nonfinite_reported = self.server.nonfinite
+        status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: policy",
+                                  message=message, hardware_id=str(self.get_parameter("policy").value),
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        self.diagnostics_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()),
+                                                     status=[status]))
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    try:
+        node = PolicyNode()
+    except (ValueError, OSError, RuntimeError) as err:
+        print(f"policy: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,359 @@
+"""The policy node and its ROS-free core (vibr_learner.serving) on real exported policies.
+
+Core: every accepted encoding, with and without row padding, gives the action of the
+equivalent rgb8 image; the frame stack restarts on a new episode or after a gap; a non-finite
+output becomes the safe action; views are joined by stamp. Node (a separate process over real
+DDS): a padded bgr8 camera gets the core's action, unsupported encodings are rejected once
+per topic, the watchdog publishes the safe action when the camera stops, NaN is never
+published, and latency diagnostics appear on /diagnostics.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.test_images import encode, grey
+from vibr_learner.agent.config import AgentConfig
+from vibr_learner.agent.sac import VIBRSAC
+from vibr_learner.export import export_policy, load_policy
+from vibr_learner.latency import LatencyStats
+from vibr_learner.serving import Observation, ObservationJoiner, PolicyServer, StepMark
+
+IMAGE_SIZE = 32
+ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
+
+
+def make_policy(path: Path, nan: bool = False, seed: int = 0) -> Path:
+    """A freshly initialised, small VIBR-SAC agent exported as a deployable policy; with
+    ``nan`` its actor's output bias is NaN, so every action it computes is NaN."""
+    config = AgentConfig(hidden_dim=32, feature_dim=16, num_filters=8, seed=seed)
+    agent = VIBRSAC((9, IMAGE_SIZE, IMAGE_SIZE), action_dim=2, num_views=2, config=config, device="cpu")
+    if nan:
+        with np.errstate(all="ignore"):
+            agent.actor.policy[-1].bias.data[0] = math.nan
+    export_policy(agent, path, {"task": "test_task", "action_low": ACTION_LOW, "action_high": ACTION_HIGH,
+                                "observer": "C0-train-cam0-seed0", "step": 0})
+    return path
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory) -> Path:
+    return make_policy(tmp_path_factory.mktemp("policy") / "policy.pt")
+
+
+@pytest.fixture(scope="module")
+def nan_policy_file(tmp_path_factory) -> Path:
+    return make_policy(tmp_path_factory.mktemp("policy") / "nan_policy.pt", nan=True)
+
+
+def camera_frames(count: int, height: int = 48, width: int = 64, seed: int = 3) -> list[np.ndarray]:
+    """Smooth random pictures (a real camera's frames are not white noise)."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.integers(0, 256, (count, height // 8, width // 8, 3), dtype=np.uint8)
+    return [np.ascontiguousarray(np.kron(c, np.ones((8, 8, 1), np.uint8))) for c in coarse]
+
+
+def serve(server: PolicyServer, images: list[tuple[str, int, bytes]], height: int, width: int):
+    """Actions of ``server`` for consecutive camera images (encoding, step, data), 30 ms apart."""
+    actions = []
+    for i, (encoding, step, data) in enumerate(images):
+        frame = server.frame(encoding, height, width, step, data)
+        actions.append(server.act(Observation(i, frame[None]), now_s=0.03 * i).action)
+    return np.stack(actions)
+
+
+# --- the core ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("padding", [0, 13])
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "rgba8", "bgra8", "mono8"])
+def test_each_encoding_gives_the_action_of_the_equivalent_rgb8_image(policy_file, encoding, padding):
+    policy = load_policy(policy_file, device="cpu")
+    frames = camera_frames(4)
+    if encoding == "mono8":
+        frames = [grey(f) for f in frames]
+    reference = serve(PolicyServer(policy), [("rgb8", 64 * 3, f.tobytes()) for f in frames], 48, 64)
+    actions = serve(PolicyServer(policy), [(encoding, *encode(f, encoding, padding)) for f in frames], 48, 64)
+    np.testing.assert_array_equal(actions, reference)
+    assert not np.array_equal(reference[0], reference[-1])  # the frames do matter to the policy
+    assert np.all(np.isfinite(actions)) and actions.shape == (4, 2)
+    assert np.all(actions >= ACTION_LOW) and np.all(actions <= ACTION_HIGH)
+
+
+def test_the_action_is_the_policy_on_the_cropped_resized_frame_stack(policy_file):
+    policy = load_policy(policy_file, device="cpu")
+    server = PolicyServer(policy)
+    big = camera_frames(2, 480, 640)
+    got = serve(server, [("rgb8", 640 * 3, f.tobytes()) for f in big], 480, 640)
+    fitted = [f[:, 80:560] for f in big]  # the centred 480x480 window
+    import cv2
+
+    small = [cv2.resize(f, (IMAGE_SIZE, IMAGE_SIZE), interpolation=cv2.INTER_AREA) for f in fitted]
+    first = np.concatenate([small[0].transpose(2, 0, 1)] * 3)[None]
+    second = np.concatenate([small[0].transpose(2, 0, 1)] * 2 + [small[1].transpose(2, 0, 1)])[None]
+    np.testing.assert_array_equal(got[0], policy.act(first).astype(np.float64))
+    np.testing.assert_array_equal(got[1], policy.act(second).astype(np.float64))
+
+
+def test_frame_stack_restarts_on_first_new_episode_and_after_a_gap(policy_file):
+    policy = load_policy(policy_file, device="cpu")
+    server = PolicyServer(policy, gap_timeout_s=0.5)
+    frames = [server.frame("rgb8", 48, 64, 64 * 3, f.tobytes())[None] for f in camera_frames(6)]
+
+    def act(i: int, now: float, mark: StepMark | None = None):
+        return server.act(Observation(i, frames[i], mark), now)
+
+    assert act(0, 0.0).restarted                   # the first observation
+    steady = act(1, 0.1)
+    assert not steady.restarted and (steady.episode_index, steady.step_index) == (0, 1)
+    gap = act(2, 0.7)                              # 0.6 s > gap_timeout_s
+    assert gap.restarted and (gap.episode_index, gap.step_index) == (1, 0)
+    # A restarted stack holds the new frame only: the action of a fresh server on that frame.
+    np.testing.assert_array_equal(gap.action, PolicyServer(policy).act(Observation(2, frames[2]), 0.0).action)
+    assert act(3, 0.8, StepMark(5, 7, first=False, last=False)).restarted  # another episode
+    marked = act(4, 0.9, StepMark(5, 8, first=False, last=False))
+    assert not marked.restarted and (marked.episode_index, marked.step_index) == (5, 8)
+    assert act(5, 1.0, StepMark(5, 0, first=True, last=False)).restarted
+    assert server.restarts == 4
+
+
+def test_nonfinite_output_becomes_the_safe_action(nan_policy_file):
+    server = PolicyServer(load_policy(nan_policy_file, device="cpu"), safe_action=[0.5, 0.25])
+    frame = server.frame("rgb8", 48, 64, 64 * 3, camera_frames(1)[0].tobytes())
+    decision = server.act(Observation(0, frame[None]), 0.0)
+    assert decision.safe and decision.error and "nan" in decision.error
+    np.testing.assert_array_equal(decision.action, [0.5, 0.25])
+    assert server.nonfinite == 1
+
+
+def test_safe_action_defaults_to_zeros_within_the_bounds_and_is_checked(policy_file):
+    policy = load_policy(policy_file, device="cpu")
+    np.testing.assert_array_equal(PolicyServer(policy).safe_action, [0.0, 0.0])
+    with pytest.raises(ValueError, match="has 1 entries; the policy's action has 2"):
+        PolicyServer(policy, safe_action=[0.0])
+    with pytest.raises(ValueError, match="outside the action bounds"):
+        PolicyServer(policy, safe_action=[0.0, 2.0])
+    with pytest.raises(ValueError, match="not finite"):
+        PolicyServer(policy, safe_action=[math.nan, 0.0])
+
+
+def test_two_views_are_joined_by_stamp_and_ensembled(policy_file):
+    policy = load_policy(policy_file, device="cpu")
+    server = PolicyServer(policy)
+    joiner = ObservationJoiner(num_views=2)
+    a, b = (server.frame("rgb8", 48, 64, 64 * 3, f.tobytes()) for f in camera_frames(2))
+    assert joiner.add_frame(0, 100, a, need_step=False) is None
+    assert joiner.add_frame(0, 200, b, need_step=False) is None      # the next stamp starts
+    obs = joiner.add_frame(1, 200, a, need_step=False)
+    assert obs.stamp_ns == 200 and obs.step is None
+    np.testing.assert_array_equal(obs.frames, np.stack([b, a]))
+    assert joiner.dropped == 1                                       # stamp 100 can no longer be used
+    assert joiner.add_frame(1, 100, a, need_step=False) is None and joiner.late == 1
+    stacks = np.concatenate([np.stack([b, a]).transpose(0, 3, 1, 2)] * 3, axis=1)
+    np.testing.assert_array_equal(server.act(obs, 0.0).action, policy.act(stacks).astype(np.float64))
+
+
+def test_a_frame_waits_for_its_step_mark_when_a_simulator_publishes_one():
+    joiner = ObservationJoiner(num_views=1, max_pending=2)
+    frame = np.zeros((4, 4, 3), np.uint8)
+    assert joiner.add_frame(0, 1, frame, need_step=True) is None
+    obs = joiner.add_step(1, StepMark(3, 0, first=True, last=False))
+    assert obs.step == StepMark(3, 0, True, False)
+    # The step mark may come first, too.
+    assert joiner.add_step(2, StepMark(3, 1, False, False)) is None
+    assert joiner.add_frame(0, 2, frame, need_step=True).step.step_index == 1
+    # Without a simulator every frame is an observation by itself.
+    assert joiner.add_frame(0, 3, frame, need_step=False).step is None
+    # A step mark whose image never comes is dropped once more than max_pending are open.
+    for stamp in (10, 11, 12):
+        joiner.add_step(stamp, StepMark(3, stamp, False, False))
+    assert joiner.dropped == 1
+
+
+def test_latency_stats_report_percentiles_of_the_window():
+    stats = LatencyStats(window=100)
+    assert math.isnan(stats.summary().p50_ms)
+    for ms in range(1, 201):
+        stats.add(ms / 1000)
+    s = stats.summary()
+    assert (s.count, s.total, s.max_ms) == (100, 200, 200.0)
+    assert s.p50_ms == pytest.approx(150.5) and s.p99_ms == pytest.approx(199.01)
+
+
+# --- the node, a separate process over real DDS -----------------------------------------------
+
+rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import Image  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from vibr_msgs.msg import ActionCommand  # noqa: E402
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(0.01)
+
+
+class Rig:
+    """The test's side of the wire: a camera publisher and subscribers to everything the node says."""
+
+    def __init__(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("policy_test_rig", context=self.context)
+        self.actions: list[ActionCommand] = []
+        self.commands: list[Float64MultiArray] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.node.create_subscription(ActionCommand, "action", self.actions.append, 50)
+        self.node.create_subscription(Float64MultiArray, "forward_command_controller/commands",
+                                      self.commands.append, 50)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
+        self.camera = self.node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
+        self.spinner.start()
+
+    def wait_for_node(self, proc) -> None:
+        def matched() -> bool:
+            assert proc.poll() is None, f"the policy node exited: {proc.stdout.read()}"
+            return (self.camera.get_subscription_count() > 0 and self.node.count_publishers("action") > 0
+                    and self.node.count_publishers("forward_command_controller/commands") > 0)
+
+        wait_for(matched, 30, "the policy node's topics to match")
+        time.sleep(0.3)  # the node's publishers have matched our subscriptions too
+
+    def send(self, encoding: str, height: int, width: int, step: int, data: bytes, stamp_ns: int) -> None:
+        msg = Image(height=height, width=width, encoding=encoding, step=step, data=data)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.header.frame_id = "camera_optical"
+        self.camera.publish(msg)
+
+    def action_for(self, stamp_ns: int, timeout: float = 10.0) -> ActionCommand:
+        def found():
+            return next((a for a in list(self.actions)
+                         if a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec == stamp_ns), None)
+
+        wait_for(lambda: found() is not None, timeout, f"the action for stamp {stamp_ns}")
+        return found()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self.spinner.join(timeout=5)
+
+
+@pytest.fixture
+def rig(ros_env):
+    rig = Rig()
+    yield rig
+    rig.close()
+
+
+def start_policy_node(processes, ros_env, policy: Path, *params: str):
+    args = ["--ros-args", "-p", f"policy:={policy}"]
+    for param in params:
+        args += ["-p", param]
+    return processes.executable("vibr_learner", "policy", args, env=ros_env)
+
+
+def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encodings(
+        policy_file, rig, processes, ros_env):
+    proc = start_policy_node(processes, ros_env, policy_file, "diagnostics_period_s:=0.5",
+                             "image_timeout_s:=30.0")  # no watchdog actions in between
+    rig.wait_for_node(proc)
+    # 320x240 keeps the frames below Fast DDS's default 512 KiB shared-memory segment, which
+    # larger best-effort images need config/fastdds_large_images.xml for (docs/deployment.md).
+    height, width, padding = 240, 320, 32
+    frames = camera_frames(4, height, width)
+    expected = serve(PolicyServer(load_policy(policy_file, device="cpu")),
+                     [("rgb8", width * 3, f.tobytes()) for f in frames], height, width)
+    stamp0 = 1_700_000_000_000_000_000
+    for i, frame in enumerate(frames):
+        if i == 2:  # unusable images in between: rejected, nothing published, nothing lost
+            for _ in range(2):
+                rig.send("yuv422", height, width, width * 2, bytes(height * width * 2), stamp0 - 1)
+        stamp = stamp0 + i * 33_000_000
+        rig.send("bgr8", height, width, *encode(frame, "bgr8", padding), stamp)
+        action = rig.action_for(stamp)
+        np.testing.assert_allclose(action.data, expected[i], rtol=1e-5, atol=1e-6)
+        assert action.header.frame_id == "camera_optical"
+    assert not any(a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec == stamp0 - 1 for a in rig.actions)
+    wait_for(lambda: len(rig.commands) >= 4, 5, "the forward controller commands")
+    np.testing.assert_allclose([c.data for c in rig.commands[:4]], expected, rtol=1e-5, atol=1e-6)
+
+    def diagnosed():
+        for array in list(rig.diagnostics):
+            values = {kv.key: kv.value for status in array.status for kv in status.values}
+            if values.get("actions") == "4" and values.get("images_rejected") == "2":
+                return values
+        return None
+
+    wait_for(lambda: diagnosed() is not None, 5, "diagnostics counting 4 actions and 2 rejected images")
+    values = diagnosed()
+    assert float(values["latency_p99_ms"]) >= float(values["latency_p50_ms"]) > 0
+    assert values["latency_samples"] == "4" and values["nonfinite_outputs"] == "0"
+    processes.stop(proc)
+    log = proc.stdout.read()
+    assert log.count("rejecting images on /camera_0/image_raw") == 1, log
+    assert "unsupported image encoding 'yuv422'" in log
+
+
+def test_watchdog_publishes_the_safe_action_when_the_camera_stops(policy_file, rig, processes, ros_env):
+    proc = start_policy_node(processes, ros_env, policy_file, "safe_action:=[0.5, 0.25]",
+                             "image_timeout_s:=0.3", "watchdog_period_s:=0.05")
+    rig.wait_for_node(proc)
+    stamp = 5_000_000_000
+    frame = camera_frames(1, 48, 64)[0]
+    for i in range(5):
+        rig.send("rgb8", 48, 64, 64 * 3, frame.tobytes(), stamp + i)
+        served = rig.action_for(stamp + i)
+        assert served.data.tolist() != [0.5, 0.25]
+        time.sleep(0.05)
+    stopped = time.monotonic()
+    start = len(rig.actions)
+    wait_for(lambda: len(rig.actions) >= start + 3, 5, "the safe action after the camera stopped")
+    assert time.monotonic() - stopped >= 0.3
+    for action in rig.actions[start:]:
+        assert action.data.tolist() == [0.5, 0.25]
+        assert (action.episode_index, action.step_index) == (served.episode_index, served.step_index)
+    assert [0.5, 0.25] in [c.data.tolist() for c in rig.commands]
+    processes.stop(proc)
+    log = proc.stdout.read()
+    assert "publishing the safe action [0.5, 0.25]" in log, log
+
+
+def test_node_never_publishes_a_nan_action(nan_policy_file, rig, processes, ros_env):
+    proc = start_policy_node(processes, ros_env, nan_policy_file, "image_timeout_s:=5.0")
+    rig.wait_for_node(proc)
+    frame = camera_frames(1, 48, 64)[0]
+    for i in range(3):
+        rig.send("rgb8", 48, 64, 64 * 3, frame.tobytes(), 10 + i)
+        assert rig.action_for(10 + i).data.tolist() == [0.0, 0.0]
+    assert all(np.all(np.isfinite(c.data)) for c in rig.commands)
+    processes.stop(proc)
+    log = proc.stdout.read()
+    assert "is not a finite action of size 2; sent the safe action [0.0, 0.0]" in log, log
+
+
+@pytest.mark.parametrize("params, message", [
+    ((), "parameter 'policy' (the exported policy file) is required"),
+    (("policy:=/nonexistent/policy.pt",), "/nonexistent/policy.pt: not a loadable exported policy"),
+])
+def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, message, processes, ros_env):
+    args = ["--ros-args"] + [a for p in params for a in ("-p", p)]
+    proc = processes.executable("vibr_learner", "policy", args, env=ros_env)
+    assert proc.wait(timeout=60) == 2
+    assert message in proc.stdout.read()
