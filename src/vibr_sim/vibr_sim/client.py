@@ -1,0 +1,143 @@
+"""A small Python driver for a running ``sim`` node over ROS (tests, benchmarks, scripts):
+it joins each step's K images, joint state and step_info by their shared stamp, calls the
+reset service and answers steps with actions. The learner has its own environment; this one
+keeps every message so that what the node sent can be checked."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Image, JointState
+from vibr_msgs.msg import ActionCommand, StepInfo
+from vibr_msgs.srv import ResetEpisode
+
+
+@dataclass
+class ReceivedStep:
+    """Everything the node published for one step."""
+
+    stamp_ns: int
+    info: StepInfo | None = None
+    joint_state: JointState | None = None
+    images: dict[int, Image] = field(default_factory=dict)
+    arrival_order: list[str] = field(default_factory=list)
+
+    def complete(self, num_views: int) -> bool:
+        return self.info is not None and self.joint_state is not None and len(self.images) == num_views
+
+    def rgb(self, k: int) -> np.ndarray:
+        msg = self.images[k]
+        return np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.width, 3)
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class SimClient:
+    """Subscribes to one sim node under ``namespace`` in its own rclpy context and thread."""
+
+    def __init__(self, namespace: str = "", num_views: int = 2, name: str = "sim_client") -> None:
+        self.num_views = num_views
+        prefix = "/" + namespace.strip("/") + "/" if namespace.strip("/") else "/"
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context)
+        self.node = rclpy.create_node(name, context=self._context)
+        self._cond = threading.Condition()
+        self._partial: dict[int, ReceivedStep] = {}
+        self.steps: list[ReceivedStep] = []
+        self._subs = [self.node.create_subscription(Image, f"{prefix}camera_{k}/image_raw",
+                                                    lambda m, k=k: self._add(m.header.stamp, "image", m, k),
+                                                    qos_profile_sensor_data) for k in range(num_views)]
+        reliable = QoSProfile(depth=100)
+        self._subs.append(self.node.create_subscription(JointState, f"{prefix}joint_states",
+                                                        lambda m: self._add(m.header.stamp, "joint", m), reliable))
+        self._subs.append(self.node.create_subscription(StepInfo, f"{prefix}step_info",
+                                                        lambda m: self._add(m.header.stamp, "info", m), reliable))
+        self.action_pub = self.node.create_publisher(ActionCommand, f"{prefix}action", QoSProfile(depth=10))
+        self.reset_client = self.node.create_client(ResetEpisode, f"{prefix}reset")
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._executor.spin, daemon=True)
+        self._thread.start()
+
+    def _add(self, stamp, kind: str, msg, view: int = 0) -> None:
+        ns = _ns(stamp)
+        with self._cond:
+            step = self._partial.setdefault(ns, ReceivedStep(ns))
+            if kind == "image":
+                step.images[view] = msg
+            elif kind == "joint":
+                step.joint_state = msg
+            else:
+                step.info = msg
+            step.arrival_order.append(kind if kind != "image" else f"image{view}")
+            if step.complete(self.num_views):
+                del self._partial[ns]
+                self.steps.append(step)
+                self._cond.notify_all()
+
+    def wait_ready(self, timeout: float = 30.0, alive=lambda: True) -> None:
+        """Until the reset service answers and every topic is matched both ways."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if not alive():
+                raise RuntimeError("the sim node exited")
+            if (self.reset_client.service_is_ready() and self.action_pub.get_subscription_count() > 0
+                    and all(s.get_publisher_count() > 0 for s in self._subs)):
+                time.sleep(0.3)  # the publishers' side of the match may land a moment later
+                return
+            time.sleep(0.05)
+        raise TimeoutError("no sim node found (check namespace and ROS_DOMAIN_ID)")
+
+    def reset(self, seed: int = -1, domains: Sequence[str] = (), split: str = "",
+              timeout: float = 20.0) -> tuple[ResetEpisode.Response, ReceivedStep | None]:
+        """Calls reset; returns the response and (if it succeeded) the new episode's first step."""
+        future = self.reset_client.call_async(ResetEpisode.Request(seed=seed, domains=list(domains), split=split))
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            raise TimeoutError("reset: no response")
+        response = future.result()
+        if not response.success:
+            return response, None
+        return response, self.wait_step(response.episode_index, 0, timeout)
+
+    def act(self, step: ReceivedStep, action: Sequence[float], episode: int | None = None,
+            step_index: int | None = None) -> None:
+        """Publishes an ActionCommand answering ``step`` (or the given indices)."""
+        msg = ActionCommand(episode_index=step.info.episode_index if episode is None else episode,
+                            step_index=step.info.step_index if step_index is None else step_index,
+                            data=[float(a) for a in action])
+        msg.header.stamp = step.info.header.stamp
+        self.action_pub.publish(msg)
+
+    def wait_step(self, episode: int, step_index: int, timeout: float = 10.0) -> ReceivedStep:
+        """The complete step (episode, step_index), waiting for it if needed."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for step in reversed(self.steps):
+                    if (step.info.episode_index, step.info.step_index) == (episode, step_index):
+                        return step
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"step {step_index} of episode {episode} did not arrive in {timeout} s")
+                self._cond.wait(remaining)
+
+    def count(self) -> int:
+        with self._cond:
+            return len(self.steps)
+
+    def close(self) -> None:
+        self._executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self._context)
+        self._thread.join(timeout=5)

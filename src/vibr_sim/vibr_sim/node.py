@@ -1,0 +1,246 @@
+"""The ``sim`` node: a World on ROS 2 topics (SPEC section 4).
+
+Per step it publishes ``camera_<k>/image_raw`` (rgb8, sensor-data QoS), then ``joint_states``,
+then ``step_info`` (reliable), all with one ``header.stamp``. ``lockstep`` mode steps when the
+ActionCommand answering the current (episode_index, step_index) arrives; ``realtime`` mode
+steps on a timer with the last valid action. The ``reset`` service starts a new episode and
+publishes its first step after the response; after a last step the next episode starts by
+itself. Parameters: config/sim.yaml (defaults) and PARAMETERS (descriptions).
+"""
+
+from __future__ import annotations
+
+import array
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+import yaml
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Header
+from vibr_msgs.msg import ActionCommand, StepInfo
+from vibr_msgs.srv import ResetEpisode
+
+from .observers import ObserverSpec
+from .world import ActionError, World, WorldStep
+
+MODES = ("lockstep", "realtime")
+
+PARAMETERS: dict[str, str] = {
+    "task": "DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, reacher_easy, ball_in_cup_catch",
+    "observers": "one curriculum domain per view (C0..C4), or full observer names like C2-eval-cam1-seed7",
+    "split": "background video split of observers that do not name one: train or eval",
+    "cameras": "MuJoCo camera index per observer; a single value applies to all observers",
+    "seed": "world seed; episode e without a reset seed is seeded from (seed, e)",
+    "image_size": "width and height of every image, pixels",
+    "quality": "render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard (DMC look)",
+    "mode": "lockstep (wait for the action of each step) or realtime (fixed rate, hold the last action)",
+    "rate_hz": "realtime mode: steps per second; 0 runs as fast as the simulator can",
+    "background_dir": "DAVIS-style folder <dir>/<video>/<frame>.jpg; empty uses the built-in offline set",
+    "wait_warning_period_s": "lockstep: log a warning every this many seconds while waiting for an action",
+    "frame_id_prefix": "header.frame_id of camera k is <prefix><k>",
+}
+
+
+def default_parameters() -> dict[str, Any]:
+    """The defaults of config/sim.yaml (installed share folder, else the source tree)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        path = Path(get_package_share_directory("vibr_sim")) / "config" / "sim.yaml"
+    except (ImportError, LookupError):
+        path = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
+    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
+    missing = set(PARAMETERS) - set(values)
+    if missing:
+        raise RuntimeError(f"{path} lacks defaults for {sorted(missing)}")
+    return values
+
+
+def observer_specs(observers: list[str], split: str, cameras: list[int]) -> list[ObserverSpec]:
+    """Specs from the node's parameters: a bare domain takes ``split``, ``cameras[k]`` (or the
+    single camera) and seed k+1; a full name keeps what it names."""
+    if len(cameras) not in (1, len(observers)):
+        raise ValueError(f"cameras has {len(cameras)} entries for {len(observers)} observers (give 1 or "
+                         f"{len(observers)})")
+    specs = []
+    for k, text in enumerate(observers):
+        camera = cameras[k if len(cameras) > 1 else 0]
+        parts = text.split("-")
+        spec = ObserverSpec.parse(text, default_seed=k + 1)
+        if not any(p in ("train", "eval") for p in parts[1:]):
+            spec = ObserverSpec(spec.domain, split, spec.camera, spec.seed)
+        if not any(p.startswith("cam") for p in parts[1:]):
+            spec = ObserverSpec(spec.domain, spec.split, camera, spec.seed)
+        spec.validate()
+        specs.append(spec)
+    return specs
+
+
+def _stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class SimNode(Node):
+    """Maps the parameters, topics and service onto one World."""
+
+    def __init__(self) -> None:
+        super().__init__("sim")
+        defaults = default_parameters()
+        p = {name: self.declare_parameter(name, defaults[name],
+                                          ParameterDescriptor(description=text, read_only=True)).value
+             for name, text in PARAMETERS.items()}
+        if p["mode"] not in MODES:
+            raise ValueError(f"unknown mode {p['mode']!r}; valid modes: {', '.join(MODES)}")
+        specs = observer_specs(list(p["observers"]), p["split"], [int(c) for c in p["cameras"]])
+        self.mode = p["mode"]
+        self.world = World(p["task"], specs, image_size=int(p["image_size"]), quality=p["quality"],
+                           seed=int(p["seed"]), background_dir=p["background_dir"] or None)
+        self._frame_prefix = p["frame_id_prefix"]
+        self._image_pubs = [self.create_publisher(Image, f"camera_{k}/image_raw", qos_profile_sensor_data)
+                            for k in range(self.world.num_views)]
+        reliable = QoSProfile(depth=10)
+        self._joint_pub = self.create_publisher(JointState, "joint_states", reliable)
+        self._info_pub = self.create_publisher(StepInfo, "step_info", reliable)
+        self.create_subscription(ActionCommand, "action", self._on_action, reliable)
+        self.create_service(ResetEpisode, "reset", self._on_reset)
+        self.refused: dict[str, int] = {"length": 0, "nonfinite": 0}
+        self.steps_published = 0
+        self._current: WorldStep | None = None
+        self._published_at = time.monotonic()
+        self._held_action = np.clip(np.zeros(self.world.action_dim), self.world.action_low, self.world.action_high)
+        self._publish_pending = self.create_guard_condition(self._publish_current)
+        self._current = self.world.reset()
+        self._publish_pending.trigger()
+        if self.mode == "realtime":
+            rate = float(p["rate_hz"])
+            if rate > 0:
+                self.create_timer(1.0 / rate, self._realtime_step)
+            else:
+                self._free_run = self.create_guard_condition(self._realtime_step)
+        else:
+            self._wait_warning_period = float(p["wait_warning_period_s"])
+            self.create_timer(self._wait_warning_period, self._warn_if_waiting)
+        self.get_logger().info(
+            f"{p['task']} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
+            f"{p['image_size']} px, quality {p['quality']}, {self.mode}"
+            + (f" at {p['rate_hz']} Hz" if self.mode == "realtime" else ""))
+
+    # --- publishing ------------------------------------------------------------------------
+    def _publish_current(self) -> None:
+        """Publishes the current step: the K images, the joint state, then step_info."""
+        step = self._current
+        header = Header(stamp=_stamp(self.get_clock().now().nanoseconds))
+        height, width = self.world.image_size
+        for k, (pub, image) in enumerate(zip(self._image_pubs, step.images)):
+            msg = Image(header=Header(stamp=header.stamp, frame_id=f"{self._frame_prefix}{k}"), height=height,
+                        width=width, encoding="rgb8", is_bigendian=0, step=3 * width)
+            msg.data = array.array("B", image.tobytes())
+            pub.publish(msg)
+        self._joint_pub.publish(JointState(header=header, name=step.joint_names,
+                                           position=step.joint_positions.tolist(),
+                                           velocity=step.joint_velocities.tolist()))
+        self._info_pub.publish(StepInfo(
+            header=header, episode_index=step.episode_index, step_index=step.step_index, reward=step.reward,
+            discount=step.discount, first=step.first, last=step.last, task=self.world.task,
+            action_repeat=self.world.action_repeat, observer_names=self.world.observer_names))
+        self.steps_published += 1
+        self._published_at = time.monotonic()
+        if step.last and self.mode == "lockstep":
+            # No action leads to a first step: start the next episode right away.
+            self._current = self.world.step(self._held_action)
+            self._publish_pending.trigger()
+        elif self.mode == "realtime" and hasattr(self, "_free_run"):
+            self._free_run.trigger()
+
+    def _advance(self, action: np.ndarray) -> None:
+        self._current = self.world.step(action)
+        self._publish_current()
+
+    # --- callbacks -------------------------------------------------------------------------
+    def _checked(self, msg: ActionCommand) -> np.ndarray | None:
+        """The action clipped to the bounds, or None (counted, logged once per kind) if refused."""
+        try:
+            return self.world.check_action(msg.data)
+        except ActionError as error:
+            self.refused[error.kind] += 1
+            if self.refused[error.kind] == 1:
+                self.get_logger().error(f"refused an action ({error}); further {error.kind} errors are "
+                                        "counted, not logged")
+            return None
+
+    def _on_action(self, msg: ActionCommand) -> None:
+        if self.mode == "realtime":
+            action = self._checked(msg)
+            if action is not None:
+                self._held_action = action
+            return
+        step = self._current
+        if step is None or (msg.episode_index, msg.step_index) != (step.episode_index, step.step_index):
+            return  # answers an older step (or one of an earlier episode): stale
+        action = self._checked(msg)
+        if action is not None:
+            self._advance(action)
+
+    def _realtime_step(self) -> None:
+        self._advance(self._held_action)
+
+    def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
+        try:
+            self._current = self.world.reset(seed=None if request.seed < 0 else int(request.seed),
+                                             domains=list(request.domains) or None, split=request.split or None)
+        except ValueError as error:
+            response.success, response.message = False, str(error)
+            response.episode_index = max(self.world.episode_index, 0)
+            response.observer_names = self.world.observer_names
+            return response
+        response.success = True
+        response.message = f"episode {self._current.episode_index} started"
+        response.episode_index = self._current.episode_index
+        response.observer_names = self.world.observer_names
+        self._publish_pending.trigger()  # the first step goes out after this response
+        return response
+
+    def _warn_if_waiting(self) -> None:
+        waited = time.monotonic() - self._published_at
+        step = self._current
+        if step is not None and waited >= self._wait_warning_period:
+            refused = ", ".join(f"{k}: {v}" for k, v in self.refused.items() if v)
+            self.get_logger().warning(
+                f"waiting {waited:.0f} s for the action of episode {step.episode_index} step {step.step_index} "
+                f"on {self.resolve_topic_name('action')}" + (f" (refused so far: {refused})" if refused else ""))
+
+    def destroy_node(self) -> None:
+        self.world.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    try:
+        node = SimNode()
+    except (ValueError, RuntimeError, ParameterException) as error:
+        print(f"vibr_sim sim: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

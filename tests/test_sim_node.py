@@ -1,0 +1,147 @@
+"""The sim node over real DDS: a client in this process, the node in its own process."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+from vibr_sim.client import SimClient  # noqa: E402
+
+
+def _start(processes, ros_env, *params: str, namespace: str = ""):
+    args = ["--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    if namespace:
+        args += ["-r", f"__ns:=/{namespace}"]
+    return processes.executable("vibr_sim", "sim", args, env=ros_env)
+
+
+@pytest.fixture
+def client_factory(ros_env):
+    clients = []
+
+    def make(namespace: str = "", num_views: int = 2) -> SimClient:
+        clients.append(SimClient(namespace, num_views, name=f"client_{len(clients)}"))
+        return clients[-1]
+    yield make
+    for c in clients:
+        c.close()
+
+
+def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env, client_factory) -> None:
+    proc = _start(processes, ros_env, "observers:=[C0, C2]", "image_size:=32", "wait_warning_period_s:=1.0")
+    client = client_factory()
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    response, first = client.reset(seed=7)
+    assert response.success and list(response.observer_names) == ["C0-train-cam0-seed1", "C2-train-cam0-seed2"]
+    assert first.info.first and first.info.step_index == 0 and first.info.episode_index == response.episode_index
+    assert first.info.task == "cartpole_swingup" and first.info.action_repeat == 8
+    assert list(first.info.observer_names) == list(response.observer_names)
+    assert first.arrival_order[-1] == "info"  # step_info is published last
+    for k in range(2):
+        msg = first.images[k]
+        assert (msg.encoding, msg.height, msg.width, msg.step) == ("rgb8", 32, 32, 96)
+        assert msg.header.frame_id == f"camera_{k}"
+        assert msg.header.stamp == first.info.header.stamp == first.joint_state.header.stamp
+    assert list(first.joint_state.name) == ["slider", "hinge_1"]
+    assert np.abs(first.rgb(0).astype(int) - first.rgb(1).astype(int)).mean() > 5  # C0 vs C2
+
+    # Lockstep: nothing moves until the action of the current step arrives.
+    before = client.count()
+    time.sleep(1.5)
+    assert client.count() == before
+    step = first
+    for i in range(1, 6):
+        client.act(step, [0.5])
+        step = client.wait_step(response.episode_index, i)
+        assert not step.info.first and step.info.header.stamp != first.info.header.stamp
+        assert all(step.images[k].header.stamp == step.info.header.stamp for k in range(2))
+
+    # Bad actions are refused and the step keeps waiting; stale ones are ignored; out of
+    # bounds is clipped.
+    client.act(step, [0.1, 0.2])
+    client.act(step, [float("nan")])
+    client.act(step, [float("inf")])
+    client.act(step, [0.3], step_index=step.info.step_index - 1)
+    time.sleep(1.0)
+    assert client.count() == before + 5
+    client.act(step, [25.0])
+    nxt = client.wait_step(response.episode_index, step.info.step_index + 1)
+    assert nxt.info.reward >= 0.0
+
+    # reset can change the domains; a bad request is refused with the valid choices.
+    refused, none = client.reset(domains=["C1", "C9"])
+    assert not refused.success and "valid domains: C0, C1, C2, C3, C4" in refused.message and none is None
+    changed, first2 = client.reset(domains=["C3", "C4"], split="eval")
+    assert changed.success and changed.episode_index == response.episode_index + 1
+    assert list(first2.info.observer_names) == ["C3-eval-cam0-seed1", "C4-eval-cam0-seed2"]
+
+    assert processes.stop(proc) == 0
+    log = proc.stdout.read()
+    assert log.count("refused an action") == 2, log  # once per kind: length, nonfinite
+    assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
+
+
+def test_episode_end_starts_the_next_episode_by_itself(processes, ros_env, client_factory) -> None:
+    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=8")
+    client = client_factory(num_views=1)
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    response, step = client.reset(seed=1)
+    episode = response.episode_index
+    while not step.info.last:
+        client.act(step, [1.0])
+        step = client.wait_step(episode, step.info.step_index + 1)
+    assert step.info.step_index == 125 and step.info.discount == 1.0
+    nxt = client.wait_step(episode + 1, 0)
+    assert nxt.info.first and nxt.info.reward == 0.0
+
+
+def test_two_instances_side_by_side_under_namespaces(processes, ros_env, client_factory) -> None:
+    sims = {ns: _start(processes, ros_env, f"observers:=[C{i}]", "image_size:=16", f"task:={task}", namespace=ns)
+            for i, (ns, task) in enumerate([("sim0", "reacher_easy"), ("sim1", "finger_spin")])}
+    clients = {ns: client_factory(ns, num_views=1) for ns in sims}
+    for ns, c in clients.items():
+        c.wait_ready(alive=lambda p=sims[ns]: p.poll() is None)
+    firsts = {ns: c.reset(seed=3)[1] for ns, c in clients.items()}
+    assert list(firsts["sim0"].info.observer_names) == ["C0-train-cam0-seed1"]
+    assert list(firsts["sim1"].info.observer_names) == ["C1-train-cam0-seed1"]
+    assert firsts["sim0"].info.task == "reacher_easy" and firsts["sim1"].info.task == "finger_spin"
+    for ns, c in clients.items():
+        c.act(firsts[ns], [0.2, -0.2])
+        assert c.wait_step(firsts[ns].info.episode_index, 1).info.task == firsts[ns].info.task
+
+
+def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env, client_factory) -> None:
+    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime", "rate_hz:=20.0")
+    client = client_factory(num_views=1)
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    start = client.count()
+    time.sleep(2.0)
+    got = client.count() - start
+    assert 20 <= got <= 45, got
+    last = client.steps[-1]
+    client.act(last, [1.0])
+    time.sleep(1.0)
+    # The held push drives the cart far to the right (until its rail stops it).
+    assert client.steps[-1].joint_state.position[0] - last.joint_state.position[0] > 0.5
+
+
+def test_bad_start_parameters_stop_the_node_with_the_choices(processes, ros_env, tmp_path) -> None:
+    cases = {
+        "task:=cartpole_balance": "valid tasks: cartpole_swingup",
+        "observers:=[C0, C7]": "valid domains: C0, C1, C2, C3, C4",
+        "cameras:=[3]": "valid cameras: 0 (fixed), 1 (lookatcart)",
+        f"background_dir:={tmp_path / 'nope'}": "does not exist",
+        "mode:=turbo": "valid modes: lockstep, realtime",
+        "quality:=ultra": "valid qualities: fast, standard",
+    }
+    procs = {param: _start(processes, ros_env, param) for param in cases}
+    for param, expected in cases.items():
+        proc = procs[param]
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 2, (param, out)
+        assert expected in out, (param, out)
