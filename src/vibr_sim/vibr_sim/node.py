@@ -129,7 +129,7 @@ class SimNode(Node):
                 self._free_run = self.create_guard_condition(self._realtime_step)
         else:
             self._wait_warning_period = float(p["wait_warning_period_s"])
-            self.create_timer(self._wait_warning_period, self._warn_if_waiting)
+            self.create_timer(self._wait_warning_period / 4, self._warn_if_waiting)
         self.get_logger().info(
             f"{p['task']} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
             f"{p['image_size']} px, quality {p['quality']}, {self.mode}"
@@ -217,7 +217,8 @@ class SimNode(Node):
             refused = ", ".join(f"{k}: {v}" for k, v in self.refused.items() if v)
             self.get_logger().warning(
                 f"waiting {waited:.0f} s for the action of episode {step.episode_index} step {step.step_index} "
-                f"on {self.resolve_topic_name('action')}" + (f" (refused so far: {refused})" if refused else ""))
+                f"on {self.resolve_topic_name('action')}" + (f" (refused so far: {refused})" if refused else ""),
+                throttle_duration_sec=self._wait_warning_period)
 
     def destroy_node(self) -> None:
         self.world.close()
