@@ -91,3 +91,17 @@ def test_random_shift_is_a_crop_of_the_replicate_padded_image():
 def test_random_shift_pad_zero_is_the_identity():
     images = torch.randint(0, 256, (2, 3, 8, 8), dtype=torch.uint8)
     assert torch.equal(random_shift(images, pad=0), images)
+
+
+def test_folded_pixel_scaling_equals_scaling_the_input():
+    torch.manual_seed(5)
+    encoder = Encoder((9, 24, 24))
+    torch.nn.init.normal_(encoder.first.bias)
+    pixels = torch.randint(0, 256, (3, 9, 24, 24), dtype=torch.uint8)
+    x = pixels.float() / 255.0 - 0.5
+    h = torch.relu(F.conv2d(x, encoder.first.weight, encoder.first.bias, stride=2))
+    expected = encoder.rest(h).flatten(1)
+    assert torch.allclose(encoder(pixels), expected, atol=1e-5)
+    assert torch.equal(encoder(pixels), encoder(pixels.float()))
+    with pytest.raises(ValueError, match="too small"):
+        Encoder((9, 14, 14))

@@ -45,27 +45,38 @@ def init_weights(module: nn.Module) -> None:
 class Encoder(nn.Module):
     """4 conv layers, 32 filters 3x3, stride 2 then 1, ReLU; uint8 pixels in, flat features out.
 
-    This is the part actor and critic share; only the critic loss trains it.
+    This is the part actor and critic share; only the critic loss trains it. The pixel
+    scaling x / 255 - 0.5 is folded into the first conv's weights and bias (exact: the
+    convs have no padding), which saves two passes over the input and lets a bf16 input
+    hold the raw pixel values exactly.
     """
 
     def __init__(self, obs_shape: tuple[int, int, int], num_filters: int = 32) -> None:
         super().__init__()
         channels, height, width = obs_shape
-        self.convs = nn.Sequential(
-            nn.Conv2d(channels, num_filters, 3, stride=2), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+        self.first = nn.Conv2d(channels, num_filters, 3, stride=2)
+        self.rest = nn.Sequential(
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
         )
         side_h = (height - 3) // 2 + 1 - 6
         side_w = (width - 3) // 2 + 1 - 6
+        if side_h < 1 or side_w < 1:
+            raise ValueError(f"images of {height}x{width} are too small for the conv stack (need at least 15x15)")
         self.repr_dim = num_filters * side_h * side_w
         self.apply(init_weights)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        # obs: [N, C, H, W] uint8 (any memory format); features: [N, repr_dim]
-        x = obs.float() / 255.0 - 0.5
-        return self.convs(x).flatten(1)
+        """obs: [N, C, H, W] raw pixel values 0..255 (uint8, or float/bf16 holding them),
+        any memory format -> features [N, repr_dim]."""
+        x = obs if obs.is_floating_point() else obs.float()
+        first_bias = self.first.bias
+        assert first_bias is not None  # refines Optional for TorchScript
+        weight = self.first.weight * (1.0 / 255.0)
+        bias = first_bias - 0.5 * self.first.weight.sum(dim=(1, 2, 3))
+        h = torch.relu_(nn.functional.conv2d(x, weight, bias, stride=2))
+        return self.rest(h).flatten(1)
 
 
 def trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:

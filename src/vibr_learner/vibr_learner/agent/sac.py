@@ -21,6 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from vibr_learner.agent.allocator import keep_freed_memory
 from vibr_learner.agent.augment import random_shift
 from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, Encoder, sample_action
@@ -56,6 +57,8 @@ class VIBRSAC:
         self.action_dim = int(action_dim)
         self.num_views = int(num_views)
         self.device = torch.device(device) if device is not None else default_device()
+        if self.device.type == "cpu":
+            keep_freed_memory()
         cfg = self.config
 
         with torch.random.fork_rng(devices=[]):  # seeded init, global RNG untouched
@@ -91,6 +94,9 @@ class VIBRSAC:
         return contextlib.nullcontext()
 
     def _encode(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 pixels -> conv features; bf16 mode hands the conv raw pixels in bf16 (exact)."""
+        if self.config.precision == "bf16":
+            images = images.to(torch.bfloat16)
         if self.config.channels_last:
             images = images.contiguous(memory_format=torch.channels_last)
         return self.encoder(images)
