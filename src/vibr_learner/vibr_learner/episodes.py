@@ -395,7 +395,8 @@ class RecorderStats:
 
 
 class _OpenEpisode:
-    __slots__ = ("writer", "episode_index", "first_stamp", "last_info_stamp", "last_step_index", "parts")
+    __slots__ = ("writer", "episode_index", "first_stamp", "last_info_stamp", "last_step_index", "parts",
+                 "ended_ns")
 
     def __init__(self, writer: EpisodeWriter, episode_index: int, stamp: int, step_index: int) -> None:
         self.writer = writer
@@ -404,6 +405,7 @@ class _OpenEpisode:
         self.last_info_stamp = stamp
         self.last_step_index = step_index
         self.parts: dict[int, set[str]] = defaultdict(set)  # stamp -> relative topics seen
+        self.ended_ns: int | None = None  # log time of the last step's step_info
 
 
 class EpisodeRecorder:
@@ -412,13 +414,16 @@ class EpisodeRecorder:
     The simulator publishes a step's images and joint state before its ``step_info``, and only
     ``step_info`` says which episode a stamp belongs to, so messages of a stamp not yet
     announced wait (at most ``max_buffered_stamps`` stamps) until its ``step_info`` comes.
-    Stamps increase within one simulator. Files are named
+    Stamps increase within one simulator. An episode's file is closed ``linger_s`` after its
+    last step's ``step_info`` (messages of other topics may still be on their way: the action
+    answering the step before it), when the next episode starts, or by ``close()``; the node
+    calls ``poll()`` periodically so that happens without further traffic. Files are named
     ``<prefix>[<namespace>-]episode_<index>.mcap`` in ``output_dir``.
     """
 
     def __init__(self, output_dir: str | os.PathLike, num_views: int, namespace: str = "",
                  seed: int | None = None, prefix: str | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 max_buffered_stamps: int = 64) -> None:
+                 max_buffered_stamps: int = 64, linger_s: float = 1.0) -> None:
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.num_views = num_views
@@ -427,9 +432,11 @@ class EpisodeRecorder:
         self.prefix = prefix if prefix is not None else time.strftime("rec-%Y%m%dT%H%M%SZ-", time.gmtime())
         self.chunk_size = chunk_size
         self.max_buffered_stamps = max_buffered_stamps
+        self.linger_ns = int(linger_s * 1e9)
         self.stats = RecorderStats()
         self.files: list[Path] = []
         self._current: _OpenEpisode | None = None
+        self._closed_until = -1  # last stamp of the episodes closed so far
         self._buffer: dict[int, list[tuple[str, bytes, int, int]]] = {}
         self._decode_step_info = DecoderFactory().decoder_for(
             "cdr", Schema(id=0, name=STEP_INFO_TYPE, encoding="ros2msg",
@@ -439,6 +446,7 @@ class EpisodeRecorder:
     def add(self, relative_topic: str, cdr: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Takes one message of ``relative_topic`` (e.g. ``camera_0/image_raw``) as CDR bytes."""
         topic_type(relative_topic)  # refuses topics that are not the simulator's
+        self.poll(log_time_ns)
         stamp = cdr_stamp_ns(cdr)
         item = (relative_topic, bytes(cdr), log_time_ns, log_time_ns if publish_time_ns is None else publish_time_ns)
         if relative_topic == STEP_INFO_TOPIC:
@@ -447,13 +455,19 @@ class EpisodeRecorder:
         current = self._current
         if current is not None and current.first_stamp <= stamp <= current.last_info_stamp:
             self._write(current, stamp, item)
-        elif current is not None and stamp < current.first_stamp:
+        elif stamp <= self._closed_until or (current is not None and stamp < current.first_stamp):
             self.stats.late += 1
         else:
             self._buffer.setdefault(stamp, []).append(item)
             while len(self._buffer) > self.max_buffered_stamps:
                 oldest = min(self._buffer)
                 self._flush_orphans(oldest)
+
+    def poll(self, now_ns: int) -> None:
+        """Closes the open episode once ``linger_s`` passed since its last step arrived."""
+        current = self._current
+        if current is not None and current.ended_ns is not None and now_ns - current.ended_ns > self.linger_ns:
+            self._close_current()
 
     def close(self) -> list[Path]:
         """Writes what is still buffered and closes the open episode; returns all files written."""
@@ -471,7 +485,7 @@ class EpisodeRecorder:
                 self.stats.late += 1  # a repeated or reordered step_info
                 return
             self.stats.step_gaps += max(0, step_index - current.last_step_index - 1)
-        elif current is not None and stamp < current.last_info_stamp:
+        elif stamp <= self._closed_until or (current is not None and stamp < current.last_info_stamp):
             self.stats.late += 1  # step_info of an episode already closed
             return
         else:
@@ -489,10 +503,16 @@ class EpisodeRecorder:
             self._write(current, stamp, buffered)
         self._write(current, stamp, item)
         self.stats.steps += 1
+        if info.last:
+            current.ended_ns = item[2]
 
     def _open(self, info: Any, episode_index: int, stamp: int, step_index: int) -> None:
         ns = f"{self.namespace.replace('/', '_')}-" if self.namespace else ""
-        path = self.output_dir / f"{self.prefix}{ns}episode_{episode_index:06d}{MCAP_SUFFIX}"
+        stem = f"{self.prefix}{ns}episode_{episode_index:06d}"
+        path, n = self.output_dir / f"{stem}{MCAP_SUFFIX}", 0
+        while path.exists() or path.with_name(path.name + PART_SUFFIX).exists():  # never overwrite a recording
+            n += 1
+            path = self.output_dir / f"{stem}-{n}{MCAP_SUFFIX}"
         metadata = episode_metadata(
             task=str(info.task), observers=list(info.observer_names), seed=self.seed, num_views=self.num_views,
             namespace=self.namespace, episode_index=episode_index, action_repeat=int(info.action_repeat))
@@ -505,6 +525,7 @@ class EpisodeRecorder:
         if current is None:
             return
         self._current = None
+        self._closed_until = max(self._closed_until, current.last_info_stamp)
         missing = Counter()
         for seen in current.parts.values():
             if STEP_INFO_TOPIC not in seen:

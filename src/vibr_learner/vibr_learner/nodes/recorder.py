@@ -1,0 +1,150 @@
+"""The recorder node (executable ``record``): a simulator's topics -> one MCAP file per episode.
+
+Thin by design: it subscribes to the K camera topics (sensor-data QoS), ``joint_states``,
+``step_info`` and ``action`` with ``raw=True``, so the CDR bytes go to the file as they came
+off the wire (no deserialize/serialize), and hands them to ``vibr_learner.episodes.
+EpisodeRecorder``, which routes them to per-episode files and counts what is missing. The
+file layout is in docs/data.md.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from ament_index_python.packages import get_package_share_directory
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import Image, JointState
+from vibr_msgs.msg import ActionCommand, StepInfo
+
+from vibr_learner.episodes import ACTION_TOPIC, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder, camera_topic
+from vibr_learner.nodes.policy import yaml_defaults
+
+# Every parameter's description; the defaults live in config/record.yaml.
+PARAMETERS: dict[str, str] = {
+    "output": "folder the MCAP files are written to, one file per episode (created if missing)",
+    "cameras": "number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw",
+    "record_action": "also record the action topic (vibr_msgs/ActionCommand); needed to train from the files",
+    "seed": "seed of the simulator, written to each file's metadata record; -1 when unknown",
+    "prefix": "file name prefix; empty for rec-<UTC start time>-",
+    "chunk_size": "bytes of messages per zstd-compressed chunk; a crash loses at most the open chunk",
+    "queue_depth": "depth of every subscription's queue (images keep sensor-data QoS: best effort)",
+    "max_buffered_stamps": "stamps whose messages wait for their step_info before being written anyway",
+    "linger_s": "an episode's file is finished this long (s) after its last step arrived (or when the next "
+                "episode starts), so messages still on their way get in",
+    "stats_period_s": "period (s) of the log line with what was written and what is missing; 0 disables",
+}
+
+
+class RecorderNode(Node):
+    """Subscribes raw to one simulator's topics and feeds an :class:`EpisodeRecorder`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("recorder", **kwargs)
+        defaults = yaml_defaults(Path(get_package_share_directory("vibr_learner")) / "config" / "record.yaml")
+        for name, description in PARAMETERS.items():
+            if name not in defaults:
+                raise ValueError(f"config/record.yaml lacks a default for parameter {name!r}")
+            self.declare_parameter(name, defaults[name], ParameterDescriptor(description=description))
+        value = lambda name: self.get_parameter(name).value  # noqa: E731
+        cameras = int(value("cameras"))
+        if cameras < 1:
+            raise ValueError(f"parameter 'cameras' must be at least 1, got {cameras}")
+        seed = int(value("seed"))
+        self.recorder = EpisodeRecorder(
+            Path(value("output")).expanduser(), num_views=cameras, namespace=self.get_namespace(),
+            seed=None if seed < 0 else seed, prefix=value("prefix") or None, chunk_size=int(value("chunk_size")),
+            max_buffered_stamps=int(value("max_buffered_stamps")), linger_s=float(value("linger_s")))
+        self.rejected = 0
+        self._files_reported = 0
+        depth = int(value("queue_depth"))
+        images_qos = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
+                                reliability=qos_profile_sensor_data.reliability,
+                                durability=qos_profile_sensor_data.durability)
+        topics: list[tuple[str, type, QoSProfile | int]] = [
+            (camera_topic(k), Image, images_qos) for k in range(cameras)]
+        topics += [(JOINT_STATES_TOPIC, JointState, depth), (STEP_INFO_TOPIC, StepInfo, depth)]
+        if value("record_action"):
+            topics.append((ACTION_TOPIC, ActionCommand, depth))
+        for relative, msg_type, qos in topics:
+            self.create_subscription(msg_type, relative, lambda data, info, r=relative: self._on_message(r, data, info),
+                                     qos, raw=True)
+        self.create_timer(0.1, self._poll)
+        period = float(value("stats_period_s"))
+        if period > 0:
+            self.create_timer(period, self._log_stats)
+        self.get_logger().info(
+            f"recording {', '.join(self.resolve_topic_name(t) for t, _, _ in topics)} "
+            f"to {self.recorder.output_dir}")
+
+    def _on_message(self, relative: str, data: bytes, info: dict[str, int]) -> None:
+        received = info.get("received_timestamp") or time.time_ns()
+        try:
+            self.recorder.add(relative, data, log_time_ns=received,
+                              publish_time_ns=info.get("source_timestamp") or received)
+        except ValueError as err:  # a malformed message: skipped, the recording goes on
+            self.rejected += 1
+            self.get_logger().error(f"skipping a message on {self.resolve_topic_name(relative)}: {err}",
+                                    throttle_duration_sec=5.0)
+        self._report_files()
+
+    def _poll(self) -> None:
+        self.recorder.poll(time.time_ns())
+        self._report_files()
+
+    def _report_files(self) -> None:
+        for path in self.recorder.files[self._files_reported:]:
+            self.get_logger().info(f"finished {path}")
+        self._files_reported = len(self.recorder.files)
+
+    def _log_stats(self) -> None:
+        self.get_logger().info(f"recorded {self.recorder.stats.as_dict()}, rejected {self.rejected}")
+
+    def close(self) -> list[Path]:
+        """Closes the open episode file; returns every file written."""
+        files = self.recorder.close()
+        self._report_files()
+        self.get_logger().info(
+            f"wrote {len(files)} file(s); {self.recorder.stats.as_dict()}; rejected {self.rejected}")
+        return files
+
+
+def main(args: list[str] | None = None) -> int:
+    # SIGINT and SIGTERM only raise a flag: an exception in the middle of a write could leave a
+    # chunk half-built, so the node stops between callbacks and finishes the open file.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        node = RecorderNode()
+    except (ValueError, OSError) as err:
+        print(f"record: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
+        pass
+    finally:
+        node.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
