@@ -29,15 +29,16 @@ IMAGE_SIZE = 32
 ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
 
 
-def make_policy(path: Path, nan: bool = False, seed: int = 0) -> Path:
+def make_policy(path: Path, nan: bool = False, task: str = "test_task", action_low=ACTION_LOW,
+                action_high=ACTION_HIGH) -> Path:
     """A freshly initialised, small VIBR-SAC agent exported as a deployable policy; with
     ``nan`` its actor's output bias is NaN, so every action it computes is NaN."""
-    config = AgentConfig(hidden_dim=32, feature_dim=16, num_filters=8, seed=seed)
-    agent = VIBRSAC((9, IMAGE_SIZE, IMAGE_SIZE), action_dim=2, num_views=2, config=config, device="cpu")
+    config = AgentConfig(hidden_dim=32, feature_dim=16, num_filters=8)
+    agent = VIBRSAC((9, IMAGE_SIZE, IMAGE_SIZE), action_dim=len(action_low), num_views=2, config=config,
+                    device="cpu")
     if nan:
-        with np.errstate(all="ignore"):
-            agent.actor.policy[-1].bias.data[0] = math.nan
-    export_policy(agent, path, {"task": "test_task", "action_low": ACTION_LOW, "action_high": ACTION_HIGH,
+        agent.actor.policy[-1].bias.data[0] = math.nan
+    export_policy(agent, path, {"task": task, "action_low": action_low, "action_high": action_high,
                                 "observer": "C0-train-cam0-seed0", "step": 0})
     return path
 
@@ -116,10 +117,10 @@ def test_frame_stack_restarts_on_first_new_episode_and_after_a_gap(policy_file):
     assert gap.restarted and (gap.episode_index, gap.step_index) == (1, 0)
     # A restarted stack holds the new frame only: the action of a fresh server on that frame.
     np.testing.assert_array_equal(gap.action, PolicyServer(policy).act(Observation(2, frames[2]), 0.0).action)
-    assert act(3, 0.8, StepMark(5, 7, first=False, last=False)).restarted  # another episode
-    marked = act(4, 0.9, StepMark(5, 8, first=False, last=False))
+    assert act(3, 0.8, StepMark(5, 7, first=False)).restarted  # another episode
+    marked = act(4, 0.9, StepMark(5, 8, first=False))
     assert not marked.restarted and (marked.episode_index, marked.step_index) == (5, 8)
-    assert act(5, 1.0, StepMark(5, 0, first=True, last=False)).restarted
+    assert act(5, 1.0, StepMark(5, 0, first=True)).restarted
     assert server.restarts == 4
 
 
@@ -163,16 +164,16 @@ def test_a_frame_waits_for_its_step_mark_when_a_simulator_publishes_one():
     joiner = ObservationJoiner(num_views=1, max_pending=2)
     frame = np.zeros((4, 4, 3), np.uint8)
     assert joiner.add_frame(0, 1, frame, need_step=True) is None
-    obs = joiner.add_step(1, StepMark(3, 0, first=True, last=False))
-    assert obs.step == StepMark(3, 0, True, False)
+    obs = joiner.add_step(1, StepMark(3, 0, first=True))
+    assert obs.step == StepMark(3, 0, True)
     # The step mark may come first, too.
-    assert joiner.add_step(2, StepMark(3, 1, False, False)) is None
+    assert joiner.add_step(2, StepMark(3, 1, False)) is None
     assert joiner.add_frame(0, 2, frame, need_step=True).step.step_index == 1
     # Without a simulator every frame is an observation by itself.
     assert joiner.add_frame(0, 3, frame, need_step=False).step is None
     # A step mark whose image never comes is dropped once more than max_pending are open.
     for stamp in (10, 11, 12):
-        joiner.add_step(stamp, StepMark(3, stamp, False, False))
+        joiner.add_step(stamp, StepMark(3, stamp, False))
     assert joiner.dropped == 1
 
 
@@ -357,3 +358,45 @@ def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, messag
     proc = processes.executable("vibr_learner", "policy", args, env=ros_env)
     assert proc.wait(timeout=60) == 2
     assert message in proc.stdout.read()
+
+
+def test_closed_loop_the_policy_node_alone_drives_the_simulator_from_one_camera(tmp_path, processes, ros_env):
+    from vibr_sim.client import SimClient
+
+    policy_file = make_policy(tmp_path / "cartpole.pt", task="cartpole_swingup", action_low=[-1.0],
+                              action_high=[1.0])
+    sim = processes.executable("vibr_sim", "sim", ["--ros-args", "-p", "observers:=[C0, C2]",
+                                                   "-p", "image_size:=48"], env=ros_env)
+    policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=10.0")
+    client = SimClient(num_views=2)
+    try:
+        actions: list[ActionCommand] = []
+        client.node.create_subscription(ActionCommand, "/action", actions.append, 200)
+        client.wait_ready(alive=lambda: sim.poll() is None)
+        graph = client.node
+        wait_for(lambda: (policy.poll() is None and graph.count_subscribers("/camera_0/image_raw") >= 2
+                          and graph.count_subscribers("/step_info") >= 2 and graph.count_publishers("/action") >= 1),
+                 30, "the policy node to join the simulator's topics")
+        assert graph.count_subscribers("/camera_1/image_raw") == 1  # the client's only: one camera serves
+        time.sleep(0.5)
+        response, first = client.reset(seed=3)
+        episode, steps = response.episode_index, 15
+        # Nobody but the policy node answers steps, and in lockstep the simulator waits for each answer.
+        last = client.wait_step(episode, steps, timeout=60)
+        assert last.info.step_index == steps and not last.info.first
+
+        # Each step was answered once, by the action the core computes from camera_0 alone.
+        server = PolicyServer(load_policy(policy_file, device="cpu"))
+        for k in range(steps):
+            step = client.wait_step(episode, k)
+            answers = [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)]
+            assert len(answers) == 1, f"step {k}: {len(answers)} actions"
+            assert answers[0].header.stamp == step.info.header.stamp
+            image = step.images[0]
+            frame = server.frame(image.encoding, image.height, image.width, image.step, image.data)
+            mark = StepMark(episode, k, bool(step.info.first))
+            expected = server.act(Observation(step.stamp_ns, frame[None], mark), now_s=0.01 * k)
+            assert expected.restarted == (k == 0)
+            np.testing.assert_allclose(answers[0].data, expected.action, rtol=1e-5, atol=1e-6)
+    finally:
+        client.close()

@@ -29,7 +29,6 @@ class StepMark:
     episode_index: int
     step_index: int
     first: bool
-    last: bool
 
 
 @dataclass(frozen=True)

@@ -150,7 +150,7 @@ class PolicyNode(Node):
 
     def _on_step_info(self, msg: StepInfo) -> None:
         received = time.perf_counter()
-        mark = StepMark(int(msg.episode_index), int(msg.step_index), bool(msg.first), bool(msg.last))
+        mark = StepMark(int(msg.episode_index), int(msg.step_index), bool(msg.first))
         observation = self.joiner.add_step(stamp_ns(msg.header), mark)
         if observation is not None:
             self._act(observation, msg.header, received)
@@ -161,18 +161,22 @@ class PolicyNode(Node):
         decision = self.server.act(observation, time.monotonic())
         if decision.safe:
             self.get_logger().error(decision.error, throttle_duration_sec=1.0)
-        self._publish(decision.action, header, decision.episode_index, decision.step_index)
+        self._publish(decision.action, header, decision)
         self.latency.add(time.perf_counter() - received)
+        self.counts["actions"] += 1
         self._last_decision = decision
 
-    def _publish(self, action: np.ndarray, header: Header, episode_index: int, step_index: int) -> None:
+    def _publish(self, action: np.ndarray, header: Header, answers: Decision | None) -> None:
+        """Publishes ``action`` on both outputs; the ActionCommand carries the indices of the
+        observation it ``answers``, and is left out when there is none (the watchdog before the
+        first image: a lockstep simulator would take indices made up here for its own step)."""
         data = action.tolist()
-        msg = ActionCommand(header=Header(stamp=header.stamp, frame_id=header.frame_id),
-                            episode_index=max(0, episode_index), step_index=max(0, step_index), data=data)
-        self.action_pub.publish(msg)
+        if answers is not None:
+            self.action_pub.publish(ActionCommand(
+                header=Header(stamp=header.stamp, frame_id=header.frame_id),
+                episode_index=answers.episode_index, step_index=answers.step_index, data=data))
         if self.command_pub is not None:
             self.command_pub.publish(Float64MultiArray(data=data))
-        self.counts["actions"] += 1
 
     def _watchdog(self) -> None:
         silent_s = time.monotonic() - self._last_image_s
@@ -185,10 +189,7 @@ class PolicyNode(Node):
         else:
             self.get_logger().warn(f"still no image for {silent_s:.1f} s; publishing the safe action",
                                    throttle_duration_sec=5.0)
-        last = self._last_decision
-        header = Header(stamp=self.get_clock().now().to_msg())
-        self._publish(self.server.safe_action, header,
-                      last.episode_index if last else 0, last.step_index if last else 0)
+        self._publish(self.server.safe_action, Header(stamp=self.get_clock().now().to_msg()), self._last_decision)
         self.counts["safe_actions_watchdog"] += 1
 
     def _publish_diagnostics(self) -> None:
