@@ -183,7 +183,10 @@ class Trainer:
                 "split": self.config.split}
 
     def train(self) -> dict[str, Any]:
-        """Runs until ``steps`` agent steps (or a stop request); returns the summary."""
+        """Runs until ``steps`` agent steps (or a stop request); returns the summary.
+
+        ``steps_per_s`` and ``updates_per_s`` cover the loop (training episodes, updates and
+        periodic evaluations and checkpoints), not the final evaluation, checkpoint and export."""
         cfg = self.config
         self._started = time.monotonic()
         start_step, start_updates = self.state.step, self.state.updates
@@ -205,6 +208,7 @@ class Trainer:
                 if self.state.step >= self.state.next_eval and not self._stop:
                     self.evaluate()
                     self.state.next_eval = self.state.step + (cfg.eval_every or cfg.steps)
+            loop_s = time.monotonic() - self._started
             self._flush_updates()
             if not self._stop and self._needs_final_eval():
                 self.evaluate()
@@ -219,10 +223,11 @@ class Trainer:
             "run_dir": str(self.run.path), "task": cfg.task, "algo": cfg.algo, "steps": self.state.step,
             "frames": self.state.step * self.action_repeat, "episodes": self.state.episode,
             "updates": self.state.updates, "failed_episodes": self.state.failed_episodes,
-            "wall_s": round(elapsed, 2),
-            "steps_per_s": round((self.state.step - start_step) / max(elapsed, 1e-9), 3),
-            "updates_per_s": round((self.state.updates - start_updates) / max(elapsed, 1e-9), 3),
+            "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2),
+            "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
+            "updates_per_s": round((self.state.updates - start_updates) / max(loop_s, 1e-9), 3),
             "eval": self.last_eval, "stopped": self._stop, "resumed_from": self._resumed_from,
+            "drops": [env.drop_stats() for env in self.envs if hasattr(env, "drop_stats")],
         }
         self.run.write_summary(summary)
         self.run.plot_curve(f"{cfg.algo} on {cfg.task}, K={self.num_views} ({' + '.join(cfg.observers)})")
@@ -230,6 +235,8 @@ class Trainer:
         return summary
 
     def _needs_final_eval(self) -> bool:
+        if not self.config.eval_domains:
+            return False
         rows = self.run.eval_log.rows()
         return not rows or int(rows[-1]["step"]) != self.state.step
 

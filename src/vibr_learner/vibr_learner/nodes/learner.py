@@ -89,8 +89,7 @@ class RosEnvironment:
         self._ready: deque[SyncedStep] = deque(maxlen=READY_STEPS)
         self._current: SyncedStep | None = None
         self._node = node
-        state_qos = QoSProfile(depth=10, reliability=qos_profile_sensor_data.reliability,
-                               durability=qos_profile_sensor_data.durability)
+        state_qos = QoSProfile(depth=10)  # reliable, as the simulator publishes joint_states and step_info
         self._subs = [node.create_subscription(Image, topic(namespace, f"camera_{k}/image_raw"),
                                                lambda msg, k=k: self._on_image(k, msg), qos_profile_sensor_data)
                       for k in range(num_views)]
@@ -201,6 +200,11 @@ class RosEnvironment:
             f"{self.timeout_s:.1f} s" + (f" (missing {', '.join(missing)})" if missing else " (nothing arrived)")
             + f"; dropped sets so far: {stats.dropped}, by missing part: {dict(stats.missing)}")
 
+    def drop_stats(self) -> dict[str, Any]:
+        """What the synchronizer completed and dropped (by missing part), for the summary."""
+        with self._cond:
+            return {"namespace": topic(self.namespace, ""), **self.sync.stats.as_dict()}
+
     def close(self) -> None:
         for sub in self._subs:
             self._node.destroy_subscription(sub)
@@ -236,7 +240,7 @@ def declare(node: Node, name: str, value: Any, description: str) -> Any:
         node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
     else:
         node.declare_parameter(name, list(value) if kind is list else value, descriptor)
-    got = node.get_parameter(name).value
+    got = node.get_parameter_or(name, Parameter(name, value=None)).value
     return [] if got is None and kind is list else got
 
 

@@ -1,0 +1,108 @@
+"""Steps per second of the training loop over ROS against the same loop in one process.
+
+Both runs use the same ``vibr_learner.training.Trainer`` and the same settings. In-process, the
+Trainer steps a ``vibr_sim.world.World`` directly. Over ROS, the installed ``train`` executable
+starts its own ``sim`` node and steps it in lockstep through DDS (images, joint state and step
+info out, an action back, every step), on a private ROS_DOMAIN_ID with LOCALHOST discovery.
+Each figure is the Trainer's own ``steps_per_s`` (the loop: episodes, updates, acting; not the
+start-up, nor the final checkpoint and export).
+
+Prints a table and, last, one JSON line with ros_steps_per_s and inprocess_steps_per_s.
+
+    ros_ws/.venv/bin/python benchmarks/train_loop.py [--steps 600] [--initial-steps 300] [--repeats 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from vibr_learner.config import TrainConfig
+from vibr_learner.run_dir import RunDir
+from vibr_learner.training import Trainer  # before the World renders (see training.py on triton)
+
+REPO = Path(__file__).resolve().parents[1]
+TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
+
+
+def settings(args: argparse.Namespace) -> dict:
+    """The TrainConfig fields both runs share."""
+    return {"task": args.task, "observers": ["C0", "C2"], "steps": args.steps, "initial_steps": args.initial_steps,
+            "updates_per_step": args.updates_per_step, "batch_size": args.batch_size,
+            "replay_capacity": max(args.steps, 1000), "eval_every": 0, "eval_episodes": 1, "eval_domains": [],
+            "checkpoint_every": 0, "image_size": args.image_size, "seed": args.seed, "device": "cpu",
+            "preset": "cpu", "progress": False}
+
+
+def run_inprocess(values: dict, out: Path) -> dict:
+    from vibr_sim.world import World
+
+    config = TrainConfig(**values).resolve(cuda_available=False)
+    with World(config.task, config.observers, image_size=config.image_size, seed=config.seed) as world:
+        return Trainer(config, [world], RunDir(out), log=lambda m: None).train()
+
+
+def run_ros(values: dict, out: Path) -> dict:
+    flags = []
+    for key, value in values.items():
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            flags.append(flag if value else "--no-" + key.replace("_", "-"))
+        elif isinstance(value, list):
+            flags += [flag, *map(str, value)]
+        else:
+            flags += [flag, str(value)]
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(random.randint(101, 200)), MUJOCO_GL="egl")
+    env.pop("ROS_STATIC_PEERS", None)
+    proc = subprocess.run([str(TRAIN), *flags, "--run-dir", str(out)], env=env, capture_output=True, text=True,
+                          timeout=1800)
+    if proc.returncode != 0:
+        raise RuntimeError(f"train exited with {proc.returncode}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return json.loads((out / "summary.json").read_text())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="cartpole_swingup")
+    parser.add_argument("--steps", type=int, default=600, help="agent steps per run")
+    parser.add_argument("--initial-steps", type=int, default=300, help="random steps before updates start")
+    parser.add_argument("--updates-per-step", type=float, default=0.05)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=1, help="alternating runs of each kind; the best counts")
+    args = parser.parse_args(argv)
+    values = settings(args)
+    results: dict[str, list[dict]] = {"in-process": [], "ros": []}
+    with tempfile.TemporaryDirectory(prefix="train_loop_") as tmp:
+        for i in range(args.repeats):
+            for kind, run in (("in-process", run_inprocess), ("ros", run_ros)):
+                started = time.monotonic()
+                summary = run(values, Path(tmp) / f"{kind}-{i}")
+                summary["total_s"] = time.monotonic() - started
+                results[kind].append(summary)
+                print(f"  {kind} run {i}: {summary['steps_per_s']:.1f} steps/s", file=sys.stderr, flush=True)
+    best = {kind: max(runs, key=lambda s: s["steps_per_s"]) for kind, runs in results.items()}
+    print(f"{'loop':<12}{'steps/s':>10}{'updates/s':>11}{'steps':>7}{'updates':>9}{'loop s':>8}{'total s':>9}")
+    for kind, s in best.items():
+        print(f"{kind:<12}{s['steps_per_s']:>10.1f}{s['updates_per_s']:>11.2f}{s['steps']:>7}{s['updates']:>9}"
+              f"{s['loop_s']:>8.1f}{s['total_s']:>9.1f}")
+    ros, local = best["ros"]["steps_per_s"], best["in-process"]["steps_per_s"]
+    print(f"ROS / in-process: {ros / local:.3f} (the bar: >= 0.9); machine: {os.cpu_count()} CPUs, shared")
+    print(json.dumps({"ros_steps_per_s": ros, "inprocess_steps_per_s": local, "ratio": round(ros / local, 4),
+                      "settings": {k: values[k] for k in ("task", "observers", "steps", "initial_steps",
+                                                          "updates_per_step", "batch_size", "image_size")},
+                      "repeats": args.repeats}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""The learning run of issue 5: ``vibr`` and ``drq`` on cartpole_swingup from pixels, K = 2
+observers (C0 + C2, train split), 100k env steps (12 500 agent steps at action repeat 8), each
+then evaluated on C0-C4 (eval split, single camera) with the ``evaluate`` CLI.
+
+Training goes through the product: the installed ``train`` executable, its own ``sim`` node and
+DDS (LOCALHOST, a private ROS_DOMAIN_ID). The job is resumable: run it again (after a crash, a
+reboot or ``kill``) and every finished run is skipped, every started one continues from its last
+checkpoint (``train --resume``). On this 2-core CPU it takes hours (about 11 500 updates per run);
+on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
+PNGs there, and its table into ``docs/results.md``.
+
+    source ros_ws/env.bash
+    nohup python -m experiments.cartpole_swingup > runs/cartpole_swingup.log 2>&1 &   # background job
+    python -m experiments.cartpole_swingup --smoke                                    # a minutes-long check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import random
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from experiments.results_doc import REPO, update_section
+
+TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
+EVALUATE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "evaluate"
+ACTION_REPEAT = 8  # cartpole (paper, appendix F)
+SECTION = "cartpole_swingup"
+
+
+def budget(args: argparse.Namespace) -> dict[str, object]:
+    """``train`` parameters of every run; the paper's hyperparameters with a 100k-frame budget."""
+    steps = args.frames // ACTION_REPEAT
+    return {"task": "cartpole_swingup", "observers": ["C0", "C2"], "steps": steps,
+            "initial_steps": args.initial_steps, "updates_per_step": 1.0, "batch_size": args.batch_size,
+            "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+            "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
+            "device": "auto", "preset": "paper", "progress": False}
+
+
+def flags(values: dict[str, object]) -> list[str]:
+    out: list[str] = []
+    for key, value in values.items():
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            out.append(flag if value else "--no-" + key.replace("_", "-"))
+        elif isinstance(value, list):
+            out += [flag, *map(str, value)]
+        else:
+            out += [flag, str(value)]
+    return out
+
+
+def finished(run_dir: Path, steps: int) -> bool:
+    summary = run_dir / "summary.json"
+    if not summary.exists():
+        return False
+    data = json.loads(summary.read_text())
+    return int(data.get("steps", 0)) >= steps and not data.get("stopped", False)
+
+
+def ros_env() -> dict[str, str]:
+    """LOCALHOST discovery and a private domain for the run (the user's own setting wins)."""
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    if not any(env.get(v) for v in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")):
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(101, 200)))
+    return env
+
+
+def train(run_dir: Path, values: dict[str, object], algo: str, seed: int) -> None:
+    """Trains one run to its budget: fresh, resumed, or skipped when already done."""
+    if finished(run_dir, int(values["steps"])):
+        print(f"[{algo} seed {seed}] already finished: {run_dir}", flush=True)
+        return
+    if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").glob("step_*.pt")):
+        cmd = [str(TRAIN), "--resume", str(run_dir), "--steps", str(values["steps"]), "--progress"]
+        print(f"[{algo} seed {seed}] resuming {run_dir}", flush=True)
+    else:
+        if run_dir.exists():
+            shutil.rmtree(run_dir)  # started but never checkpointed: nothing to keep
+        cmd = [str(TRAIN), *flags({**values, "algo": algo, "seed": seed}), "--run-dir", str(run_dir), "--progress"]
+        print(f"[{algo} seed {seed}] training into {run_dir}", flush=True)
+    started = time.monotonic()
+    code = subprocess.call(cmd, env=ros_env())
+    if code != 0:
+        raise SystemExit(f"[{algo} seed {seed}] train exited with {code}; run this script again to resume")
+    print(f"[{algo} seed {seed}] done in {(time.monotonic() - started) / 3600:.2f} h", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--algos", nargs="+", default=["vibr", "drq"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--frames", type=int, default=100_000, help="env steps (frames) per run")
+    parser.add_argument("--initial-steps", type=int, default=1000, help="random agent steps first")
+    parser.add_argument("--batch-size", type=int, default=128)
+    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    parser.add_argument("--eval-every", type=int, default=1250, help="agent steps between evaluations (10k frames)")
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--checkpoint-every", type=int, default=500)
+    parser.add_argument("--final-episodes", type=int, default=10, help="episodes per domain in the C0-C4 evaluation")
+    parser.add_argument("--runs", type=Path, default=REPO / "runs" / "experiments" / SECTION)
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / SECTION)
+    parser.add_argument("--smoke", action="store_true",
+                        help="a tiny budget into runs/experiments/cartpole_swingup-smoke; docs untouched")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.frames, args.initial_steps, args.batch_size = 200 * ACTION_REPEAT, 150, 16
+        args.eval_every, args.eval_episodes, args.checkpoint_every, args.final_episodes = 100, 1, 100, 1
+        args.runs = args.runs.with_name(SECTION + "-smoke")
+        args.out = args.runs / "evaluation"
+    values = budget(args)
+    started = time.monotonic()
+    run_dirs = []
+    for seed in args.seeds:
+        for algo in args.algos:
+            run_dir = args.runs / f"{algo}-seed{seed}"
+            train(run_dir, values, algo, seed)
+            run_dirs.append(run_dir)
+    cmd = [str(EVALUATE), *map(str, run_dirs), "--episodes", str(args.final_episodes), "--out", str(args.out)]
+    print("evaluating: " + " ".join(cmd), flush=True)
+    if subprocess.call(cmd, env=ros_env()) != 0:
+        raise SystemExit("evaluate failed; run this script again (training is done and kept)")
+    if not args.smoke:
+        write_results(args, values, run_dirs, time.monotonic() - started)
+    return 0
+
+
+def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs: list[Path], wall_s: float) -> None:
+    """The table and curves of the evaluation, and the command that made them, into docs/results.md."""
+    table = (args.out / "summary.md").read_text(encoding="utf-8")
+    out = args.out.relative_to(REPO / "docs")
+    finals = []
+    for run_dir in run_dirs:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        finals.append(f"| {summary['algo']} | {run_dir.name} | {summary['steps']} | {summary['frames']} | "
+                      f"{summary['updates']} | " + ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items())
+                      + f" | {summary['wall_s'] / 3600:.2f} |")
+    body = f"""## cartpole_swingup from pixels: vibr vs drq (issue 5)
+
+Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (resumable background job;
+{', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
+`sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
+(action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
+{values['batch_size']}, {values['precision']}, other hyperparameters as in the paper's appendix F.
+Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
+Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; whole job {wall_s / 3600:.1f} h
+(resumed parts counted once).
+
+Last in-training evaluation (mean return, view 0, eval split):
+
+| algo | run | agent steps | frames | updates | eval return | wall h (last segment) |
+|---|---|---|---|---|---|---|
+{chr(10).join(finals)}
+
+Curriculum evaluation (`{out}/summary.md`):
+
+{table}
+
+![curriculum]({out}/curriculum.png)
+![sample efficiency]({out}/sample_efficiency.png)
+"""
+    update_section(SECTION, body)
+    print(f"wrote docs/results.md section {SECTION!r} and {args.out}", flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""The ``train`` executable over real DDS with real ``sim`` nodes (separate processes): resume after
+``kill -9``, two simulators feeding one learner, and a camera that stops publishing."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PEERS = REPO / "tests" / "ros_peers"
+IMAGE = 48
+# Tiny budgets: small frames and batches, few updates, one C0 evaluation episode at the end.
+COMMON = ["--image-size", str(IMAGE), "--batch-size", "16", "--updates-per-step", "0.1", "--eval-domains", "C0",
+          "--eval-episodes", "1", "--eval-every", "0", "--no-progress", "--device", "cpu", "--preset", "cpu"]
+
+
+def start_train(processes, ros_env, log: Path, args: list[str]):
+    return processes.executable("vibr_learner", "train", [*COMMON, *args], env=ros_env,
+                                stdout=open(log, "w"), stderr=subprocess.STDOUT)
+
+
+def start_sim(processes, ros_env, args: list[str]):
+    return processes.executable("vibr_sim", "sim", ["--ros-args", "-p", f"image_size:={IMAGE}", *args],
+                                env=ros_env, stdout=open(os.devnull, "w"), stderr=subprocess.STDOUT)
+
+
+def wait_exit(proc, log: Path, timeout: float) -> str:
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"train did not end within {timeout} s:\n{log.read_text()[-3000:]}")
+    return log.read_text()
+
+
+def checkpoint_steps(run: Path) -> list[int]:
+    return sorted(int(p.stem.split("_")[1]) for p in (run / "checkpoints").glob("step_*.pt"))
+
+
+def train_steps(run: Path) -> list[int]:
+    lines = (run / "train.csv").read_text().splitlines()[1:]
+    return [int(line.split(",")[0]) for line in lines]
+
+
+def test_a_run_killed_with_kill_9_resumes_from_its_last_checkpoint(processes, ros_env, tmp_path):
+    run = tmp_path / "run"
+    log = tmp_path / "first.log"
+    proc = start_train(processes, ros_env, log, ["--steps", "220", "--initial-steps", "100",
+                                                 "--checkpoint-every", "50", "--run-dir", str(run)])
+    deadline = time.monotonic() + 50
+    while not (run.exists() and checkpoint_steps(run) and checkpoint_steps(run)[-1] >= 100):
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, "no checkpoint of step 100 in time:\n" + log.read_text()
+        time.sleep(0.1)
+    sim_pid = int(log.read_text().split("started own simulator (pid ")[1].split(",")[0])
+    os.kill(proc.pid, signal.SIGKILL)  # the learner only; its simulator must follow by itself
+    proc.wait(timeout=5)
+    last = checkpoint_steps(run)[-1]
+    deadline = time.monotonic() + 10
+    while _alive(sim_pid):
+        assert time.monotonic() < deadline, "the own simulator outlived its learner"
+        time.sleep(0.1)
+
+    log2 = tmp_path / "resume.log"
+    proc2 = start_train(processes, ros_env, log2, ["--resume", str(run)])
+    out = wait_exit(proc2, log2, 60)
+    assert proc2.returncode == 0, out
+    assert f"resumed from step {last}" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["resumed_from"] == last and summary["steps"] == 220 and not summary["stopped"]
+    steps = train_steps(run)
+    assert steps == sorted(set(steps)) and steps[-1] == 220
+    for name in ("policy.pt", "curve.png", "eval.csv", "updates.csv", "config.yaml"):
+        assert (run / name).stat().st_size > 0
+    assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]  # no temp file left
+    assert "done: 220 steps" in out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie has exited
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tmp_path):
+    for k in range(2):
+        start_sim(processes, ros_env, ["-r", f"__ns:=/sim{k}", "-p", f"seed:={k + 10}"])
+    run = tmp_path / "run"
+    log = tmp_path / "train.log"
+    # Budget given as ROS parameters: they override the flags.
+    proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "9",
+                                                 "--ros-args", "-p", "steps:=260", "-p", "initial_steps:=200"])
+    out = wait_exit(proc, log, 60)
+    assert proc.returncode == 0, out
+    assert "from 2 simulator(s) [/sim0/, /sim1/]" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["steps"] == 260 and summary["updates"] == 6
+    envs = [line.split(",")[3] for line in (run / "train.csv").read_text().splitlines()[1:]]
+    assert envs[:2] == ["0", "1"]  # an episode from each simulator, into one replay
+    assert [d["namespace"] for d in summary["drops"]] == ["/sim0/", "/sim1/"]
+    assert all(d["completed"] >= 125 for d in summary["drops"])
+
+
+def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang(processes, ros_env, tmp_path):
+    start_sim(processes, ros_env, ["-r", "camera_1/image_raw:=camera_1/unrelayed"])
+    relay = processes.python([str(PEERS / "camera_relay.py"), "/camera_1/unrelayed", "/camera_1/image_raw",
+                              "150", "2.5"], env=ros_env)
+    assert relay.stdout.readline().strip() == "ready"
+    run = tmp_path / "run"
+    log = tmp_path / "train.log"
+    started = time.monotonic()
+    proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(run), "--steps", "300",
+                                                 "--initial-steps", "300", "--step-timeout-s", "1",
+                                                 "--max-failures", "5"])
+    out = wait_exit(proc, log, 60)
+    assert proc.returncode == 0, out
+    assert relay.stdout.readline().strip() == "paused"
+    assert relay.stdout.readline().strip() == "resumed"
+    assert "WARN" in out and "given up" in out and "missing camera_1" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["steps"] == 300 and summary["failed_episodes"] >= 1
+    drops = summary["drops"][0]
+    assert drops["dropped"] >= 1 and drops["missing"].get("camera_1", 0) >= 1
+    assert set(drops["missing"]) == {"camera_1"}
+    assert time.monotonic() - started < 60
+
+
+def test_a_camera_that_never_comes_back_ends_training_with_a_clear_error(processes, ros_env, tmp_path):
+    start_sim(processes, ros_env, ["-r", "camera_1/image_raw:=camera_1/unrelayed"])
+    relay = processes.python([str(PEERS / "camera_relay.py"), "/camera_1/unrelayed", "/camera_1/image_raw",
+                              "60", "inf"], env=ros_env)
+    assert relay.stdout.readline().strip() == "ready"
+    log = tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(tmp_path / "run"),
+                                                 "--steps", "300", "--initial-steps", "300",
+                                                 "--step-timeout-s", "1", "--max-failures", "3"])
+    out = wait_exit(proc, log, 45)
+    assert proc.returncode == 1, out
+    assert "3 consecutive episodes failed" in out and "missing camera_1" in out
+
+
+def test_ctrl_c_ends_training_cleanly_with_a_checkpoint(processes, ros_env, tmp_path):
+    run = tmp_path / "run"
+    log = tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--steps", "100000", "--initial-steps", "100000",
+                                                 "--checkpoint-every", "0", "--run-dir", str(run)])
+    deadline = time.monotonic() + 40
+    while not ((run / "train.csv").exists() and len(train_steps(run)) >= 1):  # one episode done
+        assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the learner and its simulator
+    out = wait_exit(proc, log, 20)
+    assert proc.returncode == 0, out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["stopped"] and 125 <= summary["steps"] < 100000
+    assert checkpoint_steps(run) == [summary["steps"]]
+    assert (run / "policy.pt").stat().st_size > 0 and "stopped:" in out
