@@ -284,8 +284,9 @@ def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encoding
     stamp0 = 1_700_000_000_000_000_000
     for i, frame in enumerate(frames):
         if i == 2:  # unusable images in between: rejected, nothing published, nothing lost
-            for _ in range(2):
+            for _ in range(3):  # best effort may lose one; two suffice to see "once per topic"
                 rig.send("yuv422", height, width, width * 2, bytes(height * width * 2), stamp0 - 1)
+                time.sleep(0.03)
         stamp = stamp0 + i * 33_000_000
         rig.send("bgr8", height, width, *encode(frame, "bgr8", padding), stamp)
         action = rig.action_for(stamp)
@@ -298,7 +299,7 @@ def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encoding
     def diagnosed():
         for array in list(rig.diagnostics):
             values = {kv.key: kv.value for status in array.status for kv in status.values}
-            if values.get("actions") == "4" and values.get("images_rejected") == "2":
+            if values.get("actions") == "4" and int(values.get("images_rejected", 0)) >= 2:
                 return values
         return None
 
