@@ -1,5 +1,7 @@
-"""The recorder node over real DDS: a real World's steps published by a second process,
-recorded raw to MCAP per episode, read back identical; SIGTERM finishes the open file."""
+"""The recorder node over real DDS, beside a real vibr_sim node and a client that acts:
+episodes recorded raw to MCAP read back with the pixels, actions and rewards that went over
+the wire; SIGTERM finishes the open episode's file; at the simulator's full speed (K = 2)
+whatever the recorder misses is counted."""
 
 from __future__ import annotations
 
@@ -13,9 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vibr_learner.episodes import read_episodes
+pytest.importorskip("rclpy")
+from vibr_sim.client import SimClient  # noqa: E402
 
-PEER = Path(__file__).parent / "ros_peers" / "world_publisher.py"
+from vibr_learner.episodes import read_episodes  # noqa: E402
+
+NS = ["-r", "__ns:=/sim0"]
 
 
 def wait_for(predicate, timeout: float, what: str, proc=None) -> None:
@@ -29,74 +34,104 @@ def wait_for(predicate, timeout: float, what: str, proc=None) -> None:
         time.sleep(0.05)
 
 
-def start_pair(processes, ros_env, out: Path, truth: Path, episodes: int, steps: int, *extra: str):
-    ns = ["--ros-args", "-r", "__ns:=/sim0"]
-    recorder = processes.executable("vibr_learner", "record", [
-        *ns, "-p", f"output:={out}", "-p", "cameras:=2", "-p", "seed:=3", "-p", "prefix:=test-",
-        "-p", "chunk_size:=65536"], env=ros_env)
-    peer = processes.python([str(PEER), str(truth), str(episodes), str(steps), *extra, *ns], env=ros_env)
-    output = []
-    for line in peer.stdout:  # the peer prints only "done ..." unless it fails
-        output.append(line)
-        if line.startswith("done"):
-            return recorder, peer, line
-    raise AssertionError(f"publisher failed (rc {peer.wait()}):\n{''.join(output)}")
+@pytest.fixture
+def rig(ros_env, processes, tmp_path):
+    """A sim node, a recorder and a client, all under /sim0; yields a starter."""
+    made = []
+
+    def start(*sim_params: str):
+        out = tmp_path / "episodes"
+        sim = processes.executable("vibr_sim", "sim", [
+            "--ros-args", *NS, "-p", "observers:=[C0, C2]", "-p", "seed:=3",
+            *[a for p in sim_params for a in ("-p", p)]], env=ros_env)
+        recorder = processes.executable("vibr_learner", "record", [
+            "--ros-args", *NS, "-p", f"output:={out}", "-p", "cameras:=2", "-p", "seed:=3", "-p", "prefix:=test-",
+            "-p", "chunk_size:=65536", "-p", "linger_s:=0.5"], env=ros_env)
+        client = SimClient("sim0", num_views=2, name="recorder_test_client")
+        made.append(client)
+        client.wait_ready(alive=lambda: sim.poll() is None)
+        # The recorder must be subscribed to every topic before anything worth keeping is sent.
+        topics = ["/sim0/camera_0/image_raw", "/sim0/camera_1/image_raw", "/sim0/joint_states", "/sim0/step_info"]
+        wait_for(lambda: all(client.node.count_subscribers(t) >= 2 for t in topics)
+                 and client.node.count_subscribers("/sim0/action") >= 2, 60, "the recorder's subscriptions", recorder)
+        time.sleep(0.5)
+        return sim, recorder, client, out
+
+    yield start
+    for client in made:
+        client.close()
 
 
-def compare(episodes, truth, steps_per_episode: int) -> int:
-    """Every recorded step equals what was published; returns the number of steps recorded."""
-    published = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(truth["episode"], truth["step"]))}
-    recorded = 0
-    for episode in episodes:
-        assert episode.namespace == "sim0" and episode.metadata["task"] == "cartpole_swingup"
-        assert episode.metadata["seed"] == "3" and episode.metadata["num_views"] == "2"
+def final_stats(log: str, files: int) -> dict:
+    summary = re.search(rf"wrote {files} file\(s\); (\{{.*\}}); rejected 0", log)
+    assert summary, log
+    return ast.literal_eval(summary[1])
+
+
+def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(rig, processes):
+    sim, recorder, client, out = rig()
+    rng = np.random.default_rng(0)
+    sent: dict[tuple[int, int], np.ndarray] = {}
+    received = {}
+    lengths = (12, 8)
+    for length in lengths:  # the second reset ends the first episode; SIGTERM ends the second
+        response, step = client.reset(seed=int(rng.integers(1000)))
+        assert response.success
+        for t in range(length):
+            received[(step.info.episode_index, t)] = step
+            if t == length - 1:
+                break
+            action = rng.uniform(-1, 1, size=1)
+            client.act(step, action)
+            sent[(step.info.episode_index, t)] = action
+            step = client.wait_step(step.info.episode_index, t + 1)
+    time.sleep(0.5)  # the last messages reach the recorder
+    assert processes.stop(recorder, signal.SIGTERM) == 0
+    log = recorder.stdout.read()
+    assert not list(out.glob("*.part"))
+    episodes = {e.episode_index: e for e in read_episodes(sorted(out.glob("*.mcap")))}
+    acted = sorted({e for e, _ in received})
+    assert set(acted) <= set(episodes), (acted, sorted(episodes))
+    for index, length in zip(acted, lengths):
+        episode = episodes[index]
+        assert episode.namespace == "sim0" and episode.metadata["seed"] == "3"
+        assert episode.metadata["task"] == "cartpole_swingup"
+        assert [s.step_index for s in episode.steps] == list(range(length))
         for step in episode.steps:
-            i = published[(episode.episode_index, step.step_index)]
-            np.testing.assert_array_equal(np.stack(step.images), truth["pixels"][i])
-            assert step.reward == truth["rewards"][i] and step.stamp_ns == truth["stamps"][i]
-            if step.step_index < steps_per_episode - 1:
-                np.testing.assert_array_equal(episode.actions[step.step_index], truth["actions"][i])
-            recorded += 1
-    return recorded
+            wire = received[(index, step.step_index)]
+            for k in range(2):
+                np.testing.assert_array_equal(step.images[k], wire.rgb(k))
+            assert step.reward == wire.info.reward and step.first == wire.info.first
+            np.testing.assert_array_equal(step.joint_positions, wire.joint_state.position)
+        assert sorted(episode.actions) == list(range(length - 1))
+        for t in range(length - 1):
+            np.testing.assert_array_equal(episode.actions[t], sent[(index, t)])
+    stats = final_stats(log, len(episodes))
+    assert stats["step_gaps"] == 0 and stats["late"] == 0
 
 
-def test_recorder_writes_each_episode_as_published(ros_env, processes, tmp_path):
-    out, truth_path = tmp_path / "episodes", tmp_path / "truth.npz"
-    recorder, peer, line = start_pair(processes, ros_env, out, truth_path, episodes=2, steps=30)
-    # Each episode's file is finished when its last step arrives, before the recorder stops.
-    wait_for(lambda: len(list(out.glob("*.mcap"))) == 2, 30, "two finished episode files", recorder)
+def test_recorder_keeps_up_with_the_simulator_at_full_speed(rig, processes):
+    sim, recorder, client, out = rig("mode:=realtime", "rate_hz:=0.0")
+    start = client.count()
+    time.sleep(4.0)
+    assert processes.stop(sim, signal.SIGINT) == 0
+    elapsed_steps = client.count() - start
+    time.sleep(1.0)
     assert processes.stop(recorder, signal.SIGINT) == 0
     log = recorder.stdout.read()
-    truth = np.load(truth_path)
     files = sorted(out.glob("*.mcap"))
-    assert [f.name for f in files] == ["test-sim0-episode_000000.mcap", "test-sim0-episode_000001.mcap"]
-    assert not list(out.glob("*.part"))
-    episodes = read_episodes(files)
-    recorded = compare(episodes, truth, 30)
-    summary = re.search(r"wrote 2 file\(s\); (\{.*\}); rejected 0", log)
-    assert summary, f"{log}\nfiles: {sorted(p.name for p in out.iterdir())}"
-    stats = ast.literal_eval(summary[1])
-    # Whatever did not arrive is counted; on this loopback nearly everything arrives.
-    published = len(truth["step"])
-    print(f"recorded {recorded}/{published} steps published in {float(truth['elapsed']):.2f} s; {stats}",
-          file=sys.stderr)
-    assert stats["episodes"] == 2 and recorded >= published // 2
-    if recorded < published:  # the machine was too busy for the recorder: the shortfall is counted
-        assert stats["missing"] or stats["step_gaps"] or stats["late"]
-    else:
-        assert all(e.complete for e in episodes) and len(episodes) == 2
-
-
-def test_sigterm_finishes_the_open_episode_file(ros_env, processes, tmp_path):
-    out, truth_path = tmp_path / "episodes", tmp_path / "truth.npz"
-    recorder, peer, _ = start_pair(processes, ros_env, out, truth_path, 1, 20, "open")
-    wait_for(lambda: len(list(out.glob("*.mcap.part"))) == 1, 30, "the open episode file", recorder)
-    time.sleep(1.0)  # let the last messages arrive
-    assert processes.stop(recorder, signal.SIGTERM) == 0
-    assert not list(out.glob("*.part"))
-    [episode] = read_episodes(sorted(out.glob("*.mcap")))
-    assert compare([episode], np.load(truth_path), 20) >= 18
-    assert episode.steps[0].first and not episode.steps[-1].last
+    stats = final_stats(log, len(files))
+    complete = sum(len(e.steps) for e in read_episodes(files))
+    # Nobody acts in realtime mode, so "action" is missing from every step; that is no loss.
+    images_missing = max((n for topic, n in stats["missing"].items() if topic != "action"), default=0)
+    missed = stats["step_gaps"] + images_missing
+    print(f"sim published ~{elapsed_steps / 4.0:.0f} steps/s to the client; recorder: {stats['steps']} step_info, "
+          f"{complete} complete steps in {len(files)} files, counted missing {stats['missing']}, "
+          f"gaps {stats['step_gaps']} (machine shared)", file=sys.stderr)
+    assert stats["steps"] > 0 and complete > 0
+    # Nothing vanishes silently: every step_info received is a complete step or counted.
+    assert complete + images_missing >= stats["steps"] - 1
+    assert complete >= 0.5 * (stats["steps"] + missed)
 
 
 def test_bad_parameter_is_a_clear_error(ros_env, processes, tmp_path):

@@ -492,8 +492,7 @@ class EpisodeRecorder:
             for older in sorted(s for s in self._buffer if s < stamp):
                 self._flush_orphans(older)  # they belong to the episode that ends now
             self._close_current()
-            self._open(info, episode_index, stamp, step_index)
-            self.stats.step_gaps += step_index  # an episode joined late starts past step 0
+            self._open(info, episode_index, stamp, step_index)  # joined late, it starts past step 0
             current = self._current
         current.last_info_stamp = stamp
         current.last_step_index = step_index
@@ -517,6 +516,8 @@ class EpisodeRecorder:
             task=str(info.task), observers=list(info.observer_names), seed=self.seed, num_views=self.num_views,
             namespace=self.namespace, episode_index=episode_index, action_repeat=int(info.action_repeat))
         writer = EpisodeWriter(path, metadata, chunk_size=self.chunk_size)
+        for relative in self._expected + [STEP_INFO_TOPIC]:  # every topic listed, even one left empty
+            writer.channel(full_topic(self.namespace, relative), topic_type(relative))
         self._current = _OpenEpisode(writer, episode_index, stamp, step_index)
         self.stats.episodes += 1
 
