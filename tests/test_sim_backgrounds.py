@@ -22,7 +22,7 @@ def builtin() -> BuiltinSource:
 def test_builtin_source_is_lazy() -> None:
     source = BuiltinSource()
     assert len(source.videos("train")) > 0
-    assert not source._cache and not source._material_cache  # nothing read yet
+    assert not source._cache  # nothing read yet
 
 
 def test_builtin_has_over_100_distinct_videos_in_disjoint_splits(builtin: BuiltinSource) -> None:

@@ -189,27 +189,31 @@ class BuiltinSource(BackgroundSource):
             # Clip j of every material before clip j+1 of any, so that small domains mix materials.
             self._splits[split] = [f"{m.name}-{j}" for j in range(max(m.clips for m in mats))
                                    for m in mats if j < m.clips]
-        self._material_cache: OrderedDict[str, np.ndarray] = OrderedDict()
 
     def videos(self, split: str) -> list[str]:
         return list(self._splits[check_split(split)])
 
-    def _material_frames(self, material: _Material) -> np.ndarray:
-        """The material's frames (``[T, h, w, 3]``; T = 1 for an image), short side <= 400."""
-        frames = self._material_cache.get(material.name)
-        if frames is not None:
-            return frames
+    def _material_frames(self, material: _Material, clip: int) -> np.ndarray:
+        """The frames clip ``clip`` is made from (``[T, h, w, 3]``, short side <= 400): for a
+        video, its clip-th consecutive stretch (at most _CLIP_FRAMES + 6 frames; decoding stops
+        there); for an image, the image (T = 1)."""
         path = material.locate()
         if not path.is_file():
             raise BackgroundError(f"built-in background file {path} is missing (is its package installed?)")
         if material.kind == "video":
             capture = cv2.VideoCapture(str(path))
+            total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+            length = total // material.clips
+            start, stop = clip * length, clip * length + min(length, _CLIP_FRAMES + 6)
             decoded = []
-            while True:
-                ok, frame = capture.read()
+            for index in range(stop):
+                ok = capture.grab()
                 if not ok:
                     break
-                decoded.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+                if index >= start:
+                    ok, frame = capture.retrieve()
+                    if ok:
+                        decoded.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
             capture.release()
             if not decoded:
                 raise BackgroundError(f"cannot decode built-in background video {path}")
@@ -219,25 +223,17 @@ class BuiltinSource(BackgroundSource):
         if scale < 1.0:
             h, w = decoded[0].shape[:2]
             decoded = [_resize(f, round(h * scale), round(w * scale)) for f in decoded]
-        frames = np.stack(decoded)
-        self._material_cache[material.name] = frames
-        while len(self._material_cache) > 4:
-            self._material_cache.popitem(last=False)
-        return frames
+        return np.stack(decoded)
 
     def _load(self, video: str, height: int, width: int) -> np.ndarray:
         name, _, index = video.rpartition("-")
         material = self._materials.get(name)
         if material is None or not index.isdigit() or int(index) >= material.clips:
             raise BackgroundError(f"unknown built-in background video {video!r}")
-        clip = int(index)
-        source = self._material_frames(material)
+        source = self._material_frames(material, int(index))
         rng = np.random.default_rng(zlib.crc32(video.encode()))
         if material.kind == "video":
-            # Consecutive, non-overlapping stretches of the video, one per clip.
-            length = len(source) // material.clips
-            start = clip * length
-            steps = [source[start + t] for t in range(min(length, _CLIP_FRAMES + 6))]
+            steps = list(source)
             path = _camera_path(rng, source.shape[1:3], len(steps), zoom=(0.7, 1.0), turn=0.05)
         else:
             steps = [source[0]] * _CLIP_FRAMES

@@ -53,6 +53,7 @@ class SimClient:
         self._cond = threading.Condition()
         self._partial: dict[int, ReceivedStep] = {}
         self.steps: list[ReceivedStep] = []
+        self._last_index: dict[int, int] = {}  # episode -> highest step index seen in step_info
         self._subs = [self.node.create_subscription(Image, f"{prefix}camera_{k}/image_raw",
                                                     lambda m, k=k: self._add(m.header.stamp, "image", m, k),
                                                     qos_profile_sensor_data) for k in range(num_views)]
@@ -78,6 +79,7 @@ class SimClient:
                 step.joint_state = msg
             else:
                 step.info = msg
+                self._last_index[msg.episode_index] = max(msg.step_index, self._last_index.get(msg.episode_index, -1))
             step.arrival_order.append(kind if kind != "image" else f"image{view}")
             if step.complete(self.num_views):
                 del self._partial[ns]
@@ -133,11 +135,18 @@ class SimClient:
                 self._cond.wait(remaining)
 
     def count(self) -> int:
+        """Complete steps received (every image, the joint state and step_info)."""
         with self._cond:
             return len(self.steps)
 
+    def produced(self) -> int:
+        """Steps the node has published as far as step_info shows (also those whose messages
+        this subscriber missed): the sum over episodes of the highest step index + 1."""
+        with self._cond:
+            return sum(i + 1 for i in self._last_index.values())
+
     def close(self) -> None:
         self._executor.shutdown()
+        self._thread.join(timeout=5)
         self.node.destroy_node()
         rclpy.shutdown(context=self._context)
-        self._thread.join(timeout=5)

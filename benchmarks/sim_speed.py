@@ -1,0 +1,204 @@
+#!/usr/bin/env python3
+"""Simulator speed: agent steps per second and ms per step of the vibr_sim core (World) and of
+the `sim` node while it publishes to a subscriber in another process, for K = 1, 2, 4 views,
+quality fast and standard, every view in domain C0, C2 or C4, plus the headline setting
+(cartpole_swingup, observers C0 + C2, 84x84, fast) with the node in lockstep too.
+
+Prints a table and, as its last line, JSON. Run inside the workspace:
+    source ros_ws/env.bash && python benchmarks/sim_speed.py            # full grid (~6 min)
+    source ros_ws/env.bash && python benchmarks/sim_speed.py --quick    # headline rows only
+Timings on a shared machine are noisy: each core figure is the median over blocks of steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from vibr_sim.world import World
+
+REPO = Path(__file__).resolve().parents[1]
+SIM = REPO / "ros_ws" / "install" / "vibr_sim" / "lib" / "vibr_sim" / "sim"
+
+
+def core_speeds(task: str, settings: dict[str, tuple[list[str], str]], steps: dict[str, int],
+                rounds: int = 5) -> dict[str, dict]:
+    """ms per agent step of World.step for every setting, measured in interleaved rounds (one
+    block of steps per setting per round) so that load from other processes hits all settings
+    alike; median and best block per setting."""
+    worlds = {name: World(task, observers, quality=quality) for name, (observers, quality) in settings.items()}
+    rng = np.random.default_rng(0)
+    per_block: dict[str, list[float]] = {name: [] for name in settings}
+    try:
+        for world in worlds.values():
+            world.reset()
+            for _ in range(5):
+                world.step(rng.uniform(world.action_low, world.action_high))
+        for _ in tqdm(range(rounds), desc="core rounds", unit="round", leave=False):
+            for name, world in worlds.items():
+                actions = rng.uniform(world.action_low, world.action_high, (steps[name], world.action_dim))
+                start = time.perf_counter()
+                for a in actions:
+                    world.step(a)
+                per_block[name].append((time.perf_counter() - start) / steps[name] * 1e3)
+    finally:
+        for world in worlds.values():
+            world.close()
+    return {name: {"ms_per_step": statistics.median(ms), "ms_best": min(ms),
+                   "steps_per_s": 1e3 / statistics.median(ms), "steps_per_s_best": 1e3 / min(ms)}
+            for name, ms in per_block.items()}
+
+
+def pixel_difference(task: str, steps: int = 10) -> dict:
+    """How far ``fast`` images are from ``standard`` ones of the same states (C0, one view):
+    mean absolute difference (0-255 scale), PSNR, share of pixels off by more than 16."""
+    worlds = [World(task, ["C0"], quality=q, seed=1) for q in ("standard", "fast")]
+    try:
+        rng = np.random.default_rng(0)
+        pairs = [[w.reset().images[0] for w in worlds]]
+        for _ in range(steps):
+            a = rng.uniform(worlds[0].action_low, worlds[0].action_high)
+            pairs.append([w.step(a).images[0] for w in worlds])
+    finally:
+        for w in worlds:
+            w.close()
+    diff = np.stack([np.abs(s.astype(np.int16) - f.astype(np.int16)) for s, f in pairs]).astype(np.float64)
+    mse = float((diff ** 2).mean())
+    return {"mean_abs": float(diff.mean()), "psnr_db": 10 * np.log10(255.0 ** 2 / mse) if mse else float("inf"),
+            "share_off_by_16": float((diff.max(axis=-1) > 16).mean())}
+
+
+def node_speed(task: str, observers: list[str], quality: str, seconds: float, mode: str) -> dict:
+    """Steps per second a subscriber in this process receives from a `sim` node: free-running
+    realtime (rate_hz 0) or lockstep answered by this process as fast as it can."""
+    from vibr_sim.client import SimClient
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=os.environ.get("SIM_SPEED_DOMAIN_ID", str(random.randint(101, 200))))
+    os.environ.update(env)
+    args = [str(SIM), "--ros-args", "-p", f"task:={task}", "-p", f"observers:=[{', '.join(observers)}]",
+            "-p", f"quality:={quality}", "-p", f"mode:={'realtime' if mode == 'publish' else 'lockstep'}",
+            "-p", "rate_hz:=0.0"]
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+    client = SimClient(num_views=len(observers), name="sim_speed")
+    try:
+        client.wait_ready(60.0, alive=lambda: proc.poll() is None)
+        if mode == "publish":
+            deadline = time.monotonic() + 30.0
+            while client.produced() < 20 and time.monotonic() < deadline:  # warm up (first videos load)
+                time.sleep(0.1)
+            p0, n0, t0 = client.produced(), client.count(), time.perf_counter()
+            time.sleep(seconds)
+            p1, n1, t1 = client.produced(), client.count(), time.perf_counter()
+            sps = (p1 - p0) / (t1 - t0)
+            return {"steps_per_s": sps, "ms_per_step": 1e3 / sps if sps else float("inf"),
+                    "delivered_complete": (n1 - n0) / max(p1 - p0, 1)}
+        else:
+            response, step = client.reset(seed=0)
+            episode, steps, t0 = response.episode_index, 0, time.perf_counter()
+            while time.perf_counter() - t0 < seconds:
+                client.act(step, [0.0] * 1 if task.startswith("cartpole") else [0.0] * 6)
+                if step.info.last:
+                    episode += 1
+                    step = client.wait_step(episode, 0)
+                else:
+                    step = client.wait_step(episode, step.info.step_index + 1)
+                steps += 1
+            t1 = time.perf_counter()
+        sps = steps / (t1 - t0)
+        return {"steps_per_s": sps, "ms_per_step": 1e3 / sps if sps else float("inf")}
+    finally:
+        client.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, 2)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, 9)
+                proc.wait()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="cartpole_swingup")
+    parser.add_argument("--quick", action="store_true", help="only the headline setting and its C0/C2 rows")
+    parser.add_argument("--steps", type=int, default=60, help="steps per timing block (fast quality)")
+    parser.add_argument("--seconds", type=float, default=4.0, help="node measurement window")
+    parser.add_argument("--no-node", action="store_true", help="core only")
+    args = parser.parse_args()
+    if not args.no_node and not SIM.exists():
+        sys.exit(f"{SIM} is not built; run ros_ws/setup")
+
+    grid = [(k, q, d) for q in ("fast", "standard") for k in (1, 2, 4) for d in ("C0", "C2", "C4")]
+    if args.quick:
+        grid = [(2, "fast", "C0"), (2, "fast", "C2")]
+    jobs = [("headline", 2, "fast", ["C0", "C2"])] + [(f"{d}x{k}", k, q, [d] * k) for k, q, d in grid]
+    settings = {label: (observers, quality) for label, _, quality, observers in jobs}
+    steps = {label: args.steps if quality == "fast" else max(8, args.steps // 6) for label, _, quality, _ in jobs}
+    core = core_speeds(args.task, settings, steps)
+    rows = []
+    for label, k, quality, observers in tqdm(jobs, desc="node settings", unit="setting", disable=args.no_node):
+        row = {"setting": label, "K": k, "quality": quality, "observers": observers, "core": core[label]}
+        if not args.no_node:
+            row["node"] = node_speed(args.task, observers, quality, args.seconds, "publish")
+            row["core_again"] = core_speeds(args.task, {label: settings[label]}, steps, rounds=3)[label]
+            if label == "headline":
+                row["node_lockstep"] = node_speed(args.task, observers, quality, args.seconds, "lockstep")
+        rows.append(row)
+
+    print(f"\n{args.task}, 84x84. core: World.step in this process, median (best) over interleaved blocks. "
+          "node: steps/s the `sim` node published (realtime, rate 0) to a subscriber in this process, "
+          "next to the core measured again right after it (core*); delivered: share of steps whose "
+          "K images, joint state and step_info all reached the subscriber. Shared machine: noisy.")
+    print(f"{'setting':>9} {'K':>2} {'quality':>8} | {'core st/s':>9} {'(best)':>7} {'core ms':>7} | "
+          f"{'node st/s':>9} {'core* st/s':>10} {'node/core*':>10} {'delivered':>9} | {'lockstep st/s':>13}")
+    for r in rows:
+        c, node, again, lock = r["core"], r.get("node"), r.get("core_again"), r.get("node_lockstep")
+        line = (f"{r['setting']:>9} {r['K']:>2} {r['quality']:>8} | {c['steps_per_s']:9.1f} "
+                f"{c['steps_per_s_best']:7.1f} {c['ms_per_step']:7.2f} | ")
+        if node:
+            r["node_over_core"] = node["steps_per_s"] / again["steps_per_s"]
+            line += (f"{node['steps_per_s']:9.1f} {again['steps_per_s']:10.1f} {r['node_over_core']:10.2f} "
+                     f"{node['delivered_complete']:9.2f} | ")
+        else:
+            line += f"{'-':>9} {'-':>10} {'-':>10} {'-':>9} | "
+        line += f"{lock['steps_per_s']:13.1f}" if lock else f"{'-':>13}"
+        print(line)
+    ratios = {}
+    for r in rows:
+        if r["setting"].startswith("C2x"):
+            base = next(b for b in rows if b["setting"] == f"C0x{r['K']}" and b["quality"] == r["quality"])
+            ratios[f"K{r['K']}_{r['quality']}"] = r["core"]["ms_per_step"] / base["core"]["ms_per_step"]
+    print("C2 cost / C0 cost (core ms per step, same K and quality): "
+          + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
+    tasks = ("cartpole_swingup", "walker_walk", "cheetah_run", "finger_spin", "reacher_easy", "ball_in_cup_catch")
+    pixels = {t: pixel_difference(t) for t in tqdm(tasks, desc="pixel difference", unit="task")}
+    print("\nfast vs standard, same states (C0, 84x84, 11 images per task)")
+    print(f"{'task':>18} | {'mean |diff|':>11} {'PSNR dB':>8} {'px off >16':>10}")
+    for t, d in pixels.items():
+        print(f"{t:>18} | {d['mean_abs']:11.2f} {d['psnr_db']:8.1f} {d['share_off_by_16']:10.3f}")
+    head = rows[0]
+    summary = {"task": args.task, "image_size": 84,
+               "headline": {"observers": head["observers"], "quality": "fast",
+                            "core_steps_per_s": head["core"]["steps_per_s"],
+                            "core_steps_per_s_best": head["core"]["steps_per_s_best"],
+                            "node_steps_per_s": head.get("node", {}).get("steps_per_s"),
+                            "node_over_core": head.get("node_over_core"),
+                            "node_lockstep_steps_per_s": head.get("node_lockstep", {}).get("steps_per_s")},
+               "c2_over_c0": ratios, "fast_vs_standard": pixels, "load_average": os.getloadavg(), "rows": rows}
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
