@@ -100,7 +100,9 @@ def test_folded_pixel_scaling_equals_scaling_the_input():
     pixels = torch.randint(0, 256, (3, 9, 24, 24), dtype=torch.uint8)
     x = pixels.float() / 255.0 - 0.5
     h = torch.relu(F.conv2d(x, encoder.first.weight, encoder.first.bias, stride=2))
-    expected = encoder.rest(h).flatten(1)
+    for conv in encoder.rest:
+        h = torch.relu(conv(h))
+    expected = h.flatten(1)
     assert torch.allclose(encoder(pixels), expected, atol=1e-5)
     assert torch.equal(encoder(pixels), encoder(pixels.float()))
     with pytest.raises(ValueError, match="too small"):

@@ -94,12 +94,11 @@ class VIBRSAC:
         return contextlib.nullcontext()
 
     def _encode(self, images: torch.Tensor) -> torch.Tensor:
-        """uint8 pixels -> conv features; bf16 mode hands the conv raw pixels in bf16 (exact)."""
-        if self.config.precision == "bf16":
-            images = images.to(torch.bfloat16)
-        if self.config.channels_last:
-            images = images.contiguous(memory_format=torch.channels_last)
-        return self.encoder(images)
+        """uint8 pixels -> conv features. The conversion to the conv's dtype (bf16 holds the
+        raw pixel values exactly) and memory format is one copy."""
+        dtype = torch.bfloat16 if self.config.precision == "bf16" else torch.float32
+        memory_format = torch.channels_last if self.config.channels_last else torch.contiguous_format
+        return self.encoder(images.to(dtype, memory_format=memory_format))
 
     def _sample(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mu, log_std = self.actor(conv)
