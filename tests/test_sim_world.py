@@ -278,3 +278,21 @@ def test_standard_and_fast_quality_differ_slightly() -> None:
         for s, f in zip(_run(standard, 3), _run(fast, 3)):
             diff = np.abs(s[0].astype(int) - f[0].astype(int))
             assert 0.0 < diff.mean() < 25.0
+
+
+def test_compositing_replaces_the_sky_and_blends_the_floor() -> None:
+    from vibr_sim.observers import _composite
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    background = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    sky = np.zeros((20, 30), bool)
+    sky[:5] = True
+    floor = np.zeros((20, 30), bool)
+    floor[15:] = True
+    out = image.copy()
+    _composite(out, background, sky, floor, 0.3)
+    np.testing.assert_array_equal(out[sky], background[sky])
+    np.testing.assert_array_equal(out[5:15], image[5:15])
+    expected = 0.3 * image[floor].astype(float) + 0.7 * background[floor].astype(float)
+    assert np.abs(out[floor].astype(float) - expected).max() <= 1.0

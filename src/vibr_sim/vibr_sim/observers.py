@@ -179,5 +179,5 @@ def _composite(image: np.ndarray, background: np.ndarray, replace: np.ndarray, b
     where ``blend`` (DCS's semi-transparent floor over the video)."""
     if blend is not None:
         mixed = cv2.addWeighted(image, alpha, background, 1.0 - alpha, 0.0)
-        np.copyto(image, mixed, where=blend[:, :, None])
-    np.copyto(image, background, where=replace[:, :, None])
+        cv2.copyTo(mixed, blend.view(np.uint8), image)
+    cv2.copyTo(background, replace.view(np.uint8), image)
