@@ -298,15 +298,13 @@ def test_fill_replay_adds_transitions_and_restarts_after_a_gap(tmp_path, cartpol
     path = write_episode(tmp_path / "ep", steps, actions)
     [episode] = read_episodes(path)
     replay = MultiViewReplay(capacity=100, num_views=2, frame_shape=(64, 64, 3), action_dim=1, frame_stack=3)
-    assert fill_replay([episode], replay) == len(steps)
-    assert len(replay) == len(steps) - 1
+    assert fill_replay([episode], replay) == len(steps) - 1 == len(replay)
     batch = replay.sample(8)
     assert tuple(batch["obs"].shape) == (8, 2, 9, 64, 64)
     # The same episode with a step lost in the middle: no transition jumps over it.
     del episode.steps[10]
     replay2 = MultiViewReplay(capacity=100, num_views=2, frame_shape=(84, 84, 3), action_dim=1, frame_stack=3)
-    fill_replay([episode], replay2)
-    assert len(replay2) == len(steps) - 3
+    assert fill_replay([episode], replay2) == len(steps) - 3 == len(replay2)
 
 
 def test_bad_writer_arguments(tmp_path):

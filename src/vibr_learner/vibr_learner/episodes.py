@@ -39,7 +39,7 @@ import numpy as np
 import zstandard
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
@@ -612,8 +612,9 @@ def _describe_break(path: Path, offset: int, cause: BaseException) -> str:
     return f"{name} record of {length} bytes is corrupt ({type(cause).__name__}: {cause})"
 
 
-_READ_ERRORS = (mcap.exceptions.McapError, struct.error, ValueError, zstandard.ZstdError, EOFError,
-                UnicodeDecodeError, CRCValidationError, IndexError, MemoryError)
+# What the stream reader raises on a damaged file (ValueError covers CRCValidationError and
+# UnicodeDecodeError; a record's length is capped at the file's size, so no huge allocation).
+_READ_ERRORS = (mcap.exceptions.McapError, struct.error, ValueError, zstandard.ZstdError, EOFError, IndexError)
 
 
 def _read_raw(path: Path, salvage: bool) -> _RawFile:
@@ -793,7 +794,7 @@ def _expand(paths: Iterable[str | os.PathLike]) -> list[Path]:
 
 def fill_replay(episodes: Iterable[Episode], replay: Any, action_low: np.ndarray | None = None,
                 action_high: np.ndarray | None = None, frame_size: int | tuple[int, int] | None = None) -> int:
-    """Adds the episodes' steps to a ``MultiViewReplay``; returns the number of steps added.
+    """Adds the episodes' steps to a ``MultiViewReplay``; returns the transitions added.
 
     Each step goes in as dm_env gives it: its views, the action that led to it (the recorded
     answer to the previous step), its reward and discount. A step whose previous step or
@@ -819,9 +820,9 @@ def fill_replay(episodes: Iterable[Episode], replay: Any, action_low: np.ndarray
                 if low is not None and high is not None:
                     action = 2.0 * (action - low) / (high - low) - 1.0
                 replay.add(views, action.astype(np.float32), float(step.reward), float(step.discount), False)
+                added += 1
             else:
                 replay.add(views, np.zeros(action_dim, np.float32), 0.0, 1.0, True)
-            added += 1
             previous = step
             if step.last:
                 previous = None
