@@ -1,0 +1,180 @@
+"""Image-in to action-out latency of the policy node, through real DDS between two processes.
+
+This process publishes ``sensor_msgs/Image`` (rgb8) on ``camera_0/image_raw`` and times, for
+each image, how long until the ``vibr_msgs/ActionCommand`` carrying its stamp comes back from
+the policy node (the installed ``policy`` executable, a separate process). Images go one at a
+time (the next after the answer to the previous one), so the figure is latency, not queueing.
+The policy is a freshly initialised VIBR-SAC agent of the paper's network size, exported as a
+deployed policy would be (untrained weights cost the same to run), unless ``--policy`` names one.
+
+Prints a table and, last, one JSON line with p50_ms_84, p99_ms_84, p50_ms_640, p99_ms_640.
+
+    source ros_ws/env.bash && python benchmarks/policy_latency.py [--images 500] [--policy FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vibr_learner.latency import LatencyStats
+
+REPO = Path(__file__).resolve().parents[1]
+EXECUTABLE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "policy"
+SIZES = {"84": (84, 84), "640": (480, 640)}  # key -> (height, width)
+# 640x480 rgb8 exceeds Fast DDS's default 512 KiB shared-memory segment (docs/deployment.md).
+LARGE_IMAGES_PROFILE = REPO / "src" / "vibr_learner" / "config" / "fastdds_large_images.xml"
+
+
+def export_fresh_policy(path: Path, task: str = "cartpole_swingup") -> None:
+    """An untrained VIBR-SAC policy of the paper's size (84x84, frame stack 3), exported."""
+    from vibr_learner.agent.config import AgentConfig
+    from vibr_learner.agent.sac import VIBRSAC
+    from vibr_learner.export import export_policy
+
+    agent = VIBRSAC(obs_shape=(9, 84, 84), action_dim=1, num_views=2, config=AgentConfig(), device="cpu")
+    export_policy(agent, path, {"task": task, "action_low": [-1.0], "action_high": [1.0], "image_size": 84,
+                                "frame_stack": 3, "observer": "C0-train-cam0-seed0", "algo": "vibr", "step": 0})
+
+
+def measure(publisher, received: dict[int, float], executor, height: int, width: int,
+            count: int, warmup: int, timeout_s: float = 2.0) -> tuple[np.ndarray, int]:
+    """Latencies (s) of ``count`` images of ``height x width`` after ``warmup`` untimed ones,
+    and how many images got no action within ``timeout_s`` (lost on the way)."""
+    from sensor_msgs.msg import Image
+
+    rng = np.random.default_rng(height * width)
+    messages = [Image(height=height, width=width, encoding="rgb8", step=width * 3,
+                      data=rng.integers(0, 256, (height, width, 3), dtype=np.uint8).tobytes()) for _ in range(4)]
+    latencies, lost = [], 0
+    for i in range(warmup + count):
+        msg = messages[i % 4]
+        now_ns = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+        sent = time.perf_counter()
+        publisher.publish(msg)
+        while now_ns not in received and time.perf_counter() - sent < timeout_s:
+            executor.spin_once(timeout_sec=0.005)
+        if now_ns not in received:
+            lost += 1
+        elif i >= warmup:
+            latencies.append(received[now_ns] - sent)
+        received.clear()
+        time.sleep(0.002)  # a camera's pause between frames; keeps the frame stack pushing
+    return np.asarray(latencies), lost
+
+
+def node_latency(diagnostics: list, executor, after: float) -> dict[str, str]:
+    """The policy node's own latency figures from its first /diagnostics published after ``after``."""
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        fresh = [values for arrival, values in diagnostics if arrival > after]
+        if fresh:
+            return fresh[0]
+    return {}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--images", type=int, default=500, help="timed images per size")
+    parser.add_argument("--warmup", type=int, default=30, help="untimed images per size first")
+    parser.add_argument("--policy", type=Path, default=None, help="exported policy (default: a fresh one)")
+    parser.add_argument("--num-threads", type=int, default=1, help="torch threads of the policy node")
+    args = parser.parse_args()
+    if not EXECUTABLE.exists():
+        print(f"{EXECUTABLE} is not built; run ros_ws/setup", file=sys.stderr)
+        return 1
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(random.randint(101, 200)))
+    env.pop("ROS_STATIC_PEERS", None)
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(LARGE_IMAGES_PROFILE))
+    os.environ.update(env)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+    from vibr_msgs.msg import ActionCommand
+
+    with tempfile.TemporaryDirectory() as tmp:
+        policy = args.policy or Path(tmp) / "policy.pt"
+        if args.policy is None:
+            export_fresh_policy(policy)
+        proc = subprocess.Popen(
+            [str(EXECUTABLE), "--ros-args", "-p", f"policy:={policy}", "-p", "step_info_topic:=''",
+             "-p", f"num_threads:={args.num_threads}", "-p", "image_timeout_s:=5.0",
+             "-p", "diagnostics_period_s:=0.5", "-p", f"latency_window:={args.images}"],
+            env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        rclpy.init()
+        node = rclpy.create_node("policy_latency_benchmark")
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        received: dict[int, float] = {}
+
+        def on_action(msg: ActionCommand) -> None:
+            received[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = time.perf_counter()
+
+        node.create_subscription(ActionCommand, "action", on_action, 10)
+        diagnostics: list[tuple[float, dict[str, str]]] = []
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: diagnostics.append(
+            (time.monotonic(), {kv.key: kv.value for status in msg.status for kv in status.values})), 10)
+        publisher = node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
+        results: dict[str, tuple[np.ndarray, int, dict[str, str]]] = {}
+        try:
+            deadline = time.monotonic() + 60
+            while publisher.get_subscription_count() == 0 or node.count_publishers("action") == 0:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the policy node did not come up: {proc.stderr.read() if proc.poll() is not None else 'timeout'}")
+                executor.spin_once(timeout_sec=0.05)
+            time.sleep(0.5)  # both directions matched
+            for key, (height, width) in SIZES.items():
+                latencies, lost = measure(publisher, received, executor, height, width, args.images, args.warmup)
+                results[key] = (latencies, lost, node_latency(diagnostics, executor, time.monotonic()))
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown()
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+
+    print(f"policy node latency, image published -> action received, {args.images} images per size, "
+          f"torch threads {args.num_threads}, {os.cpu_count()} CPUs, "
+          f"Fast DDS profile {env['FASTRTPS_DEFAULT_PROFILES_FILE']}")
+    print(f"{'input':>10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'mean ms':>8} {'lost':>5} "
+          f"{'node p50':>9} {'node p99':>9}")
+    summary: dict[str, float] = {}
+    for key, (height, width) in SIZES.items():
+        latencies, lost, inside = results[key]
+        stats = LatencyStats(window=max(1, len(latencies)))
+        for seconds in latencies:
+            stats.add(seconds)
+        s = stats.summary()
+        print(f"{f'{width}x{height}':>10} {s.p50_ms:8.3f} {s.p99_ms:8.3f} {s.max_ms:8.3f} "
+              f"{latencies.mean() * 1e3:8.3f} {lost:5d} {inside.get('latency_p50_ms', '?'):>9} "
+              f"{inside.get('latency_p99_ms', '?'):>9}")
+        summary[f"p50_ms_{key}"] = round(s.p50_ms, 3)
+        summary[f"p99_ms_{key}"] = round(s.p99_ms, 3)
+    print("(node p50/p99: inside the policy node, from the image callback to the publication of the action)")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
