@@ -5,6 +5,7 @@ follow DCS (``suite_utils.py``, ``color.py``, ``camera.py``, ``background.py``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,13 +30,15 @@ class ColourWalk:
 
 def sphere_to_cart(radius: float, azimuth: float, polar: float) -> np.ndarray:
     """Cartesian point of spherical (radius, azimuth from +x, polar angle from +z)."""
-    return radius * np.array([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)])
+    sin_polar = math.sin(polar)
+    return np.array([radius * sin_polar * math.cos(azimuth), radius * sin_polar * math.sin(azimuth),
+                     radius * math.cos(polar)])
 
 
-def cart_to_sphere(point: np.ndarray) -> np.ndarray:
+def cart_to_sphere(point: np.ndarray) -> tuple[float, float, float]:
     """(radius, azimuth, polar) of a Cartesian point; the inverse of sphere_to_cart."""
-    return np.array([np.linalg.norm(point), np.arctan2(point[1], point[0]),
-                     np.arctan2(np.linalg.norm(point[:2]), point[2])])
+    x, y, z = float(point[0]), float(point[1]), float(point[2])
+    return math.sqrt(x * x + y * y + z * z), math.atan2(y, x), math.atan2(math.hypot(x, y), z)
 
 
 def _axis_angle(axis: np.ndarray, cos: float, sin: float) -> np.ndarray:
@@ -47,10 +50,10 @@ def _axis_angle(axis: np.ndarray, cos: float, sin: float) -> np.ndarray:
 def look_at_upright(target: np.ndarray, eye: np.ndarray) -> np.ndarray:
     """Camera frame (MuJoCo: looks along -z) at ``eye`` facing ``target`` with no roll: yaw then
     pitch, as DCS does when it keeps the camera in the upper half-space."""
-    d = (target - eye) / np.linalg.norm(target - eye)
-    yaw = np.arctan2(d[0], d[1])
-    pitch = np.arctan2(d[2], np.linalg.norm(d[:2])) + np.pi / 2  # from looking at -z
-    cp, sp, cy, sy = np.cos(pitch), np.sin(pitch), np.cos(-yaw), np.sin(-yaw)
+    dx, dy, dz = (float(v) for v in target - eye)
+    yaw = math.atan2(dx, dy)
+    pitch = math.atan2(dz, math.hypot(dx, dy)) + math.pi / 2  # from looking at -z
+    cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(-yaw), math.sin(-yaw)
     rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
     return rz @ rx
@@ -130,19 +133,18 @@ class CameraWalk:
         """Advances the walk one agent step; returns the camera's world position and 3x3 frame.
         ``cam_pos``/``cam_mat`` are the task's own camera pose now (for a moving camera)."""
         self._vel = self._vel + self._rng.standard_normal(3) * self._vel_std
-        self._roll_vel += self._rng.standard_normal() * self._roll_std
-        speed = np.linalg.norm(self._vel)
+        self._roll_vel += float(self._rng.standard_normal()) * self._roll_std
+        speed = float(np.linalg.norm(self._vel))
         if speed > self._max_vel:
             self._vel *= self._max_vel / speed
-        self._roll_vel = float(np.clip(self._roll_vel, -self._max_roll_vel, self._max_roll_vel))
+        self._roll_vel = _clip(self._roll_vel, -self._max_roll_vel, self._max_roll_vel)
         b = self.bounds
         here = sphere_to_cart(self.radius, self.azimuth, self.polar)
         r, az, po = cart_to_sphere(here + self._vel)
-        self.radius, self.azimuth, self.polar = (float(np.clip(r, *b.radius)), float(np.clip(az, *b.azimuth)),
-                                                 float(np.clip(po, *b.polar)))
+        self.radius, self.azimuth, self.polar = _clip(r, *b.radius), _clip(az, *b.azimuth), _clip(po, *b.polar)
         there = sphere_to_cart(self.radius, self.azimuth, self.polar)
         self._vel = there - here
-        roll = float(np.clip(self.roll + self._roll_vel, *b.roll))
+        roll = _clip(self.roll + self._roll_vel, *b.roll)
         self._roll_vel = roll - self.roll
         self.roll = roll
         look_at = look_at_upright if self.upper_half else look_at_shortest
@@ -150,9 +152,13 @@ class CameraWalk:
             pos, target = there, self._target
         else:
             pos, target = there + agent_pos, look_at_point(cam_pos, cam_mat, agent_pos)
-        c, s = np.cos(self.roll), np.sin(self.roll)
+        c, s = math.cos(self.roll), math.sin(self.roll)
         roll_mat = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return pos, look_at(target, pos) @ roll_mat
+
+
+def _clip(value: float, low: float, high: float) -> float:
+    return low if value < low else high if value > high else value
 
 
 def _limit(interval: tuple[float, float], low: float, high: float) -> tuple[float, float]:
