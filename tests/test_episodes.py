@@ -138,6 +138,9 @@ def test_unfinished_part_file_of_a_killed_writer_is_salvaged(tmp_path, cartpole)
     [episode] = read_episodes(part, salvage=True)
     assert 0 < len(episode.steps) <= 12
     assert_same_steps(episode.steps, steps[: len(episode.steps)])
+    # In a folder, an unfinished file is skipped (with a warning) unless salvaging.
+    assert read_episodes(tmp_path) == []
+    assert len(read_episodes(tmp_path, salvage=True)[0].steps) == len(episode.steps)
     writer._file.close()
 
 

@@ -423,7 +423,7 @@ class EpisodeRecorder:
 
     def __init__(self, output_dir: str | os.PathLike, num_views: int, namespace: str = "",
                  seed: int | None = None, prefix: str | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 max_buffered_stamps: int = 64, linger_s: float = 1.0) -> None:
+                 max_buffered_stamps: int = 64, linger_s: float = 1.0, record_action: bool = True) -> None:
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.num_views = num_views
@@ -441,7 +441,9 @@ class EpisodeRecorder:
         self._decode_step_info = DecoderFactory().decoder_for(
             "cdr", Schema(id=0, name=STEP_INFO_TYPE, encoding="ros2msg",
                           data=message_definition(STEP_INFO_TYPE).encode()))
-        self._expected = [camera_topic(k) for k in range(num_views)] + [JOINT_STATES_TOPIC, ACTION_TOPIC]
+        self._expected = [camera_topic(k) for k in range(num_views)] + [JOINT_STATES_TOPIC]
+        if record_action:
+            self._expected.append(ACTION_TOPIC)
 
     def add(self, relative_topic: str, cdr: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Takes one message of ``relative_topic`` (e.g. ``camera_0/image_raw``) as CDR bytes."""
@@ -764,13 +766,15 @@ def iter_episodes(paths: str | os.PathLike | Iterable[str | os.PathLike], salvag
                   num_views: int | None = None) -> Iterator[Episode]:
     """Yields the episodes of MCAP files (or of every ``*.mcap`` in a folder), file by file.
 
+    Unfinished ``.part`` files in a folder (a recorder still writing, or killed) are skipped
+    with a warning unless ``salvage``; named explicitly, they are read like any file.
     ``num_views`` defaults to the file's metadata record, else to the camera topics present.
     Raises :class:`McapError` for a file that is truncated or corrupt (unless ``salvage``),
     that lacks a needed topic (listing those present), or has a topic of the wrong type.
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
-    for path in _expand(paths):
+    for path in _expand(paths, salvage):
         if not path.is_file():
             raise McapError(path, "no such file")
         yield from _assemble(path, _read_raw(path, salvage), num_views)
@@ -782,13 +786,20 @@ def read_episodes(paths: str | os.PathLike | Iterable[str | os.PathLike], salvag
     return list(iter_episodes(paths, salvage=salvage, num_views=num_views))
 
 
-def _expand(paths: Iterable[str | os.PathLike]) -> list[Path]:
+def _expand(paths: Iterable[str | os.PathLike], salvage: bool) -> list[Path]:
+    """Files as given; a folder's ``*.mcap``, and its unfinished ``*.mcap.part`` when salvaging."""
     out: list[Path] = []
     for p in map(Path, paths):
-        if p.is_dir():
-            out += sorted(p.glob(f"*{MCAP_SUFFIX}")) + sorted(p.glob(f"*{MCAP_SUFFIX}{PART_SUFFIX}"))
-        else:
+        if not p.is_dir():
             out.append(p)
+            continue
+        out += sorted(p.glob(f"*{MCAP_SUFFIX}"))
+        parts = sorted(p.glob(f"*{MCAP_SUFFIX}{PART_SUFFIX}"))
+        if salvage:
+            out += parts
+        elif parts:
+            log.warning("%s: skipping %d unfinished .part file(s) (%s); salvage=True reads them",
+                        p, len(parts), ", ".join(f.name for f in parts))
     return out
 
 

@@ -63,7 +63,8 @@ class RecorderNode(Node):
         self.recorder = EpisodeRecorder(
             Path(value("output")).expanduser(), num_views=cameras, namespace=self.get_namespace(),
             seed=None if seed < 0 else seed, prefix=value("prefix") or None, chunk_size=int(value("chunk_size")),
-            max_buffered_stamps=int(value("max_buffered_stamps")), linger_s=float(value("linger_s")))
+            max_buffered_stamps=int(value("max_buffered_stamps")), linger_s=float(value("linger_s")),
+            record_action=bool(value("record_action")))
         self.rejected = 0
         self._files_reported = 0
         depth = int(value("queue_depth"))
