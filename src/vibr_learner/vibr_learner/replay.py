@@ -1,7 +1,8 @@
 """Multi-view replay: K views per time step, each frame stored once as uint8.
 
 Time steps go into a ring of `capacity + frame_stack` slots in the order dm_env yields
-them; a slot holds the K frames of one step, the action that led to it, its reward and
+them; a slot holds the K frames of one step (channels first, so that building stacks
+copies whole image planes), the action that led to it, its reward and
 discount, and its step index within the episode. Frame stacks are rebuilt from indices at
 sampling time (at an episode's start the first frame repeats, as in dm_env's frame
 stacking), so no frame is stored three times. The slot of an episode's first step holds
@@ -46,7 +47,8 @@ class MultiViewReplay:
         self.frame_stack = int(frame_stack)
         self.rng = np.random.default_rng(seed)
         slots = self.capacity + self.frame_stack  # the extra slots hold the oldest stacks' frames
-        self._frames = np.empty((slots, self.num_views, *self.frame_shape), np.uint8)
+        height, width, channels = self.frame_shape
+        self._frames = np.empty((slots, self.num_views, channels, height, width), np.uint8)
         self._action = np.zeros((slots, self.action_dim), np.float32)
         self._reward = np.zeros(slots, np.float32)
         self._discount = np.zeros(slots, np.float32)
@@ -77,7 +79,7 @@ class MultiViewReplay:
             if not (np.isfinite(reward) and np.isfinite(discount)):
                 raise ReplayError(f"reward and discount must be finite, got {reward}, {discount}")
         slot = self._total % self._slots
-        self._frames[slot] = views
+        self._frames[slot] = views.transpose(0, 3, 1, 2)
         if first:
             self._episode_step = 0
             self._action[slot] = 0.0
@@ -110,14 +112,13 @@ class MultiViewReplay:
         arrays = (self._frames, self._action, self._reward, self._discount, self._step)
         return sum(a.nbytes for a in arrays) / self.capacity
 
-    def _stack_indices(self, index: np.ndarray) -> np.ndarray:
-        """Absolute indices [B, 2, F] of the obs and next_obs stacks of transitions `index`
-        (oldest frame first), the first frame repeated at an episode's start."""
-        step = self._step[index % self._slots].astype(np.int64)[:, None]  # >= 1
-        back = np.arange(self.frame_stack - 1, -1, -1)[None, :]
-        next_frames = index[:, None] - np.minimum(back, step)
-        obs_frames = index[:, None] - 1 - np.minimum(back, step - 1)
-        return np.stack([obs_frames, next_frames], axis=1)
+    def _stack_frames(self, index: np.ndarray) -> np.ndarray:
+        """Absolute indices [B, F+1] of the frames that transitions `index` need, oldest
+        first: obs is frames [0, F), next_obs frames [1, F+1). Frames before the episode's
+        start are replaced by its first frame."""
+        start = index - self._step[index % self._slots].astype(np.int64)  # episode's first step
+        window = index[:, None] - self.frame_stack + np.arange(self.frame_stack + 1)[None, :]
+        return np.maximum(window, start[:, None])
 
     def sample(self, batch_size: int, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
         """Uniform batch: obs, next_obs [B, K, 3F, H, W] uint8, action [B, A], reward [B], discount [B]."""
@@ -131,10 +132,13 @@ class MultiViewReplay:
                 break
             index[bad] = self.rng.integers(lo, self._total, size=int(bad.sum()))
         slots = index % self._slots
-        frames = self._frames[self._stack_indices(index) % self._slots]  # [B, 2, F, K, H, W, 3]
+        frames = torch.from_numpy(np.take(self._frames, self._stack_frames(index) % self._slots, axis=0))
         h, w, c = self.frame_shape
-        stacks = (torch.from_numpy(frames).permute(1, 0, 3, 2, 6, 4, 5)  # [2, B, K, F, 3, H, W]
-                  .reshape(2, batch_size, self.num_views, self.frame_stack * c, h, w))
+        f = self.frame_stack
+
+        def stacks(part: torch.Tensor) -> torch.Tensor:  # [B, F, K, 3, H, W] -> [B, K, 3F, H, W]
+            return part.permute(0, 2, 1, 3, 4, 5).reshape(batch_size, self.num_views, f * c, h, w)
+
         device = torch.device(device)
         pin = device.type == "cuda"
 
@@ -142,8 +146,8 @@ class MultiViewReplay:
             return (x.pin_memory() if pin else x).to(device, non_blocking=pin)
 
         return {
-            "obs": put(stacks[0]),
-            "next_obs": put(stacks[1]),
+            "obs": put(stacks(frames[:, :f])),
+            "next_obs": put(stacks(frames[:, 1:])),
             "action": put(torch.from_numpy(self._action[slots])),
             "reward": put(torch.from_numpy(self._reward[slots])),
             "discount": put(torch.from_numpy(self._discount[slots])),
