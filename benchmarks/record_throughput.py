@@ -4,7 +4,8 @@ Starts a vibr_sim node in realtime mode with ``rate_hz: 0`` (as fast as it can s
 cameras, C0 + C2) and the recorder node beside it (separate processes, loopback DDS, a domain
 of their own), lets them run, stops them, and reads the recorder's counts and files: steps the
 simulator made (from the step indices), steps whose step_info reached the recorder, steps
-written complete (all K images, joint state, step info), and the core's own throughput
+written complete (all K images, joint state, step info), the recorder's CPU use (cores), and
+the core's own throughput
 (EpisodeRecorder fed in-process, no DDS). Prints a table and, last, one JSON line.
 
     source ros_ws/env.bash && python benchmarks/record_throughput.py [--seconds 10]
@@ -54,6 +55,12 @@ def core_steps_per_s(steps: int = 2000) -> float:
         return steps / (time.perf_counter() - started)
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
@@ -74,7 +81,9 @@ def main() -> None:
                                 "-p", "rate_hz:=0.0", "-p", "observers:=[C0, C2]"],
                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
+            cpu_start = cpu_seconds(recorder.pid)
             time.sleep(args.seconds)
+            recorder_cpu = (cpu_seconds(recorder.pid) - cpu_start) / args.seconds
         finally:
             os.killpg(sim.pid, signal.SIGINT)
             sim.wait(timeout=20)
@@ -95,11 +104,12 @@ def main() -> None:
         "step_info_recorded": stats["steps"], "complete_steps_written": complete,
         "step_gaps": stats["step_gaps"],
         "images_missing": {k: v for k, v in stats["missing"].items() if k != "action"},
-        "complete_fraction": complete / made if made else 0.0, "core_steps_per_s": core,
+        "complete_fraction": complete / made if made else 0.0, "recorder_cpu_cores": recorder_cpu,
+        "core_steps_per_s": core,
     }
     print(f"{'measure':<32}{'value':>14}")
     for key, value in results.items():
-        shown = f"{value:.1f}" if isinstance(value, float) else str(value)
+        shown = f"{value:.2f}" if isinstance(value, float) else str(value)
         print(f"{key:<32}{shown:>14}")
     print("(files between the first and last step_info the recorder saw; the machine may be shared)")
     print(json.dumps(results))
