@@ -11,6 +11,7 @@ import pytest
 from dm_control import suite
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 
 from vibr_learner.episodes import (
@@ -105,6 +106,12 @@ def test_written_episode_reads_back_identically(tmp_path, cartpole):
                for c in summary.channels.values())
     assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
     assert len(summary.chunk_indexes) > 2
+    # A generic ROS 2 MCAP consumer decodes every message from the schemas alone.
+    with open(path, "rb") as f:
+        decoded = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
+    assert len(decoded) == summary.statistics.message_count
+    rewards = [m.reward for _, c, _, m in decoded if c.topic == "/step_info"]
+    assert rewards == [s.reward for s in steps]
 
 
 def test_file_cut_in_half_gives_clear_error_and_salvaged_prefix(tmp_path, cartpole):
