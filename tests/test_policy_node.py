@@ -361,14 +361,18 @@ def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, messag
     assert message in proc.stdout.read()
 
 
-def test_closed_loop_the_policy_node_alone_drives_the_simulator_from_one_camera(tmp_path, processes, ros_env):
+@pytest.mark.parametrize("views", [[0], [0, 1]], ids=["one_camera", "ensemble_of_two"])
+def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path, processes, ros_env):
+    """Deployment as evaluated: the sim in lockstep, advanced only by the policy node's actions,
+    which serves camera_0 alone (or, ensembling, both cameras joined by stamp)."""
     from vibr_sim.client import SimClient
 
     policy_file = make_policy(tmp_path / "cartpole.pt", task="cartpole_swingup", action_low=[-1.0],
                               action_high=[1.0])
     sim = processes.executable("vibr_sim", "sim", ["--ros-args", "-p", "observers:=[C0, C2]",
                                                    "-p", "image_size:=48"], env=ros_env)
-    policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=10.0")
+    topics = ", ".join(f"camera_{v}/image_raw" for v in views)
+    policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=10.0", f"image_topics:=[{topics}]")
     client = SimClient(num_views=2)
     try:
         actions: list[ActionCommand] = []
@@ -378,7 +382,8 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator_from_one_camera(
         wait_for(lambda: (policy.poll() is None and graph.count_subscribers("/camera_0/image_raw") >= 2
                           and graph.count_subscribers("/step_info") >= 2 and graph.count_publishers("/action") >= 1),
                  30, "the policy node to join the simulator's topics")
-        assert graph.count_subscribers("/camera_1/image_raw") == 1  # the client's only: one camera serves
+        # The client subscribes to both cameras; the policy node only to those it serves.
+        assert graph.count_subscribers("/camera_1/image_raw") == 1 + (1 in views)
         time.sleep(0.5)
         response, first = client.reset(seed=3)
         episode, steps = response.episode_index, 15
@@ -386,17 +391,17 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator_from_one_camera(
         last = client.wait_step(episode, steps, timeout=60)
         assert last.info.step_index == steps and not last.info.first
 
-        # Each step was answered once, by the action the core computes from camera_0 alone.
+        # Each step was answered once, by the action the core computes from the served cameras.
         server = PolicyServer(load_policy(policy_file, device="cpu"))
         for k in range(steps):
             step = client.wait_step(episode, k)
             answers = [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)]
             assert len(answers) == 1, f"step {k}: {len(answers)} actions"
             assert answers[0].header.stamp == step.info.header.stamp
-            image = step.images[0]
-            frame = server.frame(image.encoding, image.height, image.width, image.step, image.data)
+            frames = np.stack([server.frame(m.encoding, m.height, m.width, m.step, m.data)
+                               for m in (step.images[v] for v in views)])
             mark = StepMark(episode, k, bool(step.info.first))
-            expected = server.act(Observation(step.stamp_ns, frame[None], mark), now_s=0.01 * k)
+            expected = server.act(Observation(step.stamp_ns, frames, mark), now_s=0.01 * k)
             assert expected.restarted == (k == 0)
             np.testing.assert_allclose(answers[0].data, expected.action, rtol=1e-5, atol=1e-6)
     finally:
