@@ -119,6 +119,15 @@ def test_iqm_curve_per_point():
     assert np.all(np.diff(point) > 0)
 
 
+def test_compare_gaps_reads_the_intervals():
+    e = ev.Estimate
+    summary = {"vibr": {"gap": {"C4": e(0.1, 0.05, 0.15)}}, "erm": {"gap": {"C4": e(0.3, 0.2, 0.4)}},
+               "drq": {"gap": {"C4": e(0.12, 0.0, 0.3)}}, "fm": {"gap": {"C4": e(0.0, -0.1, 0.02)}}}
+    text = ev.compare_gaps(summary, "vibr", "C4")
+    assert "lower than erm's" in text and "not resolved from (overlapping intervals) drq's" in text
+    assert "higher than fm's" in text
+
+
 def test_table_json_and_plots(tmp_path):
     summary = {algo: ev.curriculum_summary({"C0": SCORES, "C1": SCORES * f}, reps=200)
                for algo, f in (("vibr", 0.9), ("drq", 0.6))}

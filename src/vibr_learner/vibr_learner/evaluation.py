@@ -157,6 +157,25 @@ def _fmt(e: Estimate) -> str:
     return "n/a" if math.isnan(e.point) else f"{e.point:.3f} [{e.low:.3f}, {e.high:.3f}]"
 
 
+def compare_gaps(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]], algo: str, domain: str) -> str:
+    """One sentence per other algo: is ``algo``'s gap on ``domain`` lower, higher, or not
+    resolved (overlapping intervals)?"""
+    mine = summary[algo]["gap"][domain]
+    parts = []
+    for other, s in summary.items():
+        if other == algo or domain not in s["gap"]:
+            continue
+        theirs = s["gap"][domain]
+        if mine.high < theirs.low:
+            verdict = "lower than"
+        elif mine.low > theirs.high:
+            verdict = "higher than"
+        else:
+            verdict = "not resolved from (overlapping intervals)"
+        parts.append(f"{algo}'s gap on {domain} ({_fmt(mine)}) is {verdict} {other}'s ({_fmt(theirs)})")
+    return "; ".join(parts) + "." if parts else ""
+
+
 def summary_markdown(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]]) -> str:
     """Two markdown tables (IQM, gap): one row per algo, one column per domain, ``point [low, high]``."""
     lines: list[str] = []
@@ -222,7 +241,8 @@ def plot_curriculum(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]],
 
 
 def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], path: str | Path,
-                           reps: int = DEFAULT_REPS, seed: int = 0, title: str = "") -> Path:
+                           reps: int = DEFAULT_REPS, seed: int = 0, title: str = "",
+                           xlabel: str = "agent steps") -> Path:
     """IQM over training with its interval band, one panel per domain, one line per algo.
 
     ``curves[algo][domain] = (steps [P], scores [runs, tasks, P])``.
@@ -239,10 +259,10 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
             (line,) = ax.plot(steps, point, label=algo)
             ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.25)
         ax.set_title(domain)
-        ax.set_xlabel("gradient steps")
+        ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("IQM (normalized return)")
     axes[0][0].legend(fontsize=8)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, y=1.03)
     return save_figure(fig, path)
