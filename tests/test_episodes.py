@@ -166,6 +166,17 @@ def test_corrupt_chunk_is_named_with_its_offset(tmp_path, cartpole):
     assert_same_steps(salvaged[0].steps, steps[: len(salvaged[0].steps)])
 
 
+def test_not_an_mcap_file_is_named(tmp_path):
+    path = tmp_path / "notes.mcap"
+    path.write_text("not a recording\n")
+    with pytest.raises(McapError, match=r"notes.mcap at byte 0: not an MCAP file"):
+        read_episodes(path)
+    with pytest.raises(McapError, match="not an MCAP file"):
+        read_episodes(path, salvage=True)
+    with pytest.raises(McapError, match="no such file"):
+        read_episodes(tmp_path / "absent.mcap")
+
+
 def write_rosbag2_style(path, episodes_by_ns):
     """A file laid out as ``ros2 bag record -s mcap`` writes it: rclpy-serialized CDR, absolute
     topics under a namespace, offered_qos_profiles per channel, a ``rosbag2`` metadata record,

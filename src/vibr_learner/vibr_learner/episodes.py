@@ -597,6 +597,8 @@ class _RawFile:
 
 def _describe_break(path: Path, offset: int, cause: BaseException) -> str:
     size = path.stat().st_size
+    if isinstance(cause, mcap.exceptions.InvalidMagic):
+        return f"not an MCAP file ({size} bytes; {type(cause).__name__}: {cause})"
     with open(path, "rb") as f:
         f.seek(offset)
         head = f.read(9)
@@ -646,7 +648,11 @@ def _read_raw(path: Path, salvage: bool) -> _RawFile:
                 offset = f.tell()
             return raw
         except _READ_ERRORS as cause:
-            problem = _describe_break(path, offset if offset else 0, cause)
+            if offset == 0 and not isinstance(cause, mcap.exceptions.InvalidMagic) and path.stat().st_size >= 8:
+                offset = 8  # the magic was fine: the first record broke
+            problem = _describe_break(path, offset, cause)
+            if isinstance(cause, mcap.exceptions.InvalidMagic):
+                raise McapError(path, problem, 0) from cause  # nothing to salvage
             if not salvage:
                 raise McapError(path, f"{problem}; {len(raw.messages)} complete messages precede it "
                                       "(read with salvage=True / --salvage to keep them)", offset) from cause
