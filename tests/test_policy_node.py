@@ -353,7 +353,9 @@ def test_node_never_publishes_a_nan_action(nan_policy_file, rig, processes, ros_
 @pytest.mark.parametrize("params, message", [
     ((), "parameter 'policy' (the exported policy file) is required"),
     (("policy:=/nonexistent/policy.pt",), "/nonexistent/policy.pt: not a loadable exported policy"),
-])
+    (("policy:=p.pt", "image_timeout_s:=0.0"), "parameter 'image_timeout_s' must be positive, got 0.0"),
+    (("policy:=p.pt", "image_timeout_s:=1"), "image_timeout_s"),  # an int where a double is declared
+], ids=["no_policy", "missing_file", "zero_timeout", "wrong_type"])
 def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, message, processes, ros_env):
     args = ["--ros-args"] + [a for p in params for a in ("-p", p)]
     proc = processes.executable("vibr_learner", "policy", args, env=ros_env)

@@ -18,7 +18,7 @@ import yaml
 from ament_index_python.packages import get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -52,11 +52,22 @@ SAFE_ACTION_DESCRIPTION = ("action (task units, one value per actuator, within t
                            "watchdog and instead of a non-finite policy output; default zeros")
 
 
-def yaml_defaults(path: Path | None = None) -> dict[str, Any]:
-    """The ``/**: ros__parameters`` of config/policy.yaml (installed in the package's share)."""
-    path = path or Path(get_package_share_directory("vibr_learner")) / "config" / "policy.yaml"
-    with open(path) as f:
-        return yaml.safe_load(f)["/**"]["ros__parameters"]
+POSITIVE = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s", "diagnostics_period_s", "latency_window",
+            "num_threads")
+
+
+def yaml_defaults() -> dict[str, Any]:
+    """The ``/**: ros__parameters`` of config/policy.yaml (the installed share folder, else the
+    source tree)."""
+    try:
+        path = Path(get_package_share_directory("vibr_learner")) / "config" / "policy.yaml"
+    except LookupError:
+        path = Path(__file__).resolve().parents[2] / "config" / "policy.yaml"
+    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
+    missing = sorted(set(PARAMETERS) - set(values))
+    if missing:
+        raise RuntimeError(f"{path} lacks defaults for {missing}")
+    return values
 
 
 def stamp_ns(header: Header) -> int:
@@ -71,8 +82,6 @@ class PolicyNode(Node):
         super().__init__("policy", **kwargs)
         defaults = yaml_defaults()
         for name, description in PARAMETERS.items():
-            if name not in defaults:
-                raise ValueError(f"config/policy.yaml lacks a default for parameter {name!r}")
             self.declare_parameter(name, defaults[name], ParameterDescriptor(description=description))
         self.declare_parameter("safe_action", Parameter.Type.DOUBLE_ARRAY,
                                ParameterDescriptor(description=SAFE_ACTION_DESCRIPTION))
@@ -82,9 +91,12 @@ class PolicyNode(Node):
         if not policy_path:
             raise ValueError("parameter 'policy' (the exported policy file) is required: "
                              "--ros-args -p policy:=<file>")
+        for name in POSITIVE:
+            if not value(name) > 0:
+                raise ValueError(f"parameter {name!r} must be positive, got {value(name)!r}")
         import torch  # imported late: a missing parameter should not wait for torch to load
 
-        torch.set_num_threads(max(1, int(value("num_threads"))))
+        torch.set_num_threads(int(value("num_threads")))
         from vibr_learner.export import load_policy
 
         self.image_topics: list[str] = list(value("image_topics"))
@@ -221,7 +233,7 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args)
     try:
         node = PolicyNode()
-    except (ValueError, OSError, RuntimeError) as err:
+    except (ValueError, OSError, RuntimeError, ParameterException) as err:
         print(f"policy: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
