@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+import yaml
 from ament_index_python.packages import get_package_share_directory
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -27,7 +28,6 @@ from sensor_msgs.msg import Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_learner.episodes import ACTION_TOPIC, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder, camera_topic
-from vibr_learner.nodes.policy import yaml_defaults
 
 # Every parameter's description; the defaults live in config/record.yaml.
 PARAMETERS: dict[str, str] = {
@@ -45,15 +45,26 @@ PARAMETERS: dict[str, str] = {
 }
 
 
+def record_defaults() -> dict[str, Any]:
+    """The ``/**: ros__parameters`` of config/record.yaml (installed share folder, else the source tree)."""
+    try:
+        path = Path(get_package_share_directory("vibr_learner")) / "config" / "record.yaml"
+    except LookupError:
+        path = Path(__file__).resolve().parents[2] / "config" / "record.yaml"
+    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
+    missing = sorted(set(PARAMETERS) - set(values))
+    if missing:
+        raise ValueError(f"{path} lacks defaults for {missing}")
+    return values
+
+
 class RecorderNode(Node):
     """Subscribes raw to one simulator's topics and feeds an :class:`EpisodeRecorder`."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
-        defaults = yaml_defaults(Path(get_package_share_directory("vibr_learner")) / "config" / "record.yaml")
+        defaults = record_defaults()
         for name, description in PARAMETERS.items():
-            if name not in defaults:
-                raise ValueError(f"config/record.yaml lacks a default for parameter {name!r}")
             self.declare_parameter(name, defaults[name], ParameterDescriptor(description=description))
         value = lambda name: self.get_parameter(name).value  # noqa: E731
         cameras = int(value("cameras"))
