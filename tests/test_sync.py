@@ -138,6 +138,15 @@ def test_takes_the_real_step_info_message():
     assert step.first and step.episode_index == 3 and step.observer_names == ["C0"]
 
 
+def test_synced_step_has_every_world_step_field():
+    """The learner treats a SyncedStep as a WorldStep (docs/architecture.md)."""
+    from dataclasses import fields
+
+    from vibr_sim.world import WorldStep
+
+    assert {f.name for f in fields(WorldStep)} <= {f.name for f in fields(SyncedStep)}
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="num_views"):
         StepSynchronizer(num_views=0)
