@@ -102,8 +102,11 @@ def test_folded_pixel_scaling_equals_scaling_the_input():
     h = torch.relu(F.conv2d(x, encoder.first.weight, encoder.first.bias, stride=2))
     for conv in encoder.rest:
         h = torch.relu(conv(h))
-    expected = h.flatten(1)
+    expected = h.permute(0, 2, 3, 1).flatten(1)
     assert torch.allclose(encoder(pixels), expected, atol=1e-5)
     assert torch.equal(encoder(pixels), encoder(pixels.float()))
+    channels_last = encoder.to(memory_format=torch.channels_last)(
+        pixels.float().contiguous(memory_format=torch.channels_last))
+    assert torch.allclose(channels_last, expected, atol=1e-5)
     with pytest.raises(ValueError, match="too small"):
         Encoder((9, 14, 14))

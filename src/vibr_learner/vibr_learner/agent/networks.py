@@ -74,7 +74,9 @@ class Encoder(nn.Module):
         h = _relu(nn.functional.conv2d(x, weight, bias, stride=2))
         for conv in self.rest:
             h = _relu(conv(h))
-        return h.flatten(1)
+        # Flatten in (H, W, C) order: a free view of channels-last activations (NCHW order
+        # would copy them forward and backward). Only the order of the trunk's inputs changes.
+        return h.permute(0, 2, 3, 1).flatten(1)
 
 
 def _relu(x: torch.Tensor) -> torch.Tensor:
