@@ -102,8 +102,8 @@ def main() -> int:
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(LARGE_IMAGES_PROFILE))
     os.environ.update(env)
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from vibr_msgs.msg import ActionCommand
@@ -112,11 +112,12 @@ def main() -> int:
         policy = args.policy or Path(tmp) / "policy.pt"
         if args.policy is None:
             export_fresh_policy(policy)
+        log = open(Path(tmp) / "policy_node.log", "w+")  # a file: a full pipe would stall the node
         proc = subprocess.Popen(
             [str(EXECUTABLE), "--ros-args", "-p", f"policy:={policy}", "-p", "step_info_topic:=''",
              "-p", f"num_threads:={args.num_threads}", "-p", "image_timeout_s:=5.0",
              "-p", "diagnostics_period_s:=0.5", "-p", f"latency_window:={args.images}"],
-            env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log)
         rclpy.init()
         node = rclpy.create_node("policy_latency_benchmark")
         executor = SingleThreadedExecutor()
@@ -135,8 +136,11 @@ def main() -> int:
         try:
             deadline = time.monotonic() + 60
             while publisher.get_subscription_count() == 0 or node.count_publishers("action") == 0:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"the policy node did not come up: {proc.stderr.read() if proc.poll() is not None else 'timeout'}")
+                if proc.poll() is not None:
+                    log.seek(0)
+                    raise RuntimeError(f"the policy node exited: {log.read()}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the policy node's topics did not match within 60 s")
                 executor.spin_once(timeout_sec=0.05)
             time.sleep(0.5)  # both directions matched
             for key, (height, width) in SIZES.items():
@@ -153,6 +157,7 @@ def main() -> int:
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
+            log.close()
 
     print(f"policy node latency, image published -> action received, {args.images} images per size, "
           f"torch threads {args.num_threads}, {os.cpu_count()} CPUs, "
@@ -171,6 +176,7 @@ def main() -> int:
               f"{inside.get('latency_p99_ms', '?'):>9}")
         summary[f"p50_ms_{key}"] = round(s.p50_ms, 3)
         summary[f"p99_ms_{key}"] = round(s.p99_ms, 3)
+        summary[f"lost_{key}"] = lost
     print("(node p50/p99: inside the policy node, from the image callback to the publication of the action)")
     print(json.dumps(summary))
     return 0

@@ -133,6 +133,15 @@ def test_nonfinite_output_becomes_the_safe_action(nan_policy_file):
     assert server.nonfinite == 1
 
 
+def test_a_failing_policy_call_becomes_the_safe_action(policy_file):
+    server = PolicyServer(load_policy(policy_file, device="cpu"), safe_action=[0.5, 0.25])
+    wrong_size = np.zeros((1, 16, 16, 3), np.uint8)  # not fitted to the policy's 32x32: act raises
+    decision = server.act(Observation(0, wrong_size), 0.0)
+    assert decision.safe and "the policy failed" in decision.error
+    np.testing.assert_array_equal(decision.action, [0.5, 0.25])
+    assert (server.failures, server.nonfinite) == (1, 0)
+
+
 def test_safe_action_defaults_to_zeros_within_the_bounds_and_is_checked(policy_file):
     policy = load_policy(policy_file, device="cpu")
     np.testing.assert_array_equal(PolicyServer(policy).safe_action, [0.0, 0.0])

@@ -126,9 +126,10 @@ class ObservationJoiner:
 class Decision:
     """The action to publish for one observation and what led to it.
 
-    ``safe`` is True when the policy's output was not finite and ``action`` is the safe action
-    instead (``error`` says why). Without a step mark, ``episode_index`` counts frame-stack
-    restarts and ``step_index`` the observations since the last one.
+    ``safe`` is True when the policy's output was not finite (or the policy raised) and
+    ``action`` is the safe action instead (``error`` says why). Without a step mark,
+    ``episode_index`` counts frame-stack restarts and ``step_index`` the observations since
+    the last one.
     """
 
     action: np.ndarray
@@ -157,7 +158,8 @@ class PolicyServer:
         self.action_high = np.asarray(policy.metadata["action_high"], dtype=np.float64)
         self.safe_action = self._checked_safe_action(safe_action)
         self.restarts = 0
-        self.nonfinite = 0
+        self.nonfinite = 0  # outputs that were NaN, inf or of the wrong size
+        self.failures = 0  # observations answered with the safe action (non-finite output or an error)
         self._stack = FrameStack(policy.frame_stack)
         self._last_time_s: float | None = None
         self._episode = -1
@@ -209,10 +211,18 @@ class PolicyServer:
             stacks = self._stack.push(observation.frames)
             self._step += 1
         episode, step = (mark.episode_index, mark.step_index) if mark is not None else (self._episode, self._step)
-        action = np.asarray(self.policy.act(stacks), dtype=np.float64).reshape(-1)
+        try:
+            action = np.asarray(self.policy.act(stacks), dtype=np.float64).reshape(-1)
+        except (RuntimeError, ValueError) as err:  # torch reports failures as RuntimeError
+            return self._safe_instead(episode, step, restart, f"the policy failed ({err})")
         if action.shape != self.action_low.shape or not np.all(np.isfinite(action)):
             self.nonfinite += 1
-            return Decision(self.safe_action.copy(), episode, step, restart, safe=True,
-                            error=f"policy output {action.tolist()} is not a finite action of size "
-                                  f"{self.action_dim}; sent the safe action {self.safe_action.tolist()}")
+            return self._safe_instead(episode, step, restart,
+                                      f"policy output {action.tolist()} is not a finite action of size "
+                                      f"{self.action_dim}")
         return Decision(np.clip(action, self.action_low, self.action_high), episode, step, restart)
+
+    def _safe_instead(self, episode: int, step: int, restarted: bool, why: str) -> Decision:
+        self.failures += 1
+        return Decision(self.safe_action.copy(), episode, step, restarted, safe=True,
+                        error=f"{why}; sent the safe action {self.safe_action.tolist()}")

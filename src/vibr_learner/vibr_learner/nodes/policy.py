@@ -112,7 +112,7 @@ class PolicyNode(Node):
         self._last_image_s = time.monotonic()
         self._silent = False
         self._last_decision: Decision | None = None
-        self._nonfinite_reported = 0
+        self._failures_reported = 0
 
         self.action_pub = self.create_publisher(ActionCommand, value("action_topic"), 10)
         command_topic = value("command_topic")
@@ -208,8 +208,9 @@ class PolicyNode(Node):
         summary = self.latency.summary()
         if self._silent:
             level, message = DiagnosticStatus.WARN, "no image within the timeout: publishing the safe action"
-        elif self.server.nonfinite > self._nonfinite_reported:
-            level, message = DiagnosticStatus.ERROR, "the policy produced non-finite actions (safe action sent)"
+        elif self.server.failures > self._failures_reported:
+            level = DiagnosticStatus.ERROR
+            message = "the policy produced non-finite actions or failed (safe action sent)"
         else:
             level, message = DiagnosticStatus.OK, "serving"
         values = {
@@ -217,11 +218,12 @@ class PolicyNode(Node):
             "latency_max_ms": f"{summary.max_ms:.3f}", "latency_samples": str(summary.count),
             **{name: str(count) for name, count in self.counts.items()},
             "nonfinite_outputs": str(self.server.nonfinite),
+            "safe_actions_failed": str(self.server.failures),
             "frame_stack_restarts": str(self.server.restarts),
             "observations_dropped": str(self.joiner.dropped),
             "image_topics": ", ".join(self.resolve_topic_name(t) for t in self.image_topics),
         }
-        self._nonfinite_reported = self.server.nonfinite
+        self._failures_reported = self.server.failures
         status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: policy",
                                   message=message, hardware_id=str(self.get_parameter("policy").value),
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
