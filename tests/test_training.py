@@ -149,6 +149,7 @@ def test_help_lists_every_parameter_with_its_default():
     for f in dataclasses.fields(TrainConfig):
         assert "--" + f.name.replace("_", "-") in text
     assert "cpu: 3000, paper: 525000" in " ".join(text.split())
+    assert "cpu: 450.0, paper: 0.0" in " ".join(text.split())
 
 
 def test_package_yaml_holds_the_defaults():
@@ -156,3 +157,11 @@ def test_package_yaml_holds_the_defaults():
     assert from_mapping(values) == TrainConfig()
     commented = {f.name for f in dataclasses.fields(TrainConfig)} - set(values)
     assert commented == {"attach", "dataset", *PRESETS["cpu"]}
+
+
+def test_the_time_limit_ends_training_with_its_results(world, tmp_path):
+    run = RunDir(tmp_path / "run")
+    summary = Trainer(tiny(steps=100_000, initial_steps=100_000, time_limit_s=2.0), [world], run).train()
+    assert summary["time_limited"] and not summary["stopped"] and 0 < summary["steps"] < 100_000
+    assert run.checkpoint_steps()[0] == summary["steps"] and run.policy_path.exists()
+    assert int(run.eval_log.rows()[-1]["step"]) == summary["steps"]

@@ -21,17 +21,19 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
-                 "eval_every", "eval_episodes", "checkpoint_every")
+                 "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
 
-# cpu: the whole default run (start-up included) ends within ~10 minutes on a 2-core CPU.
+# cpu: the whole default run (start-up included) ends within ~10 minutes on a 2-core CPU; the
+# time limit keeps that promise on a loaded machine (training then ends early, results intact).
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps).
 PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {"steps": 3000, "initial_steps": 1000, "updates_per_step": 0.25, "batch_size": 32,
-            "replay_capacity": 10_000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 1000},
+            "replay_capacity": 10_000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 1000,
+            "time_limit_s": 450.0},
     "paper": {"steps": 525_000, "initial_steps": 25_000, "updates_per_step": 1.0, "batch_size": 128,
               "replay_capacity": 100_000, "eval_every": 50_000, "eval_episodes": 10,
-              "checkpoint_every": 10_000},
+              "checkpoint_every": 10_000, "time_limit_s": 0.0},
 }
 
 
@@ -70,6 +72,8 @@ class TrainConfig:
     eval_every: int = preset_param("agent steps between evaluations (0: only at the end)")
     eval_episodes: int = preset_param("deterministic episodes per evaluation domain")
     checkpoint_every: int = preset_param("agent steps between checkpoints (also on SIGINT/SIGTERM and at the end)")
+    time_limit_s: float = preset_param("seconds of training loop after which training ends as if its steps were "
+                                       "done (final evaluation, checkpoint, export); 0: no limit")
     eval_domains: list[str] = param(["C0", "C2"], "domains evaluated (eval split, single view 0)")
     frame_stack: int = param(3, "frames stacked per observation")
     image_size: int = param(84, "side of the square images the policy sees")
@@ -110,7 +114,7 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name}={value}: must be at least 1")
-        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step"):
+        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s"):
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")

@@ -104,6 +104,7 @@ class Trainer:
         self.state = LoopState(next_eval=config.eval_every or config.steps, next_checkpoint=config.checkpoint_every)
         self.rng = np.random.default_rng(config.seed)
         self._stop = False
+        self._time_up = False
         self._last_unit_action = np.zeros(first.action_dim, dtype=np.float32)
         self._update_sums: dict[str, float] = {}
         self._update_count = 0
@@ -122,7 +123,14 @@ class Trainer:
         return self._stop
 
     def _finished(self) -> bool:
-        return self._stop or self.state.step >= self.config.steps
+        return self._stop or self.state.step >= self.config.steps or self._out_of_time()
+
+    def _out_of_time(self) -> bool:
+        limit = self.config.time_limit_s
+        if limit and not self._time_up and time.monotonic() - self._started >= limit:
+            self._time_up = True
+            self.log(f"time limit of {limit:.0f} s reached at step {self.state.step}: finishing")
+        return self._time_up
 
     # --- actions -------------------------------------------------------------------------
     def to_task_units(self, unit_action: np.ndarray) -> np.ndarray:
@@ -205,7 +213,7 @@ class Trainer:
                     continue
                 self.state.failures = 0
                 self._log_episode(env_index, result)
-                if self.state.step >= self.state.next_eval and not self._stop:
+                if self.state.step >= self.state.next_eval and not self._finished():
                     self.evaluate()
                     self.state.next_eval = self.state.step + (cfg.eval_every or cfg.steps)
             loop_s = time.monotonic() - self._started
@@ -226,7 +234,8 @@ class Trainer:
             "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2),
             "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
             "updates_per_s": round((self.state.updates - start_updates) / max(loop_s, 1e-9), 3),
-            "eval": self.last_eval, "stopped": self._stop, "resumed_from": self._resumed_from,
+            "eval": self.last_eval, "stopped": self._stop, "time_limited": self._time_up,
+            "resumed_from": self._resumed_from,
             "drops": [env.drop_stats() for env in self.envs if hasattr(env, "drop_stats")],
         }
         self.run.write_summary(summary)
@@ -241,6 +250,8 @@ class Trainer:
         return not rows or int(rows[-1]["step"]) != self.state.step
 
     def _episode_failed(self, env_index: int, err: Exception) -> None:
+        if self._stop:
+            return  # interrupted by the stop request, not a failure
         self.state.failures += 1
         self.state.failed_episodes += 1
         self.log(f"warning: episode on environment {env_index} given up "

@@ -88,6 +88,7 @@ class RosEnvironment:
         self._cond = threading.Condition()
         self._ready: deque[SyncedStep] = deque(maxlen=READY_STEPS)
         self._current: SyncedStep | None = None
+        self._interrupted = False
         self._node = node
         state_qos = QoSProfile(depth=10)  # reliable, as the simulator publishes joint_states and step_info
         self._subs = [node.create_subscription(Image, topic(namespace, f"camera_{k}/image_raw"),
@@ -179,11 +180,19 @@ class RosEnvironment:
         self._current = self._wait_step(last.episode_index, last.step_index + 1)
         return self._current
 
+    def interrupt(self) -> None:
+        """Makes a waiting ``step``/``reset`` give up now (a stop request must not wait for a timeout)."""
+        with self._cond:
+            self._interrupted = True
+            self._cond.notify_all()
+
     def _wait_step(self, episode: int, step_index: int) -> SyncedStep:
         """The synced step (episode, step_index); steps of other episodes/indices are stale and skipped."""
         deadline = time.monotonic() + self.timeout_s
         with self._cond:
             while True:
+                if self._interrupted:
+                    raise self._timeout_error(f"{topic(self.namespace, '')}: interrupted")
                 while self._ready:
                     step = self._ready.popleft()
                     if step.episode_index == episode and step.step_index == step_index:
@@ -406,11 +415,17 @@ def main(args: list[str] | None = None) -> int:
         log.info(f"training {config.algo} on {config.task} from {len(envs)} simulator(s) "
                  f"[{', '.join(topic(ns, '') for ns in namespaces)}], K={len(config.observers)}: "
                  f"{budget_text(config, env0.action_repeat)}; run dir {run.path}")
+        def stop(*_: Any) -> None:
+            trainer.request_stop()
+            for env in envs:
+                env.interrupt()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: trainer.request_stop())
+            signal.signal(sig, stop)
         summary = trainer.train()
         evals = ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items()) or "none"
-        print(f"train: {'stopped' if summary['stopped'] else 'done'}: {summary['steps']} steps "
+        ending = "stopped" if summary["stopped"] else "time limit" if summary["time_limited"] else "done"
+        print(f"train: {ending}: {summary['steps']} steps "
               f"({summary['frames']} frames), {summary['updates']} updates in {summary['wall_s']:.0f} s "
               f"({summary['steps_per_s']:.1f} steps/s, {summary['updates_per_s']:.2f} updates/s), "
               f"eval return {evals}, {summary['failed_episodes']} failed episodes; results in {run.path}",
