@@ -132,6 +132,11 @@ def test_bf16_update_stays_close_to_fp32():
     for _ in range(3):
         a, b = fp32.update(batch), bf16.update(batch)
         assert b["critic_loss"] == pytest.approx(a["critic_loss"], rel=0.05)
+    stacks = batch["obs"][0].numpy()
+    for explore in (False, True):
+        action = bf16.act(stacks, explore)
+        assert action.dtype == np.float32 and action.shape == (2,) and np.all(np.abs(action) <= 1)
+    assert np.allclose(bf16.act(stacks, False), fp32.act(stacks, False), atol=0.05)
 
 
 def test_device_is_cuda_when_present():

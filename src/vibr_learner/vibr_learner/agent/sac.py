@@ -119,14 +119,15 @@ class VIBRSAC:
         """Exploring: one sampled candidate per view, keep the one with the highest mean
         min-Q over all views. Not exploring: the deterministic action from stacks[0]."""
         obs = self._stacks(stacks)
-        if not explore:
-            return self.actor.mean_action(self._encode(obs[:1]))[0].cpu().numpy()
-        conv = self._encode(obs)
-        candidates, _ = self._sample(conv)
-        if len(candidates) == 1:
-            return candidates[0].cpu().numpy()
-        score = self.critic.mean_min_q(self.critic.trunk(conv), candidates)
-        return candidates[score.argmax()].cpu().numpy()
+        with self._autocast():
+            if not explore:
+                return self.actor.mean_action(self._encode(obs[:1]))[0].float().cpu().numpy()
+            conv = self._encode(obs)
+            candidates, _ = self._sample(conv)
+            if len(candidates) > 1:
+                score = self.critic.mean_min_q(self.critic.trunk(conv), candidates)
+                candidates = candidates[score.argmax()][None]
+        return candidates[0].float().cpu().numpy()
 
     # ---- learning --------------------------------------------------------------------
 
@@ -229,6 +230,7 @@ class VIBRSAC:
             "alpha_opt": self.alpha_opt.state_dict(),
             "update_count": self.update_count,
             "generator": self.generator.get_state(),
+            "generator_device": self.device.type,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -249,7 +251,10 @@ class VIBRSAC:
         self.actor_opt.load_state_dict(copy.deepcopy(state["actor_opt"]))
         self.alpha_opt.load_state_dict(copy.deepcopy(state["alpha_opt"]))
         self.update_count = int(state["update_count"])
-        self.generator.set_state(state["generator"])
+        if state.get("generator_device", "cpu") == self.device.type:
+            self.generator.set_state(state["generator"])
+        else:  # CPU and CUDA generators have different states: continue on a derived seed
+            self.generator.manual_seed(self.config.seed + self.update_count)
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Any], device: str | torch.device | None = None) -> "VIBRSAC":
