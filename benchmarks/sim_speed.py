@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import random
+import re
 import statistics
 import subprocess
 import sys
@@ -89,7 +90,9 @@ def node_speed(task: str, observers: list[str], quality: str, seconds: float, mo
     args = [str(SIM), "--ros-args", "-p", f"task:={task}", "-p", f"observers:=[{', '.join(observers)}]",
             "-p", f"quality:={quality}", "-p", f"mode:={'realtime' if mode == 'publish' else 'lockstep'}",
             "-p", "rate_hz:=0.0"]
-    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    result: dict = {}
     client = SimClient(num_views=len(observers), name="sim_speed")
     try:
         client.wait_ready(60.0, alive=lambda: proc.poll() is None)
@@ -101,8 +104,8 @@ def node_speed(task: str, observers: list[str], quality: str, seconds: float, mo
             time.sleep(seconds)
             p1, n1, t1 = client.produced(), client.count(), time.perf_counter()
             sps = (p1 - p0) / (t1 - t0)
-            return {"steps_per_s": sps, "ms_per_step": 1e3 / sps if sps else float("inf"),
-                    "delivered_complete": (n1 - n0) / max(p1 - p0, 1)}
+            result = {"steps_per_s": sps, "ms_per_step": 1e3 / sps if sps else float("inf"),
+                      "delivered_complete": (n1 - n0) / max(p1 - p0, 1)}
         else:
             response, step = client.reset(seed=0)
             episode, steps, t0 = response.episode_index, 0, time.perf_counter()
@@ -115,17 +118,24 @@ def node_speed(task: str, observers: list[str], quality: str, seconds: float, mo
                     step = client.wait_step(episode, step.info.step_index + 1)
                 steps += 1
             t1 = time.perf_counter()
-        sps = steps / (t1 - t0)
-        return {"steps_per_s": sps, "ms_per_step": 1e3 / sps if sps else float("inf")}
+            sps = steps / (t1 - t0)
+            result = {"steps_per_s": sps, "ms_per_step": 1e3 / sps if sps else float("inf")}
     finally:
         client.close()
         if proc.poll() is None:
             os.killpg(proc.pid, 2)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, 9)
-                proc.wait()
+        try:
+            log, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, 9)
+            log, _ = proc.communicate()
+    # The node's own account: time in World.step vs in building and publishing messages.
+    match = re.search(r"world ([0-9.]+) ms/step, publishing ([0-9.]+) ms/step", log or "")
+    if match:
+        world_ms, publish_ms = float(match.group(1)), float(match.group(2))
+        result.update(node_world_ms=world_ms, node_publish_ms=publish_ms,
+                      node_overhead=(world_ms + publish_ms) / world_ms)
+    return result
 
 
 def main() -> int:
@@ -142,7 +152,7 @@ def main() -> int:
     grid = [(k, q, d) for q in ("fast", "standard") for k in (1, 2, 4) for d in ("C0", "C2", "C4")]
     if args.quick:
         grid = [(2, "fast", "C0"), (2, "fast", "C2")]
-    jobs = [("headline", 2, "fast", ["C0", "C2"])] + [(f"{d}x{k}", k, q, [d] * k) for k, q, d in grid]
+    jobs = [("headline", 2, "fast", ["C0", "C2"])] + [(f"{d}x{k}-{q}", k, q, [d] * k) for k, q, d in grid]
     settings = {label: (observers, quality) for label, _, quality, observers in jobs}
     steps = {label: args.steps if quality == "fast" else max(8, args.steps // 6) for label, _, quality, _ in jobs}
     core = core_speeds(args.task, settings, steps)
@@ -159,25 +169,29 @@ def main() -> int:
     print(f"\n{args.task}, 84x84. core: World.step in this process, median (best) over interleaved blocks. "
           "node: steps/s the `sim` node published (realtime, rate 0) to a subscriber in this process, "
           "next to the core measured again right after it (core*); delivered: share of steps whose "
-          "K images, joint state and step_info all reached the subscriber. Shared machine: noisy.")
-    print(f"{'setting':>9} {'K':>2} {'quality':>8} | {'core st/s':>9} {'(best)':>7} {'core ms':>7} | "
-          f"{'node st/s':>9} {'core* st/s':>10} {'node/core*':>10} {'delivered':>9} | {'lockstep st/s':>13}")
+          "K images, joint state and step_info all reached the subscriber; pub ms: the node's own time "
+          "per step building and publishing messages, pub/world: that over its time in World.step. "
+          "Shared machine: noisy.")
+    print(f"{'setting':>16} {'K':>2} {'quality':>8} | {'core st/s':>9} {'(best)':>7} {'core ms':>7} | "
+          f"{'node st/s':>9} {'core* st/s':>10} {'node/core*':>10} {'delivered':>9} {'pub ms':>6} "
+          f"{'pub/world':>9} | {'lockstep st/s':>13}")
     for r in rows:
         c, node, again, lock = r["core"], r.get("node"), r.get("core_again"), r.get("node_lockstep")
-        line = (f"{r['setting']:>9} {r['K']:>2} {r['quality']:>8} | {c['steps_per_s']:9.1f} "
+        line = (f"{r['setting']:>16} {r['K']:>2} {r['quality']:>8} | {c['steps_per_s']:9.1f} "
                 f"{c['steps_per_s_best']:7.1f} {c['ms_per_step']:7.2f} | ")
         if node:
             r["node_over_core"] = node["steps_per_s"] / again["steps_per_s"]
             line += (f"{node['steps_per_s']:9.1f} {again['steps_per_s']:10.1f} {r['node_over_core']:10.2f} "
-                     f"{node['delivered_complete']:9.2f} | ")
+                     f"{node['delivered_complete']:9.2f} {node.get('node_publish_ms', float('nan')):6.2f} "
+                     f"{node.get('node_overhead', float('nan')) - 1:9.1%} | ")
         else:
-            line += f"{'-':>9} {'-':>10} {'-':>10} {'-':>9} | "
+            line += f"{'-':>9} {'-':>10} {'-':>10} {'-':>9} {'-':>6} {'-':>9} | "
         line += f"{lock['steps_per_s']:13.1f}" if lock else f"{'-':>13}"
         print(line)
     ratios = {}
     for r in rows:
         if r["setting"].startswith("C2x"):
-            base = next(b for b in rows if b["setting"] == f"C0x{r['K']}" and b["quality"] == r["quality"])
+            base = next(b for b in rows if b["setting"] == f"C0x{r['K']}-{r['quality']}")
             ratios[f"K{r['K']}_{r['quality']}"] = r["core"]["ms_per_step"] / base["core"]["ms_per_step"]
     print("C2 cost / C0 cost (core ms per step, same K and quality): "
           + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
@@ -194,6 +208,8 @@ def main() -> int:
                             "core_steps_per_s_best": head["core"]["steps_per_s_best"],
                             "node_steps_per_s": head.get("node", {}).get("steps_per_s"),
                             "node_over_core": head.get("node_over_core"),
+                            "node_publish_over_world": (head.get("node", {}).get("node_overhead", 0) - 1
+                                                        if "node" in head else None),
                             "node_lockstep_steps_per_s": head.get("node_lockstep", {}).get("steps_per_s")},
                "c2_over_c0": ratios, "fast_vs_standard": pixels, "load_average": os.getloadavg(), "rows": rows}
     print(json.dumps(summary))

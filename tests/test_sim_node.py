@@ -84,6 +84,7 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     log = proc.stdout.read()
     assert log.count("refused an action") == 2, log  # once per kind: length, nonfinite
     assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
+    assert "refused actions 1 wrong length, 2 NaN/inf" in log  # counted, reported at shutdown
 
 
 def test_episode_end_starts_the_next_episode_by_itself(processes, ros_env, client_factory) -> None:

@@ -10,7 +10,6 @@ itself. Parameters: config/sim.yaml (defaults) and PARAMETERS (descriptions).
 
 from __future__ import annotations
 
-import array
 import sys
 import time
 from pathlib import Path
@@ -105,7 +104,12 @@ class SimNode(Node):
         self.mode = p["mode"]
         self.world = World(p["task"], specs, image_size=int(p["image_size"]), quality=p["quality"],
                            seed=int(p["seed"]), background_dir=p["background_dir"] or None)
-        self._frame_prefix = p["frame_id_prefix"]
+        height, width = self.world.image_size
+        # Reused per step: only the stamp and the pixels change.
+        self._image_msgs = [Image(header=Header(frame_id=f"{p['frame_id_prefix']}{k}"), height=height, width=width,
+                                  encoding="rgb8", is_bigendian=0, step=3 * width)
+                            for k in range(self.world.num_views)]
+        self._info_msg = StepInfo(task=self.world.task, action_repeat=self.world.action_repeat)
         self._image_pubs = [self.create_publisher(Image, f"camera_{k}/image_raw", qos_profile_sensor_data)
                             for k in range(self.world.num_views)]
         reliable = QoSProfile(depth=10)
@@ -115,6 +119,8 @@ class SimNode(Node):
         self.create_service(ResetEpisode, "reset", self._on_reset)
         self.refused: dict[str, int] = {"length": 0, "nonfinite": 0}
         self.steps_published = 0
+        self._world_s = 0.0    # time spent in World.reset/step (rendering included)
+        self._publish_s = 0.0  # time spent building and publishing messages
         self._current: WorldStep | None = None
         self._published_at = time.monotonic()
         self._held_action = np.clip(np.zeros(self.world.action_dim), self.world.action_low, self.world.action_high)
@@ -138,32 +144,39 @@ class SimNode(Node):
     # --- publishing ------------------------------------------------------------------------
     def _publish_current(self) -> None:
         """Publishes the current step: the K images, the joint state, then step_info."""
+        started = time.perf_counter()
         step = self._current
-        header = Header(stamp=_stamp(self.get_clock().now().nanoseconds))
-        height, width = self.world.image_size
-        for k, (pub, image) in enumerate(zip(self._image_pubs, step.images)):
-            msg = Image(header=Header(stamp=header.stamp, frame_id=f"{self._frame_prefix}{k}"), height=height,
-                        width=width, encoding="rgb8", is_bigendian=0, step=3 * width)
-            msg.data = array.array("B", image.tobytes())
+        stamp = _stamp(self.get_clock().now().nanoseconds)
+        for pub, msg, image in zip(self._image_pubs, self._image_msgs, step.images):
+            msg.header.stamp = stamp
+            msg.data = image.tobytes()
             pub.publish(msg)
+        header = Header(stamp=stamp)
         self._joint_pub.publish(JointState(header=header, name=step.joint_names,
                                            position=step.joint_positions.tolist(),
                                            velocity=step.joint_velocities.tolist()))
-        self._info_pub.publish(StepInfo(
-            header=header, episode_index=step.episode_index, step_index=step.step_index, reward=step.reward,
-            discount=step.discount, first=step.first, last=step.last, task=self.world.task,
-            action_repeat=self.world.action_repeat, observer_names=self.world.observer_names))
+        info = self._info_msg
+        info.header, info.episode_index, info.step_index = header, step.episode_index, step.step_index
+        info.reward, info.discount, info.first, info.last = step.reward, step.discount, step.first, step.last
+        info.observer_names = self.world.observer_names
+        self._info_pub.publish(info)
         self.steps_published += 1
         self._published_at = time.monotonic()
+        self._publish_s += time.perf_counter() - started
         if step.last and self.mode == "lockstep":
             # No action leads to a first step: start the next episode right away.
-            self._current = self.world.step(self._held_action)
+            self._step_world(self._held_action)
             self._publish_pending.trigger()
         elif self.mode == "realtime" and hasattr(self, "_free_run"):
             self._free_run.trigger()
 
-    def _advance(self, action: np.ndarray) -> None:
+    def _step_world(self, action: np.ndarray) -> None:
+        started = time.perf_counter()
         self._current = self.world.step(action)
+        self._world_s += time.perf_counter() - started
+
+    def _advance(self, action: np.ndarray) -> None:
+        self._step_world(action)
         self._publish_current()
 
     # --- callbacks -------------------------------------------------------------------------
@@ -220,7 +233,15 @@ class SimNode(Node):
                 f"on {self.resolve_topic_name('action')}" + (f" (refused so far: {refused})" if refused else ""),
                 throttle_duration_sec=self._wait_warning_period)
 
+    def stats(self) -> str:
+        """One line: steps published, ms per step in the world and in publishing, refusals."""
+        n = max(self.steps_published, 1)
+        return (f"stats: {self.steps_published} steps published; world {1e3 * self._world_s / n:.3f} ms/step, "
+                f"publishing {1e3 * self._publish_s / n:.3f} ms/step; refused actions "
+                f"{self.refused['length']} wrong length, {self.refused['nonfinite']} NaN/inf")
+
     def destroy_node(self) -> None:
+        self.get_logger().info(self.stats())
         self.world.close()
         super().destroy_node()
 
