@@ -250,6 +250,20 @@ class Rig:
         msg.header.frame_id = "camera_optical"
         self.camera.publish(msg)
 
+    def exchange(self, encoding: str, height: int, width: int, step: int, data: bytes, stamp_ns: int,
+                 timeout: float = 15.0) -> ActionCommand:
+        """Sends an image and returns its action, sending it again each second it is not answered:
+        images are best effort, and a loaded machine does lose one now and then (the node ignores
+        a copy of a stamp it has answered)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self.send(encoding, height, width, step, data, stamp_ns)
+            try:
+                return self.action_for(stamp_ns, timeout=1.0)
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise
+
     def action_for(self, stamp_ns: int, timeout: float = 10.0) -> ActionCommand:
         def found():
             return next((a for a in list(self.actions)
@@ -282,7 +296,7 @@ def start_policy_node(processes, ros_env, policy: Path, *params: str):
 def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encodings(
         policy_file, rig, processes, ros_env):
     proc = start_policy_node(processes, ros_env, policy_file, "diagnostics_period_s:=0.5",
-                             "image_timeout_s:=30.0")  # no watchdog actions in between
+                             "image_timeout_s:=30.0", "gap_timeout_s:=30.0")  # no watchdog, no restarts
     rig.wait_for_node(proc)
     # 320x240 keeps the frames below Fast DDS's default 512 KiB shared-memory segment, which
     # larger best-effort images need config/fastdds_large_images.xml for (docs/deployment.md).
@@ -297,8 +311,7 @@ def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encoding
                 rig.send("yuv422", height, width, width * 2, bytes(height * width * 2), stamp0 - 1)
                 time.sleep(0.03)
         stamp = stamp0 + i * 33_000_000
-        rig.send("bgr8", height, width, *encode(frame, "bgr8", padding), stamp)
-        action = rig.action_for(stamp)
+        action = rig.exchange("bgr8", height, width, *encode(frame, "bgr8", padding), stamp)
         np.testing.assert_allclose(action.data, expected[i], rtol=1e-5, atol=1e-6)
         assert action.header.frame_id == "camera_optical"
     assert not any(a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec == stamp0 - 1 for a in rig.actions)
@@ -329,8 +342,7 @@ def test_watchdog_publishes_the_safe_action_when_the_camera_stops(policy_file, r
     stamp = 5_000_000_000
     frame = camera_frames(1, 48, 64)[0]
     for i in range(5):
-        rig.send("rgb8", 48, 64, 64 * 3, frame.tobytes(), stamp + i)
-        served = rig.action_for(stamp + i)
+        served = rig.exchange("rgb8", 48, 64, 64 * 3, frame.tobytes(), stamp + i)
         assert served.data.tolist() != [0.5, 0.25]
         time.sleep(0.05)
     stopped = time.monotonic()
@@ -351,8 +363,7 @@ def test_node_never_publishes_a_nan_action(nan_policy_file, rig, processes, ros_
     rig.wait_for_node(proc)
     frame = camera_frames(1, 48, 64)[0]
     for i in range(3):
-        rig.send("rgb8", 48, 64, 64 * 3, frame.tobytes(), 10 + i)
-        assert rig.action_for(10 + i).data.tolist() == [0.0, 0.0]
+        assert rig.exchange("rgb8", 48, 64, 64 * 3, frame.tobytes(), 10 + i).data.tolist() == [0.0, 0.0]
     assert all(np.all(np.isfinite(c.data)) for c in rig.commands)
     processes.stop(proc)
     log = proc.stdout.read()
