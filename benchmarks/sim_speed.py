@@ -33,10 +33,11 @@ SIM = REPO / "ros_ws" / "install" / "vibr_sim" / "lib" / "vibr_sim" / "sim"
 
 
 def core_speeds(task: str, settings: dict[str, tuple[list[str], str]], steps: dict[str, int],
-                rounds: int = 5) -> dict[str, dict]:
+                rounds: int = 5) -> tuple[dict[str, dict], dict[str, list[float]]]:
     """ms per agent step of World.step for every setting, measured in interleaved rounds (one
-    block of steps per setting per round) so that load from other processes hits all settings
-    alike; median and best block per setting."""
+    block of steps per setting per round, in the given order) so that load from other
+    processes hits neighbouring settings alike. Returns per setting the median and best block,
+    and the per-round block times (for paired ratios)."""
     worlds = {name: World(task, observers, quality=quality) for name, (observers, quality) in settings.items()}
     rng = np.random.default_rng(0)
     per_block: dict[str, list[float]] = {name: [] for name in settings}
@@ -55,9 +56,10 @@ def core_speeds(task: str, settings: dict[str, tuple[list[str], str]], steps: di
     finally:
         for world in worlds.values():
             world.close()
-    return {name: {"ms_per_step": statistics.median(ms), "ms_best": min(ms),
-                   "steps_per_s": 1e3 / statistics.median(ms), "steps_per_s_best": 1e3 / min(ms)}
-            for name, ms in per_block.items()}
+    summary = {name: {"ms_per_step": statistics.median(ms), "ms_best": min(ms),
+                      "steps_per_s": 1e3 / statistics.median(ms), "steps_per_s_best": 1e3 / min(ms)}
+               for name, ms in per_block.items()}
+    return summary, per_block
 
 
 def pixel_difference(task: str, steps: int = 10) -> dict:
@@ -130,11 +132,11 @@ def node_speed(task: str, observers: list[str], quality: str, seconds: float, mo
             os.killpg(proc.pid, 9)
             log, _ = proc.communicate()
     # The node's own account: time in World.step vs in building and publishing messages.
-    match = re.search(r"world ([0-9.]+) ms/step, publishing ([0-9.]+) ms/step", log or "")
+    match = re.search(r"world ([0-9.]+) ms/step, publishing ([0-9.]+) ms/step, wall ([0-9.]+) ms/step", log or "")
     if match:
-        world_ms, publish_ms = float(match.group(1)), float(match.group(2))
-        result.update(node_world_ms=world_ms, node_publish_ms=publish_ms,
-                      node_overhead=(world_ms + publish_ms) / world_ms)
+        world_ms, publish_ms, wall_ms = (float(g) for g in match.groups())
+        result.update(node_world_ms=world_ms, node_publish_ms=publish_ms, node_wall_ms=wall_ms,
+                      node_overhead=(world_ms + publish_ms) / world_ms, node_wall_over_world=wall_ms / world_ms)
     return result
 
 
@@ -144,6 +146,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="only the headline setting and its C0/C2 rows")
     parser.add_argument("--steps", type=int, default=60, help="steps per timing block (fast quality)")
     parser.add_argument("--seconds", type=float, default=4.0, help="node measurement window")
+    parser.add_argument("--rounds", type=int, default=12, help="interleaved core rounds (fast quality)")
     parser.add_argument("--no-node", action="store_true", help="core only")
     args = parser.parse_args()
     if not args.no_node and not SIM.exists():
@@ -155,13 +158,19 @@ def main() -> int:
     jobs = [("headline", 2, "fast", ["C0", "C2"])] + [(f"{d}x{k}-{q}", k, q, [d] * k) for k, q, d in grid]
     settings = {label: (observers, quality) for label, _, quality, observers in jobs}
     steps = {label: args.steps if quality == "fast" else max(8, args.steps // 6) for label, _, quality, _ in jobs}
-    core = core_speeds(args.task, settings, steps)
+    core, blocks = {}, {}
+    for quality, rounds in (("fast", args.rounds), ("standard", max(3, args.rounds // 4))):
+        subset = {k: v for k, v in settings.items() if v[1] == quality}
+        if subset:
+            c, b = core_speeds(args.task, subset, steps, rounds)
+            core.update(c)
+            blocks.update(b)
     rows = []
     for label, k, quality, observers in tqdm(jobs, desc="node settings", unit="setting", disable=args.no_node):
         row = {"setting": label, "K": k, "quality": quality, "observers": observers, "core": core[label]}
         if not args.no_node:
             row["node"] = node_speed(args.task, observers, quality, args.seconds, "publish")
-            row["core_again"] = core_speeds(args.task, {label: settings[label]}, steps, rounds=3)[label]
+            row["core_again"] = core_speeds(args.task, {label: settings[label]}, steps, rounds=3)[0][label]
             if label == "headline":
                 row["node_lockstep"] = node_speed(args.task, observers, quality, args.seconds, "lockstep")
         rows.append(row)
@@ -170,11 +179,12 @@ def main() -> int:
           "node: steps/s the `sim` node published (realtime, rate 0) to a subscriber in this process, "
           "next to the core measured again right after it (core*); delivered: share of steps whose "
           "K images, joint state and step_info all reached the subscriber; pub ms: the node's own time "
-          "per step building and publishing messages, pub/world: that over its time in World.step. "
+          "per step building and publishing messages, pub/world: that over its time in World.step, "
+          "wall/world: the node's wall-clock time per step over its time in World.step. "
           "Shared machine: noisy.")
     print(f"{'setting':>16} {'K':>2} {'quality':>8} | {'core st/s':>9} {'(best)':>7} {'core ms':>7} | "
           f"{'node st/s':>9} {'core* st/s':>10} {'node/core*':>10} {'delivered':>9} {'pub ms':>6} "
-          f"{'pub/world':>9} | {'lockstep st/s':>13}")
+          f"{'pub/world':>9} {'wall/world':>10} | {'lockstep st/s':>13}")
     for r in rows:
         c, node, again, lock = r["core"], r.get("node"), r.get("core_again"), r.get("node_lockstep")
         line = (f"{r['setting']:>16} {r['K']:>2} {r['quality']:>8} | {c['steps_per_s']:9.1f} "
@@ -183,18 +193,19 @@ def main() -> int:
             r["node_over_core"] = node["steps_per_s"] / again["steps_per_s"]
             line += (f"{node['steps_per_s']:9.1f} {again['steps_per_s']:10.1f} {r['node_over_core']:10.2f} "
                      f"{node['delivered_complete']:9.2f} {node.get('node_publish_ms', float('nan')):6.2f} "
-                     f"{node.get('node_overhead', float('nan')) - 1:9.1%} | ")
+                     f"{node.get('node_overhead', float('nan')) - 1:9.1%} "
+                     f"{node.get('node_wall_over_world', float('nan')):10.2f} | ")
         else:
-            line += f"{'-':>9} {'-':>10} {'-':>10} {'-':>9} {'-':>6} {'-':>9} | "
+            line += f"{'-':>9} {'-':>10} {'-':>10} {'-':>9} {'-':>6} {'-':>9} {'-':>10} | "
         line += f"{lock['steps_per_s']:13.1f}" if lock else f"{'-':>13}"
         print(line)
     ratios = {}
     for r in rows:
         if r["setting"].startswith("C2x"):
-            base = next(b for b in rows if b["setting"] == f"C0x{r['K']}-{r['quality']}")
-            ratios[f"K{r['K']}_{r['quality']}"] = r["core"]["ms_per_step"] / base["core"]["ms_per_step"]
-    print("C2 cost / C0 cost (core ms per step, same K and quality): "
-          + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
+            c2, c0 = blocks[r["setting"]], blocks[f"C0x{r['K']}-{r['quality']}"]
+            ratios[f"K{r['K']}_{r['quality']}"] = statistics.median(a / b for a, b in zip(c2, c0))
+    print("C2 cost / C0 cost (core ms per step, same K and quality; median over rounds of the ratio of "
+          "neighbouring blocks): " + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
     tasks = ("cartpole_swingup", "walker_walk", "cheetah_run", "finger_spin", "reacher_easy", "ball_in_cup_catch")
     pixels = {t: pixel_difference(t) for t in tqdm(tasks, desc="pixel difference", unit="task")}
     print("\nfast vs standard, same states (C0, 84x84, 11 images per task)")
@@ -210,6 +221,7 @@ def main() -> int:
                             "node_over_core": head.get("node_over_core"),
                             "node_publish_over_world": (head.get("node", {}).get("node_overhead", 0) - 1
                                                         if "node" in head else None),
+                            "node_wall_over_world": head.get("node", {}).get("node_wall_over_world"),
                             "node_lockstep_steps_per_s": head.get("node_lockstep", {}).get("steps_per_s")},
                "c2_over_c0": ratios, "fast_vs_standard": pixels, "load_average": os.getloadavg(), "rows": rows}
     print(json.dumps(summary))

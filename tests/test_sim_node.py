@@ -146,3 +146,16 @@ def test_bad_start_parameters_stop_the_node_with_the_choices(processes, ros_env,
         out, _ = proc.communicate(timeout=60)
         assert proc.returncode == 2, (param, out)
         assert expected in out, (param, out)
+
+
+def test_free_running_realtime_still_answers_reset(processes, ros_env, client_factory) -> None:
+    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime", "rate_hz:=0.0")
+    client = client_factory(num_views=1)
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    start = client.produced()
+    time.sleep(1.0)
+    assert client.produced() - start > 30  # as fast as it goes (batches of ~10 ms)
+    response, first = client.reset(seed=2)
+    assert response.success and first.info.first and first.info.episode_index == response.episode_index
+    assert processes.stop(proc) == 0
+    assert "stats: " in proc.stdout.read()

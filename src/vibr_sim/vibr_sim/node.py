@@ -33,6 +33,7 @@ from .observers import ObserverSpec
 from .world import ActionError, World, WorldStep
 
 MODES = ("lockstep", "realtime")
+_FREE_RUN_BATCH_S = 0.01
 
 PARAMETERS: dict[str, str] = {
     "task": "DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, reacher_easy, ball_in_cup_catch",
@@ -121,6 +122,7 @@ class SimNode(Node):
         self.steps_published = 0
         self._world_s = 0.0    # time spent in World.reset/step (rendering included)
         self._publish_s = 0.0  # time spent building and publishing messages
+        self._first_published: float | None = None
         self._current: WorldStep | None = None
         self._published_at = time.monotonic()
         self._held_action = np.clip(np.zeros(self.world.action_dim), self.world.action_low, self.world.action_high)
@@ -132,7 +134,8 @@ class SimNode(Node):
             if rate > 0:
                 self.create_timer(1.0 / rate, self._realtime_step)
             else:
-                self._free_run = self.create_guard_condition(self._realtime_step)
+                self._free_run = self.create_guard_condition(self._free_run_batch)
+                self._free_run.trigger()
         else:
             self._wait_warning_period = float(p["wait_warning_period_s"])
             self.create_timer(self._wait_warning_period / 4, self._warn_if_waiting)
@@ -162,13 +165,13 @@ class SimNode(Node):
         self._info_pub.publish(info)
         self.steps_published += 1
         self._published_at = time.monotonic()
+        if self._first_published is None:
+            self._first_published = self._published_at
         self._publish_s += time.perf_counter() - started
         if step.last and self.mode == "lockstep":
             # No action leads to a first step: start the next episode right away.
             self._step_world(self._held_action)
             self._publish_pending.trigger()
-        elif self.mode == "realtime" and hasattr(self, "_free_run"):
-            self._free_run.trigger()
 
     def _step_world(self, action: np.ndarray) -> None:
         started = time.perf_counter()
@@ -207,6 +210,16 @@ class SimNode(Node):
     def _realtime_step(self) -> None:
         self._advance(self._held_action)
 
+    def _free_run_batch(self) -> None:
+        """Realtime at rate 0: steps back to back for ~10 ms, then lets the executor handle
+        actions and resets (one executor round per step would cost ~10% of a step)."""
+        until = time.perf_counter() + _FREE_RUN_BATCH_S
+        while True:
+            self._advance(self._held_action)
+            if time.perf_counter() >= until:
+                break
+        self._free_run.trigger()
+
     def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
         try:
             self._current = self.world.reset(seed=None if request.seed < 0 else int(request.seed),
@@ -236,8 +249,9 @@ class SimNode(Node):
     def stats(self) -> str:
         """One line: steps published, ms per step in the world and in publishing, refusals."""
         n = max(self.steps_published, 1)
+        wall = (self._published_at - self._first_published) / max(n - 1, 1) if self._first_published else 0.0
         return (f"stats: {self.steps_published} steps published; world {1e3 * self._world_s / n:.3f} ms/step, "
-                f"publishing {1e3 * self._publish_s / n:.3f} ms/step; refused actions "
+                f"publishing {1e3 * self._publish_s / n:.3f} ms/step, wall {1e3 * wall:.3f} ms/step; refused actions "
                 f"{self.refused['length']} wrong length, {self.refused['nonfinite']} NaN/inf")
 
     def destroy_node(self) -> None:
