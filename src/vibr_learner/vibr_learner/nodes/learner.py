@@ -285,20 +285,32 @@ def split_argv(argv: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
 
 
 # --- the own simulator --------------------------------------------------------------------
+def domain_in_use(domain: int, participants: int = 16) -> bool:
+    """Whether a DDS participant of this host holds one of the first metatraffic unicast ports of
+    ``domain`` (RTPS default port formula: 7400 + 250 * domain + 10 + 2 * participant)."""
+    for participant in range(participants):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", 7400 + 250 * domain + 10 + 2 * participant))
+            except OSError:
+                return True
+    return False
+
+
 def free_domain_id(rng: random.Random | None = None) -> int:
-    """A random ROS_DOMAIN_ID in 101..200 whose first Fast DDS unicast port is not taken."""
+    """A random ROS_DOMAIN_ID in 101..200 that no participant of this host uses now."""
     rng = rng or random.Random()
     candidates = list(range(101, 201))
     rng.shuffle(candidates)
     for domain in candidates:
-        port = 7400 + 250 * domain + 10  # participant 0's metatraffic unicast port
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            try:
-                sock.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return domain
+        if not domain_in_use(domain):
+            return domain
     raise RuntimeError("no free ROS_DOMAIN_ID in 101..200")
+
+
+def own_namespace() -> str:
+    """A namespace of its own for the own simulator, so that even a shared domain cannot mix runs."""
+    return f"train_{os.getpid()}_{random.randrange(16**6):06x}"
 
 
 def sim_executable() -> Path:
@@ -320,10 +332,12 @@ def _die_with_parent() -> None:
         pass
 
 
-def start_simulator(config: TrainConfig, log_path: Path) -> subprocess.Popen:
-    """The own ``sim`` node: config's task and observers, lockstep, on this process's DDS domain."""
+def start_simulator(config: TrainConfig, namespace: str, log_path: Path) -> subprocess.Popen:
+    """The own ``sim`` node under ``namespace``: config's task and observers, lockstep, on this
+    process's DDS domain."""
     observers = "[" + ", ".join(config.observers) + "]"
-    args = [str(sim_executable()), "--ros-args", "-p", f"task:={config.task}", "-p", f"observers:={observers}",
+    args = [str(sim_executable()), "--ros-args", "-r", f"__ns:=/{namespace}",
+            "-p", f"task:={config.task}", "-p", f"observers:={observers}",
             "-p", f"split:={config.split}", "-p", f"mode:={config.sim_mode}", "-p", f"image_size:={config.image_size}",
             "-p", f"quality:={config.quality}", "-p", f"seed:={config.seed}"]
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -395,9 +409,10 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         if own_simulator:
-            sim = start_simulator(config, run.path / "sim.log")
-            namespaces = [""]
-            log.info(f"started own simulator (pid {sim.pid}, ROS_DOMAIN_ID={domain}, log {run.path / 'sim.log'})")
+            namespaces = [own_namespace()]
+            sim = start_simulator(config, namespaces[0], run.path / "sim.log")
+            log.info(f"started own simulator (pid {sim.pid}, namespace /{namespaces[0]}, ROS_DOMAIN_ID={domain}, "
+                     f"log {run.path / 'sim.log'})")
         else:
             namespaces = ["" if ns == "/" else ns for ns in config.attach]
         for ns in namespaces:
