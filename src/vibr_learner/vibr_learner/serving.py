@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+import torch
 
 from vibr_learner.frames import FrameStack
 from vibr_learner.images import decode_image, fit_to
@@ -171,8 +172,9 @@ class PolicyServer:
         optimizing) calls happen at start-up and not on the first camera frame."""
         size = self.policy.image_size
         blank = np.zeros((1, 3 * self.policy.frame_stack, size, size), dtype=np.uint8)
-        for _ in range(calls):
-            self.policy.act(blank)
+        with torch.inference_mode():
+            for _ in range(calls):
+                self.policy.act(blank)
 
     @property
     def action_dim(self) -> int:
@@ -212,7 +214,8 @@ class PolicyServer:
             self._step += 1
         episode, step = (mark.episode_index, mark.step_index) if mark is not None else (self._episode, self._step)
         try:
-            action = np.asarray(self.policy.act(stacks), dtype=np.float64).reshape(-1)
+            with torch.inference_mode():  # no autograd bookkeeping at all
+                action = np.asarray(self.policy.act(stacks), dtype=np.float64).reshape(-1)
         except (RuntimeError, ValueError) as err:  # torch reports failures as RuntimeError
             return self._safe_instead(episode, step, restart, f"the policy failed ({err})")
         if action.shape != self.action_low.shape or not np.all(np.isfinite(action)):

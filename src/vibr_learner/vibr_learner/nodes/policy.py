@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+import torch
 import yaml
 from ament_index_python.packages import get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -27,6 +28,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64MultiArray, Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 
+from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
 from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
 
@@ -94,10 +96,7 @@ class PolicyNode(Node):
         for name in POSITIVE:
             if not value(name) > 0:
                 raise ValueError(f"parameter {name!r} must be positive, got {value(name)!r}")
-        import torch  # imported late: a missing parameter should not wait for torch to load
-
         torch.set_num_threads(int(value("num_threads")))
-        from vibr_learner.export import load_policy
 
         self.image_topics: list[str] = list(value("image_topics"))
         if not self.image_topics:
