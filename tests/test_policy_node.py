@@ -5,7 +5,9 @@ equivalent rgb8 image; the frame stack restarts on a new episode or after a gap;
 output becomes the safe action; views are joined by stamp. Node (a separate process over real
 DDS): a padded bgr8 camera gets the core's action, unsupported encodings are rejected once
 per topic, the watchdog publishes the safe action when the camera stops, NaN is never
-published, and latency diagnostics appear on /diagnostics.
+published, latency diagnostics appear on /diagnostics, bad parameters end it with one line,
+and, in closed loop, it alone drives a lockstep vibr_sim node from camera_0 (or ensembling
+both cameras), action for action what the core computes.
 """
 
 from __future__ import annotations
