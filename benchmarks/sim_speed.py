@@ -41,6 +41,7 @@ def core_speeds(task: str, settings: dict[str, tuple[list[str], str]], steps: di
     worlds = {name: World(task, observers, quality=quality) for name, (observers, quality) in settings.items()}
     rng = np.random.default_rng(0)
     per_block: dict[str, list[float]] = {name: [] for name in settings}
+    cpu_block: dict[str, list[float]] = {name: [] for name in settings}
     try:
         for world in worlds.values():
             world.reset()
@@ -49,17 +50,20 @@ def core_speeds(task: str, settings: dict[str, tuple[list[str], str]], steps: di
         for _ in tqdm(range(rounds), desc="core rounds", unit="round", leave=False):
             for name, world in worlds.items():
                 actions = rng.uniform(world.action_low, world.action_high, (steps[name], world.action_dim))
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 for a in actions:
                     world.step(a)
                 per_block[name].append((time.perf_counter() - start) / steps[name] * 1e3)
+                cpu_block[name].append((time.process_time() - start_cpu) / steps[name] * 1e3)
     finally:
         for world in worlds.values():
             world.close()
     summary = {name: {"ms_per_step": statistics.median(ms), "ms_best": min(ms),
-                      "steps_per_s": 1e3 / statistics.median(ms), "steps_per_s_best": 1e3 / min(ms)}
+                      "steps_per_s": 1e3 / statistics.median(ms), "steps_per_s_best": 1e3 / min(ms),
+                      "cpu_ms_per_step": statistics.median(cpu_block[name]),
+                      "steps_per_cpu_s": 1e3 / statistics.median(cpu_block[name])}
                for name, ms in per_block.items()}
-    return summary, per_block
+    return summary, cpu_block
 
 
 def pixel_difference(task: str, steps: int = 10) -> dict:
@@ -132,11 +136,13 @@ def node_speed(task: str, observers: list[str], quality: str, seconds: float, mo
             os.killpg(proc.pid, 9)
             log, _ = proc.communicate()
     # The node's own account: time in World.step vs in building and publishing messages.
-    match = re.search(r"world ([0-9.]+) ms/step, publishing ([0-9.]+) ms/step, wall ([0-9.]+) ms/step", log or "")
+    match = re.search(r"world ([0-9.]+) ms/step, publishing ([0-9.]+) ms/step, wall ([0-9.]+) ms/step; "
+                      r"CPU time: world ([0-9.]+) ms/step, publishing ([0-9.]+) ms/step", log or "")
     if match:
-        world_ms, publish_ms, wall_ms = (float(g) for g in match.groups())
+        world_ms, publish_ms, wall_ms, world_cpu, publish_cpu = (float(g) for g in match.groups())
         result.update(node_world_ms=world_ms, node_publish_ms=publish_ms, node_wall_ms=wall_ms,
-                      node_overhead=(world_ms + publish_ms) / world_ms, node_wall_over_world=wall_ms / world_ms)
+                      node_world_cpu_ms=world_cpu, node_publish_cpu_ms=publish_cpu,
+                      node_overhead=(world_cpu + publish_cpu) / world_cpu, node_wall_over_world=wall_ms / world_ms)
     return result
 
 
@@ -178,21 +184,24 @@ def main() -> int:
     print(f"\n{args.task}, 84x84. core: World.step in this process, median (best) over interleaved blocks. "
           "node: steps/s the `sim` node published (realtime, rate 0) to a subscriber in this process, "
           "next to the core measured again right after it (core*); delivered: share of steps whose "
-          "K images, joint state and step_info all reached the subscriber; pub ms: the node's own time "
-          "per step building and publishing messages, pub/world: that over its time in World.step, "
+          "K images, joint state and step_info all reached the subscriber; cpu ms / st/cpu-s: process CPU "
+          "time per step and steps per CPU second (robust to other load); pub ms: the node's CPU time per "
+          "step building and publishing messages, pub/world: that over its CPU time in World.step, "
           "wall/world: the node's wall-clock time per step over its time in World.step. "
           "Shared machine: noisy.")
-    print(f"{'setting':>16} {'K':>2} {'quality':>8} | {'core st/s':>9} {'(best)':>7} {'core ms':>7} | "
+    print(f"{'setting':>16} {'K':>2} {'quality':>8} | {'core st/s':>9} {'(best)':>7} {'core ms':>7} "
+          f"{'cpu ms':>6} {'st/cpu-s':>8} | "
           f"{'node st/s':>9} {'core* st/s':>10} {'node/core*':>10} {'delivered':>9} {'pub ms':>6} "
           f"{'pub/world':>9} {'wall/world':>10} | {'lockstep st/s':>13}")
     for r in rows:
         c, node, again, lock = r["core"], r.get("node"), r.get("core_again"), r.get("node_lockstep")
         line = (f"{r['setting']:>16} {r['K']:>2} {r['quality']:>8} | {c['steps_per_s']:9.1f} "
-                f"{c['steps_per_s_best']:7.1f} {c['ms_per_step']:7.2f} | ")
+                f"{c['steps_per_s_best']:7.1f} {c['ms_per_step']:7.2f} {c['cpu_ms_per_step']:6.2f} "
+                f"{c['steps_per_cpu_s']:8.1f} | ")
         if node:
             r["node_over_core"] = node["steps_per_s"] / again["steps_per_s"]
             line += (f"{node['steps_per_s']:9.1f} {again['steps_per_s']:10.1f} {r['node_over_core']:10.2f} "
-                     f"{node['delivered_complete']:9.2f} {node.get('node_publish_ms', float('nan')):6.2f} "
+                     f"{node['delivered_complete']:9.2f} {node.get('node_publish_cpu_ms', float('nan')):6.2f} "
                      f"{node.get('node_overhead', float('nan')) - 1:9.1%} "
                      f"{node.get('node_wall_over_world', float('nan')):10.2f} | ")
         else:
@@ -204,7 +213,7 @@ def main() -> int:
         if r["setting"].startswith("C2x"):
             c2, c0 = blocks[r["setting"]], blocks[f"C0x{r['K']}-{r['quality']}"]
             ratios[f"K{r['K']}_{r['quality']}"] = statistics.median(a / b for a, b in zip(c2, c0))
-    print("C2 cost / C0 cost (core ms per step, same K and quality; median over rounds of the ratio of "
+    print("C2 cost / C0 cost (core CPU ms per step, same K and quality; median over rounds of the ratio of "
           "neighbouring blocks): " + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
     tasks = ("cartpole_swingup", "walker_walk", "cheetah_run", "finger_spin", "reacher_easy", "ball_in_cup_catch")
     pixels = {t: pixel_difference(t) for t in tqdm(tasks, desc="pixel difference", unit="task")}
@@ -217,6 +226,7 @@ def main() -> int:
                "headline": {"observers": head["observers"], "quality": "fast",
                             "core_steps_per_s": head["core"]["steps_per_s"],
                             "core_steps_per_s_best": head["core"]["steps_per_s_best"],
+                            "core_steps_per_cpu_s": head["core"]["steps_per_cpu_s"],
                             "node_steps_per_s": head.get("node", {}).get("steps_per_s"),
                             "node_over_core": head.get("node_over_core"),
                             "node_publish_over_world": (head.get("node", {}).get("node_overhead", 0) - 1

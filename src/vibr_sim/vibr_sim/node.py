@@ -120,8 +120,9 @@ class SimNode(Node):
         self.create_service(ResetEpisode, "reset", self._on_reset)
         self.refused: dict[str, int] = {"length": 0, "nonfinite": 0}
         self.steps_published = 0
-        self._world_s = 0.0    # time spent in World.reset/step (rendering included)
-        self._publish_s = 0.0  # time spent building and publishing messages
+        # Wall-clock and process CPU time in World.step (rendering included) and in building and
+        # publishing messages; CPU time is what the code costs whatever else runs on the machine.
+        self._world_s = self._publish_s = self._world_cpu_s = self._publish_cpu_s = 0.0
         self._first_published: float | None = None
         self._current: WorldStep | None = None
         self._published_at = time.monotonic()
@@ -147,7 +148,7 @@ class SimNode(Node):
     # --- publishing ------------------------------------------------------------------------
     def _publish_current(self) -> None:
         """Publishes the current step: the K images, the joint state, then step_info."""
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         step = self._current
         stamp = _stamp(self.get_clock().now().nanoseconds)
         for pub, msg, image in zip(self._image_pubs, self._image_msgs, step.images):
@@ -168,15 +169,17 @@ class SimNode(Node):
         if self._first_published is None:
             self._first_published = self._published_at
         self._publish_s += time.perf_counter() - started
+        self._publish_cpu_s += time.process_time() - started_cpu
         if step.last and self.mode == "lockstep":
             # No action leads to a first step: start the next episode right away.
             self._step_world(self._held_action)
             self._publish_pending.trigger()
 
     def _step_world(self, action: np.ndarray) -> None:
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         self._current = self.world.step(action)
         self._world_s += time.perf_counter() - started
+        self._world_cpu_s += time.process_time() - started_cpu
 
     def _advance(self, action: np.ndarray) -> None:
         self._step_world(action)
@@ -251,7 +254,9 @@ class SimNode(Node):
         n = max(self.steps_published, 1)
         wall = (self._published_at - self._first_published) / max(n - 1, 1) if self._first_published else 0.0
         return (f"stats: {self.steps_published} steps published; world {1e3 * self._world_s / n:.3f} ms/step, "
-                f"publishing {1e3 * self._publish_s / n:.3f} ms/step, wall {1e3 * wall:.3f} ms/step; refused actions "
+                f"publishing {1e3 * self._publish_s / n:.3f} ms/step, wall {1e3 * wall:.3f} ms/step; CPU time: "
+                f"world {1e3 * self._world_cpu_s / n:.3f} ms/step, publishing {1e3 * self._publish_cpu_s / n:.3f} "
+                "ms/step; refused actions "
                 f"{self.refused['length']} wrong length, {self.refused['nonfinite']} NaN/inf")
 
     def destroy_node(self) -> None:
