@@ -163,7 +163,8 @@ def write_report(out: Path, runs: Sequence[RunResult], domains: Sequence[str], s
     write_text_atomic(paths["summary"], json.dumps({"settings": settings, "runs_per_algo": runs_per_algo,
                                               "summary": ev.summary_to_dict(summary)}, indent=2))
     tasks = sorted({r.task for r in runs})
-    header = (f"Curriculum evaluation: {', '.join(f'{a} ({n} runs)' for a, n in runs_per_algo.items())}; "
+    counts = ", ".join(f"{a} ({n} run{'' if n == 1 else 's'})" for a, n in runs_per_algo.items())
+    header = (f"Curriculum evaluation: {counts}; "
               f"tasks {', '.join(tasks)}; {settings['episodes']} episodes per domain, eval split, single camera; "
               f"seed {settings['seed']}, quality {settings['quality']}, {reps} bootstrap reps.\n\n")
     write_text_atomic(paths["table"], header + ev.summary_markdown(summary))

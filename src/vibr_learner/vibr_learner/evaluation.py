@@ -248,7 +248,7 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
     ``curves[algo][domain] = (steps [P], scores [runs, tasks, P])``.
     """
     plt = pyplot()
-    domains = list(dict.fromkeys(d for c in curves.values() for d in c))
+    domains = sorted({d for c in curves.values() for d in c})
     fig, axes = plt.subplots(1, len(domains), figsize=(3.2 * len(domains), 3.0), squeeze=False)
     for ax, domain in zip(axes[0], domains):
         for algo, by_domain in curves.items():
@@ -256,7 +256,7 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
                 continue
             steps, scores = by_domain[domain]
             point, low, high = iqm_curve(scores, reps=reps, seed=seed)
-            (line,) = ax.plot(steps, point, label=algo)
+            (line,) = ax.plot(steps, point, "o-", ms=3, label=algo)  # markers: a curve may be one point
             ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.25)
         ax.set_title(domain)
         ax.set_xlabel(xlabel)
