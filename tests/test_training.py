@@ -165,3 +165,28 @@ def test_the_time_limit_ends_training_with_its_results(world, tmp_path):
     assert summary["time_limited"] and not summary["stopped"] and 0 < summary["steps"] < 100_000
     assert run.checkpoint_steps()[0] == summary["steps"] and run.policy_path.exists()
     assert int(run.eval_log.rows()[-1]["step"]) == summary["steps"]
+
+
+def test_recorded_episodes_fill_the_replay_and_count_as_initial_collection(world, tmp_path):
+    from vibr_learner.episodes import EpisodeWriter, episode_metadata
+
+    rng = np.random.default_rng(0)
+    step = world.reset(seed=11)
+    meta = episode_metadata(task="cartpole_swingup", observers=world.observer_names, seed=11, num_views=2,
+                            namespace="", episode_index=step.episode_index, action_repeat=world.action_repeat)
+    with EpisodeWriter(tmp_path / "episode", meta) as writer:
+        for t in range(61):
+            stamp = 1_000_000_000 + t * 1_000_000
+            writer.write_step(step, stamp, task="cartpole_swingup", action_repeat=world.action_repeat)
+            action = rng.uniform(-1, 1, size=1)
+            writer.write_action(stamp, step.episode_index, step.step_index, action)
+            step = world.step(action)
+    trainer = Trainer(tiny(steps=20, initial_steps=50, checkpoint_every=0), [world], RunDir(tmp_path / "run"))
+    assert trainer.load_dataset([str(writer.path)]) == 60  # 61 steps: 60 transitions
+    summary = trainer.train()
+    assert summary["updates"] == 2  # learning started at once: the dataset covered the initial 50
+
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(writer.path.read_bytes()[:500])
+    with pytest.raises(TrainingError, match="cannot read the dataset.*broken.mcap"):
+        Trainer(tiny(), [world], RunDir(tmp_path / "run2")).load_dataset([str(broken)])

@@ -164,7 +164,7 @@ class Trainer:
             self._bar.update(1)
         if self._learning():
             self.state.update_debt += self.config.updates_per_step
-            while self.state.update_debt >= 1.0 and not self._stop:
+            while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
                 self._update()
                 self.state.update_debt -= 1.0
         if self.config.checkpoint_every and self.state.step >= self.state.next_checkpoint:
