@@ -2,7 +2,7 @@
 fp32 and bf16, beside the machine's fp32 matmul throughput measured in the same run.
 
 Prints a table, then (last line) JSON with K1_ms, K2_ms, K2_bf16_ms, matmul_gflops and
-more. Times are the best of --reps updates after --warmup (the best is the least disturbed
+more (medians, process CPU time per update, the load average). Times are the best of --reps updates after --warmup (the best is the least disturbed
 by other processes on a shared machine; medians are in the JSON too). The bf16 check runs
 --loss-updates updates in fp32 and in bf16 from the same initial weights on the same
 batches and compares the mean losses.
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -55,6 +56,7 @@ def make_batch(batch_size: int, num_views: int, seed: int) -> dict[str, torch.Te
 def update_flops(num_views: int, batch_size: int) -> float:
     """FLOPs of one update (convs and matmuls, forward and backward), counted by torch."""
     agent = VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(), "cpu")
+    agent.encoder.fused_inference = False  # the counter does not see oneDNN's fused conv
     batch = make_batch(batch_size, num_views, 0)
     with FlopCounterMode(display=False) as counter:
         agent.update(batch)
@@ -97,6 +99,7 @@ def main() -> None:
     parser.add_argument("--loss-updates", type=int, default=100)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    load_before = os.getloadavg()[0]
 
     peak = matmul_gflops()
     flops = {k: update_flops(k, args.batch) for k in (1, 2)}
@@ -108,7 +111,9 @@ def main() -> None:
     results = {name: time_updates(k, p, args.batch, args.warmup, args.reps) for name, (k, p) in runs.items()}
     peak_after = matmul_gflops()  # the machine is shared: bracket the timings
 
-    print(f"threads={args.threads} batch={args.batch} best of {args.reps} after {args.warmup} warm-up updates")
+    load_after = os.getloadavg()[0]
+    print(f"threads={args.threads} batch={args.batch} best of {args.reps} after {args.warmup} warm-up updates; "
+          f"load average {load_before:.1f} before, {load_after:.1f} after (other processes share the CPUs)")
     print(f"fp32 matmul: {peak:.0f} GFLOP/s before, {peak_after:.0f} after")
     print(f"{'run':8} {'GFLOP':>7} {'best ms':>9} {'median ms':>10} {'cpu s':>7} {'GFLOP/s':>8} {'% peak':>7}")
     summary: dict[str, float] = {}
@@ -119,6 +124,7 @@ def main() -> None:
               f"{r['cpu_s']:7.2f} {achieved:8.0f} {100 * achieved / peak:6.0f}%")
         summary[f"{name}_ms"] = round(r["best_s"] * 1e3, 1)
         summary[f"{name}_median_ms"] = round(r["median_s"] * 1e3, 1)
+        summary[f"{name}_cpu_ms"] = round(r["cpu_s"] * 1e3, 1)
         summary[f"{name}_gflops"] = round(achieved, 1)
         summary[f"{name}_gflop_per_update"] = round(flops[k] / 1e9, 2)
     if args.loss_updates > 0:
@@ -130,6 +136,8 @@ def main() -> None:
         summary |= {f"bf16_{k}": round(v, 5) for k, v in agreement.items()}
     summary["matmul_gflops"] = round(peak, 1)
     summary["matmul_gflops_after"] = round(peak_after, 1)
+    summary["threads"] = args.threads
+    summary["load_average"] = round(load_before, 2)
     print(json.dumps(summary))
 
 

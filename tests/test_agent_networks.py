@@ -110,3 +110,17 @@ def test_folded_pixel_scaling_equals_scaling_the_input():
     assert torch.allclose(channels_last, expected, atol=1e-5)
     with pytest.raises(ValueError, match="too small"):
         Encoder((9, 14, 14))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_fused_no_grad_path_equals_the_training_path(dtype):
+    torch.manual_seed(6)
+    encoder = Encoder((9, 24, 24)).to(memory_format=torch.channels_last)
+    pixels = torch.randint(0, 256, (4, 9, 24, 24), dtype=torch.uint8).to(dtype, memory_format=torch.channels_last)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        with_grad = encoder(pixels)
+        with torch.no_grad():
+            without_grad = encoder(pixels)
+    assert with_grad.requires_grad and not without_grad.requires_grad
+    assert without_grad.dtype == with_grad.dtype
+    assert torch.allclose(without_grad.float(), with_grad.detach().float(), atol=1e-5 if dtype == torch.float32 else 2e-2)

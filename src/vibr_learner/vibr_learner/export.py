@@ -38,6 +38,7 @@ class PolicyModule(nn.Module):
     def __init__(self, encoder: Encoder, actor: Actor, critic: Critic) -> None:
         super().__init__()
         self.encoder = copy.deepcopy(encoder).cpu().to(memory_format=torch.contiguous_format)
+        self.encoder.fused_inference = False  # the fused path is Python-only, not TorchScript
         self.actor = copy.deepcopy(actor).cpu()
         self.critic = copy.deepcopy(critic).cpu()
 

@@ -61,6 +61,10 @@ class Encoder(nn.Module):
         if side_h < 1 or side_w < 1:
             raise ValueError(f"images of {height}x{width} are too small for the conv stack (need at least 15x15)")
         self.repr_dim = num_filters * side_h * side_w
+        # Without grad on the CPU, oneDNN's conv with the ReLU fused in: the same numbers
+        # without a ReLU pass over each activation (the target's next_obs pass, acting).
+        self.fused_inference = torch.backends.mkldnn.is_available() and hasattr(
+            torch.ops.mkldnn, "_convolution_pointwise")
         self.apply(init_weights)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -71,11 +75,22 @@ class Encoder(nn.Module):
         assert first_bias is not None  # refines Optional for TorchScript
         weight = self.first.weight * (1.0 / 255.0)
         bias = first_bias - 0.5 * self.first.weight.sum(dim=(1, 2, 3))
+        if self.fused_inference and not torch.is_grad_enabled() and x.device.type == "cpu":
+            return self._forward_fused(x, weight, bias)
         h = _relu(nn.functional.conv2d(x, weight, bias, stride=2))
         for conv in self.rest:
             h = _relu(conv(h))
         # Flatten in (H, W, C) order: a free view of channels-last activations (NCHW order
         # would copy them forward and backward). Only the order of the trunk's inputs changes.
+        return h.permute(0, 2, 3, 1).flatten(1)
+
+    @torch.jit.unused
+    def _forward_fused(self, x, weight, bias):  # Tensors; unannotated for TorchScript's stub
+        dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+        conv_relu = torch.ops.mkldnn._convolution_pointwise
+        h = conv_relu(x.to(dtype), weight.to(dtype), bias.to(dtype), [0, 0], [2, 2], [1, 1], 1, "relu", [], "")
+        for conv in self.rest:
+            h = conv_relu(h, conv.weight.to(dtype), conv.bias.to(dtype), [0, 0], [1, 1], [1, 1], 1, "relu", [], "")
         return h.permute(0, 2, 3, 1).flatten(1)
 
 
