@@ -214,8 +214,20 @@ def evaluate(agent: VectorVIBRSAC, episodes: int, seed: int) -> dict[str, float]
 
 
 def train(algo: str, seed: int, cfg: Config, bar: tqdm | None = None) -> dict:
-    """One run: returns its evaluation curve ``{domain: [score at each eval step]}`` and the steps."""
+    """One run: returns its evaluation curve ``{domain: [score at each eval step]}`` and the steps.
+
+    Runs on one torch thread (fastest for these tiny networks, and reproducible) with its own
+    torch random stream; the caller's thread count and torch RNG are left as they were."""
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    try:
+        with torch.random.fork_rng(devices=[]):
+            return _train(algo, seed, cfg, bar)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(algo: str, seed: int, cfg: Config, bar: tqdm | None) -> dict:
     rng = np.random.default_rng([seed, 0])  # the train split
     obs_dim = STATE_DIM + NUISANCE_DIMS
     agent = VectorVIBRSAC(obs_dim, algo, cfg, seed)
@@ -293,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     efficiency = ev.plot_sample_efficiency(curves, args.out / "figures" / "multiview_gap_curves.png", reps=args.reps,
                                            title="IQM over seeds during training, per evaluation domain",
                                            xlabel="environment steps")
-    machine = f"{platform.machine()} CPU ({torch.get_num_threads()} torch thread), {platform.node()}"
+    machine = f"{platform.machine()} CPU (1 torch thread), {platform.node()}"
     write_text_atomic(args.out / "results" / "multiview_gap.json", json.dumps({
         "config": dataclasses.asdict(cfg), "seeds": args.seeds, "wall_s": round(wall, 1), "machine": machine,
         "domains": {d: {"videos": n, "sigma": sg} for d, (n, sg) in DOMAINS.items()}, "train_domains": TRAIN_DOMAINS,

@@ -69,3 +69,16 @@ def test_main_reports_gaps_with_intervals(tmp_path):
     assert "<!-- multiview_gap:begin -->" in text and "--seeds 2 --steps 300" in text
     for png in ("multiview_gap.png", "multiview_gap_curves.png"):
         assert (tmp_path / "figures" / png).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_train_is_reproducible_and_leaves_torch_state_alone():
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.manual_seed(5)
+    expected = torch.rand(1)
+    torch.manual_seed(5)
+    cfg = mg.Config(steps=260, initial_steps=200, eval_every=260, eval_episodes=4)
+    first, second = mg.train("vibr", 3, cfg), mg.train("vibr", 3, cfg)
+    assert first["curve"] == second["curve"]
+    assert torch.rand(1) == expected and torch.get_num_threads() == threads
