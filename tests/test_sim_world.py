@@ -296,3 +296,14 @@ def test_compositing_replaces_the_sky_and_blends_the_floor() -> None:
     np.testing.assert_array_equal(out[5:15], image[5:15])
     expected = 0.3 * image[floor].astype(float) + 0.7 * background[floor].astype(float)
     assert np.abs(out[floor].astype(float) - expected).max() <= 1.0
+
+
+@pytest.mark.parametrize("quality", ["fast", "standard"])
+def test_background_video_shows_in_both_qualities(quality: str) -> None:
+    with World("cartpole_swingup", ["C1"], quality=quality) as world:
+        world.reset(seed=4)
+        for _ in range(2):
+            image = world.step([0.0]).images[0]
+        frame = world._observers[0].background.frame
+        same = np.all(image == frame, axis=-1).mean()
+        assert 0.3 < same < 0.95  # the sky shows the video exactly; cart, rails, floor do not

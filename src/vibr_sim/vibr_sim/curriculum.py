@@ -18,10 +18,6 @@ class Domain:
     color_alpha: float    # body colours within +-alpha of the original (0: unchanged)
     camera_alpha: float   # camera motion scale (0: the task's own camera)
 
-    @property
-    def distracted(self) -> bool:
-        return self.num_videos > 0 or self.color_alpha > 0 or self.camera_alpha > 0
-
 
 DOMAINS: dict[str, Domain] = {
     d.name: d

@@ -17,8 +17,8 @@ from mujoco import gl_context
 QUALITIES = ("fast", "standard")
 
 # A pixel is on a floor plane when its raw depth is within this fraction of the plane's
-# along the pixel's ray (measured: floor pixels agree to < 3e-5; a wall 2 cm above reacher's
-# floor is > 3e-4 away at grazing views).
+# along the pixel's ray (measured: floor pixels agree to < 3e-5; at 3e-3, pixels of reacher's
+# 2 cm arena walls next to the floor were taken for floor at grazing views).
 _FLOOR_DEPTH_TOLERANCE = 3e-4
 
 
@@ -33,7 +33,7 @@ class ViewRenderer:
     """Renders one camera of a model into ``height x width`` RGB (top row first) and depth.
 
     ``fast`` turns shadows, reflections and multisampling off (~1 ms per 84x84 view on this
-    machine's llvmpipe against ~15 ms for ``standard``, DMC's own look). The renderer owns its
+    machine's llvmpipe against ~20 ms for ``standard``, DMC's own look). The renderer owns its
     GL context; call it from one thread at a time.
     """
 
@@ -87,11 +87,6 @@ class ViewRenderer:
         mujoco.mjr_readPixels(self._rgb, self._depth if with_depth else None, self._rect, self._context)
         rgb = np.ascontiguousarray(self._rgb[::-1])
         return rgb, (self._depth[::-1] if with_depth else None)
-
-    def metric_depth(self, raw: np.ndarray) -> np.ndarray:
-        """Distance along the viewing axis (m) from the raw reversed depth buffer."""
-        n, f = self._near, self._far
-        return (f * n) / (raw.astype(np.float64) * (f - n) + n)
 
     def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
                          floor_alpha: float) -> tuple[np.ndarray, np.ndarray | None]:
