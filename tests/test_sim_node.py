@@ -139,6 +139,8 @@ def test_bad_start_parameters_stop_the_node_with_the_choices(processes, ros_env,
         f"background_dir:={tmp_path / 'nope'}": "does not exist",
         "mode:=turbo": "valid modes: lockstep, realtime",
         "quality:=ultra": "valid qualities: fast, standard",
+        "wait_warning_period_s:=0.0": "wait_warning_period_s must be > 0",
+        "image_size:=big": "expecting type 'INTEGER'",
     }
     procs = {param: _start(processes, ros_env, param) for param in cases}
     for param, expected in cases.items():

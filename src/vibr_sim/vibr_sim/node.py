@@ -101,6 +101,8 @@ class SimNode(Node):
              for name, text in PARAMETERS.items()}
         if p["mode"] not in MODES:
             raise ValueError(f"unknown mode {p['mode']!r}; valid modes: {', '.join(MODES)}")
+        if not p["wait_warning_period_s"] > 0:
+            raise ValueError(f"wait_warning_period_s must be > 0, got {p['wait_warning_period_s']}")
         specs = observer_specs(list(p["observers"]), p["split"], [int(c) for c in p["cameras"]])
         self.mode = p["mode"]
         self.world = World(p["task"], specs, image_size=int(p["image_size"]), quality=p["quality"],
