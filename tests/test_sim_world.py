@@ -248,8 +248,9 @@ def test_unknown_names_list_the_valid_choices(tmp_path) -> None:
 
 
 def test_reset_can_change_domains_and_split() -> None:
-    with World("cartpole_swingup", ["C0", "C2"], image_size=32) as world:
+    with World("cartpole_swingup", ["C0", "C0"], image_size=32) as world:
         world.reset(domains=["C1", "C3"], split="eval")
+        assert world.step([0.0]).images[1].std() > 1.0
         assert world.observer_names == ["C1-eval-cam0-seed1", "C3-eval-cam0-seed2"]
         with pytest.raises(ValueError, match="valid domains"):
             world.reset(domains=["C1", "C7"])

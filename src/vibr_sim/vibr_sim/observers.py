@@ -75,7 +75,7 @@ class Scene:
     model: mujoco.MjModel
     data: mujoco.MjData
     renderer: ViewRenderer
-    backgrounds: BackgroundSource | None
+    backgrounds: BackgroundSource
     floor_geoms: list[int]
     floor_alpha: float
     camera_upper_half: bool
@@ -94,8 +94,6 @@ class Observer:
         self._fixed_camera = int(scene.model.cam_mode[self.camera_id]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
         self.videos: list[str] = []
         if self.domain.num_videos:
-            if scene.backgrounds is None:
-                raise BackgroundError(f"observer {spec.name} needs background videos but the world has no source")
             self.videos = domain_videos(scene.backgrounds.videos(spec.split), self.domain)
             if not self.videos:
                 raise BackgroundError(f"background source {scene.backgrounds.name} has no {spec.split} videos "

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from .backgrounds import open_background_source
-from .curriculum import check_split, get_domain
+from .curriculum import check_split
 from .observers import Observer, ObserverSpec, Scene
 from .rendering import ViewRenderer, check_quality
 from .tasks import get_task
@@ -73,8 +73,7 @@ class World:
         physics = self._env.physics
         model: mujoco.MjModel = physics.model.ptr
         data: mujoco.MjData = physics.data.ptr
-        needs_videos = any(get_domain(s.domain).num_videos for s in specs)
-        backgrounds = open_background_source(background_dir) if needs_videos or background_dir else None
+        backgrounds = open_background_source(background_dir)  # cheap: reads no frames yet
         grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
         floors = [g for g in range(model.ngeom)
                   if model.geom_matid[g] == grid and int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
