@@ -120,9 +120,9 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime", "rate_hz:=20.0")
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
-    start = client.count()
+    start = client.produced()
     time.sleep(2.0)
-    got = client.count() - start
+    got = client.produced() - start
     assert 20 <= got <= 45, got
     last = client.steps[-1]
     client.act(last, [1.0])
