@@ -74,6 +74,12 @@ def measure(publisher, received: dict[int, float], executor, height: int, width:
     return np.asarray(latencies), lost
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def node_latency(diagnostics: list, executor, after: float) -> dict[str, str]:
     """The policy node's own latency figures from its first /diagnostics published after ``after``."""
     deadline = time.monotonic() + 5.0
@@ -132,7 +138,7 @@ def main() -> int:
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: diagnostics.append(
             (time.monotonic(), {kv.key: kv.value for status in msg.status for kv in status.values})), 10)
         publisher = node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
-        results: dict[str, tuple[np.ndarray, int, dict[str, str]]] = {}
+        results: dict[str, tuple[np.ndarray, int, dict[str, str], float]] = {}
         try:
             deadline = time.monotonic() + 60
             while publisher.get_subscription_count() == 0 or node.count_publishers("action") == 0:
@@ -144,8 +150,10 @@ def main() -> int:
                 executor.spin_once(timeout_sec=0.05)
             time.sleep(0.5)  # both directions matched
             for key, (height, width) in SIZES.items():
+                cpu_before = cpu_seconds(proc.pid)
                 latencies, lost = measure(publisher, received, executor, height, width, args.images, args.warmup)
-                results[key] = (latencies, lost, node_latency(diagnostics, executor, time.monotonic()))
+                cpu_ms = (cpu_seconds(proc.pid) - cpu_before) * 1e3 / (args.images + args.warmup)
+                results[key] = (latencies, lost, node_latency(diagnostics, executor, time.monotonic()), cpu_ms)
         finally:
             executor.shutdown()
             node.destroy_node()
@@ -163,21 +171,22 @@ def main() -> int:
           f"torch threads {args.num_threads}, {os.cpu_count()} CPUs, "
           f"Fast DDS profile {env['FASTRTPS_DEFAULT_PROFILES_FILE']}")
     print(f"{'input':>10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'mean ms':>8} {'lost':>5} "
-          f"{'node p50':>9} {'node p99':>9}")
+          f"{'node p50':>9} {'node p99':>9} {'node CPU ms/image':>18}")
     summary: dict[str, float] = {}
     for key, (height, width) in SIZES.items():
-        latencies, lost, inside = results[key]
+        latencies, lost, inside, cpu_ms = results[key]
         stats = LatencyStats(window=max(1, len(latencies)))
         for seconds in latencies:
             stats.add(seconds)
         s = stats.summary()
         print(f"{f'{width}x{height}':>10} {s.p50_ms:8.3f} {s.p99_ms:8.3f} {s.max_ms:8.3f} "
               f"{latencies.mean() * 1e3:8.3f} {lost:5d} {inside.get('latency_p50_ms', '?'):>9} "
-              f"{inside.get('latency_p99_ms', '?'):>9}")
+              f"{inside.get('latency_p99_ms', '?'):>9} {cpu_ms:18.3f}")
         summary[f"p50_ms_{key}"] = round(s.p50_ms, 3)
         summary[f"p99_ms_{key}"] = round(s.p99_ms, 3)
         summary[f"lost_{key}"] = lost
-    print("(node p50/p99: inside the policy node, from the image callback to the publication of the action)")
+    print("(node p50/p99: inside the policy node, from the image callback to the publication of the action;\n"
+          " node CPU: the policy node's CPU time per image, less sensitive than wall time to other processes)")
     print(json.dumps(summary))
     return 0
 
