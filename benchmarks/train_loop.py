@@ -4,12 +4,20 @@ Both runs use the same ``vibr_learner.training.Trainer`` and the same settings. 
 Trainer steps a ``vibr_sim.world.World`` directly. Over ROS, the installed ``train`` executable
 starts its own ``sim`` node and steps it in lockstep through DDS (images, joint state and step
 info out, an action back, every step), on a private ROS_DOMAIN_ID with LOCALHOST discovery.
-Each figure is the Trainer's own ``steps_per_s`` (the loop: episodes, updates, acting; not the
+Each figure is the Trainer's own ``steps_per_s`` (the loop: episodes, acting, updates; not the
 start-up, nor the final checkpoint and export).
 
-Prints a table and, last, one JSON line with ros_steps_per_s and inprocess_steps_per_s.
+Two regimes, each run alternately in-process and over ROS, ``--repeats`` times (the best run of
+each kind counts, as the machine may be shared):
 
-    ros_ws/.venv/bin/python benchmarks/train_loop.py [--steps 600] [--initial-steps 300] [--repeats 1]
+- ``train``: random steps, then acting with the agent and updates at ``--updates-per-step`` (the
+  whole training loop; its figures are the JSON keys ros_steps_per_s and inprocess_steps_per_s);
+- ``collect``: random actions only, no agent, no updates: nothing hides the cost of ROS, the worst
+  case for it (collect_ros_steps_per_s, collect_inprocess_steps_per_s).
+
+Prints a table and, last, one JSON line.
+
+    ros_ws/.venv/bin/python benchmarks/train_loop.py [--steps 500] [--initial-steps 250] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -72,35 +80,48 @@ def run_ros(values: dict, out: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="cartpole_swingup")
-    parser.add_argument("--steps", type=int, default=600, help="agent steps per run")
-    parser.add_argument("--initial-steps", type=int, default=300, help="random steps before updates start")
-    parser.add_argument("--updates-per-step", type=float, default=0.05)
+    parser.add_argument("--steps", type=int, default=500, help="agent steps per run")
+    parser.add_argument("--initial-steps", type=int, default=250, help="train regime: random steps before updates")
+    parser.add_argument("--updates-per-step", type=float, default=0.1, help="train regime: updates per step after")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--repeats", type=int, default=1, help="alternating runs of each kind; the best counts")
+    parser.add_argument("--repeats", type=int, default=2, help="alternating runs of each kind; the best counts")
+    parser.add_argument("--regimes", nargs="+", default=["train", "collect"], choices=("train", "collect"))
     args = parser.parse_args(argv)
-    values = settings(args)
-    results: dict[str, list[dict]] = {"in-process": [], "ros": []}
+    best: dict[tuple[str, str], dict] = {}
     with tempfile.TemporaryDirectory(prefix="train_loop_") as tmp:
-        for i in range(args.repeats):
-            for kind, run in (("in-process", run_inprocess), ("ros", run_ros)):
-                started = time.monotonic()
-                summary = run(values, Path(tmp) / f"{kind}-{i}")
-                summary["total_s"] = time.monotonic() - started
-                results[kind].append(summary)
-                print(f"  {kind} run {i}: {summary['steps_per_s']:.1f} steps/s", file=sys.stderr, flush=True)
-    best = {kind: max(runs, key=lambda s: s["steps_per_s"]) for kind, runs in results.items()}
-    print(f"{'loop':<12}{'steps/s':>10}{'updates/s':>11}{'steps':>7}{'updates':>9}{'loop s':>8}{'total s':>9}")
-    for kind, s in best.items():
-        print(f"{kind:<12}{s['steps_per_s']:>10.1f}{s['updates_per_s']:>11.2f}{s['steps']:>7}{s['updates']:>9}"
-              f"{s['loop_s']:>8.1f}{s['total_s']:>9.1f}")
-    ros, local = best["ros"]["steps_per_s"], best["in-process"]["steps_per_s"]
-    print(f"ROS / in-process: {ros / local:.3f} (the bar: >= 0.9); machine: {os.cpu_count()} CPUs, shared")
-    print(json.dumps({"ros_steps_per_s": ros, "inprocess_steps_per_s": local, "ratio": round(ros / local, 4),
-                      "settings": {k: values[k] for k in ("task", "observers", "steps", "initial_steps",
-                                                          "updates_per_step", "batch_size", "image_size")},
-                      "repeats": args.repeats}))
+        for regime in args.regimes:
+            values = settings(args)
+            if regime == "collect":
+                values["initial_steps"] = values["steps"]
+            for i in range(args.repeats):
+                for kind, run in (("in-process", run_inprocess), ("ros", run_ros)):
+                    started = time.monotonic()
+                    summary = run(values, Path(tmp) / f"{regime}-{kind}-{i}")
+                    summary["total_s"] = time.monotonic() - started
+                    print(f"  {regime} {kind} run {i}: {summary['steps_per_s']:.1f} steps/s", file=sys.stderr,
+                          flush=True)
+                    if summary["steps_per_s"] > best.get((regime, kind), {"steps_per_s": -1})["steps_per_s"]:
+                        best[(regime, kind)] = summary
+    print(f"{'regime':<9}{'loop':<12}{'steps/s':>10}{'updates/s':>11}{'steps':>7}{'updates':>9}{'loop s':>8}"
+          f"{'total s':>9}{'ROS/in-process':>16}")
+    result: dict[str, object] = {}
+    for regime in args.regimes:
+        local, ros = best[(regime, "in-process")], best[(regime, "ros")]
+        ratio = ros["steps_per_s"] / local["steps_per_s"]
+        for kind, s in (("in-process", local), ("ros", ros)):
+            print(f"{regime:<9}{kind:<12}{s['steps_per_s']:>10.1f}{s['updates_per_s']:>11.2f}{s['steps']:>7}"
+                  f"{s['updates']:>9}{s['loop_s']:>8.1f}{s['total_s']:>9.1f}"
+                  + (f"{ratio:>16.3f}" if kind == "ros" else ""))
+        prefix = "" if regime == "train" else "collect_"
+        result.update({f"{prefix}ros_steps_per_s": ros["steps_per_s"],
+                       f"{prefix}inprocess_steps_per_s": local["steps_per_s"], f"{prefix}ratio": round(ratio, 4)})
+    print(f"the bar: ROS / in-process >= 0.9; machine: {os.cpu_count()} CPUs, shared, so figures are noisy")
+    result["settings"] = {k: v for k, v in settings(args).items() if k in (
+        "task", "observers", "steps", "initial_steps", "updates_per_step", "batch_size", "image_size")}
+    result["repeats"] = args.repeats
+    print(json.dumps(result))
     return 0
 
 

@@ -26,7 +26,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -399,7 +399,7 @@ def main(args: list[str] | None = None) -> int:
 
     run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
     run.save_config(dataclasses.replace(config, resume=""))
-    executor = MultiThreadedExecutor(num_threads=2)
+    executor = SingleThreadedExecutor()  # callbacks only feed the synchronizer; the loop waits on a Condition
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, name="ros-executor", daemon=True)
     spinner.start()
