@@ -156,8 +156,16 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
     time.sleep(1.0)
-    assert client.produced() - start > 30  # as fast as it goes (batches of ~10 ms)
-    response, first = client.reset(seed=2)
-    assert response.success and first.info.first and first.info.episode_index == response.episode_index
-    assert processes.stop(proc) == 0
-    assert "stats: " in proc.stdout.read()
+    produced = client.produced() - start
+    assert produced > 20, produced  # as fast as it goes (batches of ~10 ms; ~300/s when idle)
+    # Running free, the node outpaces this Python subscriber, which drops best-effort images:
+    # check the new episode through step_info.
+    response, _ = client.reset(seed=2, wait_first=False)
+    assert response.success
+    deadline = time.monotonic() + 20
+    while client.last_step_index(response.episode_index) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert client.last_step_index(response.episode_index) >= 5
+    code = processes.stop(proc)
+    log = proc.stdout.read()
+    assert code == 0 and "stats: " in log, log

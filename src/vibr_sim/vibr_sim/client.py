@@ -99,16 +99,18 @@ class SimClient:
             time.sleep(0.05)
         raise TimeoutError("no sim node found (check namespace and ROS_DOMAIN_ID)")
 
-    def reset(self, seed: int = -1, domains: Sequence[str] = (), split: str = "",
-              timeout: float = 20.0) -> tuple[ResetEpisode.Response, ReceivedStep | None]:
-        """Calls reset; returns the response and (if it succeeded) the new episode's first step."""
+    def reset(self, seed: int = -1, domains: Sequence[str] = (), split: str = "", timeout: float = 20.0,
+              wait_first: bool = True) -> tuple[ResetEpisode.Response, ReceivedStep | None]:
+        """Calls reset; returns the response and (if it succeeded and ``wait_first``) the new
+        episode's complete first step. A node running free may outpace this subscriber so that
+        best-effort images of that step are dropped: pass ``wait_first=False`` there."""
         future = self.reset_client.call_async(ResetEpisode.Request(seed=seed, domains=list(domains), split=split))
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
         if not done.wait(timeout):
             raise TimeoutError("reset: no response")
         response = future.result()
-        if not response.success:
+        if not response.success or not wait_first:
             return response, None
         return response, self.wait_step(response.episode_index, 0, timeout)
 
@@ -138,6 +140,11 @@ class SimClient:
         """Complete steps received (every image, the joint state and step_info)."""
         with self._cond:
             return len(self.steps)
+
+    def last_step_index(self, episode: int) -> int:
+        """The highest step index step_info has shown for ``episode`` (-1 if none yet)."""
+        with self._cond:
+            return self._last_index.get(episode, -1)
 
     def produced(self) -> int:
         """Steps the node has published as far as step_info shows (also those whose messages

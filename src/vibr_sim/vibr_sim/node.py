@@ -219,11 +219,11 @@ class SimNode(Node):
         """Realtime at rate 0: steps back to back for ~10 ms, then lets the executor handle
         actions and resets (one executor round per step would cost ~10% of a step)."""
         until = time.perf_counter() + _FREE_RUN_BATCH_S
-        while True:
+        while self.context.ok():
             self._advance(self._held_action)
             if time.perf_counter() >= until:
+                self._free_run.trigger()
                 break
-        self._free_run.trigger()
 
     def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
         try:
@@ -279,6 +279,10 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut ROS down while a step was publishing: a normal end.
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
