@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -20,10 +21,31 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-# torch's optimizers import triton lazily; loading libtriton's LLVM after Mesa's (an EGL world
-# rendering in this process) segfaults, loading it first is harmless.
-with contextlib.suppress(ImportError):
-    import triton  # noqa: F401
+
+
+def _mesa_llvm_loaded() -> bool:
+    """Whether Mesa's LLVM (loaded with EGL, e.g. by ``dm_control.suite``) is in this process."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            return any("libLLVM" in line for line in maps)
+    except OSError:
+        return False
+
+
+def _load_triton_safely() -> None:
+    """torch's optimizers import triton on first use, and libtriton's LLVM segfaults once Mesa's
+    LLVM is loaded. Import triton first while that is possible; else make it unavailable (torch
+    then runs without it: nothing here compiles kernels)."""
+    if "triton" in sys.modules:
+        return
+    if _mesa_llvm_loaded():
+        sys.modules["triton"] = None  # `import triton` raises ImportError from now on
+        return
+    with contextlib.suppress(ImportError):
+        import triton  # noqa: F401
+
+
+_load_triton_safely()
 
 from vibr_learner.agent.config import task_defaults
 from vibr_learner.agent.sac import VIBRSAC
@@ -162,7 +184,7 @@ class Trainer:
         self.state.step += 1
         if self._bar is not None:
             self._bar.update(1)
-        if self._learning():
+        if self.state.step + self.state.prefilled > self.config.initial_steps:  # after the first learned action
             self.state.update_debt += self.config.updates_per_step
             while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
                 self._update()
