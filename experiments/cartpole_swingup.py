@@ -42,6 +42,7 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
             "initial_steps": args.initial_steps, "updates_per_step": 1.0, "batch_size": args.batch_size,
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
+            "threads": args.threads,
             "device": "auto", "preset": "paper", "progress": False}
 
 
@@ -103,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=100_000, help="env steps (frames) per run")
     parser.add_argument("--initial-steps", type=int, default=1000, help="random agent steps first")
     parser.add_argument("--batch-size", type=int, default=128)
-    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    parser.add_argument("--precision", default="bf16", choices=("fp32", "bf16"),
+                        help="bf16 autocast: ~4x faster updates on this CPU, losses within 1%% of fp32 (docs/agent.md)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (the simulator takes the other core)")
     parser.add_argument("--eval-every", type=int, default=1250, help="agent steps between evaluations (10k frames)")
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--checkpoint-every", type=int, default=500)
@@ -151,7 +154,7 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
 (action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
-{values['batch_size']}, {values['precision']}, other hyperparameters as in the paper's appendix F.
+{values['batch_size']}, {values['precision']}, {values['threads']} torch thread(s), other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
 Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; whole job {wall_s / 3600:.1f} h
 (resumed parts counted once).

@@ -13,6 +13,7 @@
     algo: vibr  # critic objective: vibr, erm, minmax, drq, fm, curl, spr, dbc
     beta: -1.0  # VIBR variance weight; negative: the task's default from the paper
     precision: fp32  # agent's forward passes: fp32, or bf16 autocast (faster on recent CPUs)
+    threads: 0  # torch CPU threads (0: torch's default); 1 often wins on a loaded or 2-core machine
     # steps:  # agent steps in total (random ones included)
     # initial_steps:  # agent steps with uniform random actions before learning
     # updates_per_step:  # gradient updates per agent step after the initial collection

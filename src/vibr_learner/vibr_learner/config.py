@@ -64,6 +64,7 @@ class TrainConfig:
     beta: float = param(-1.0, "VIBR variance weight; negative: the task's default from the paper")
     precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast (faster on recent CPUs)",
                            choices=("fp32", "bf16"))
+    threads: int = param(0, "torch CPU threads (0: torch's default); 1 often wins on a loaded or 2-core machine")
     steps: int = preset_param("agent steps in total (random ones included)")
     initial_steps: int = preset_param("agent steps with uniform random actions before learning")
     updates_per_step: float = preset_param("gradient updates per agent step after the initial collection")
@@ -114,7 +115,7 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name}={value}: must be at least 1")
-        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s"):
+        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s", "threads"):
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")

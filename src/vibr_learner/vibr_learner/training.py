@@ -114,6 +114,8 @@ class Trainer:
         self.action_high = np.asarray(first.action_high, dtype=np.float64)
         self.action_repeat = int(first.action_repeat)
         self.device = resolve_device(config.device)
+        if config.threads:
+            torch.set_num_threads(config.threads)  # process-wide: the loop owns the process's compute
         self.agent_config = task_defaults(config.task, algo=config.algo, seed=config.seed,
                                           precision=config.precision,
                                           **({"beta": config.beta} if config.beta >= 0 else {}))
