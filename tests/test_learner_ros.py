@@ -163,3 +163,42 @@ def test_ctrl_c_ends_training_cleanly_with_a_checkpoint(processes, ros_env, tmp_
     assert summary["stopped"] and 125 <= summary["steps"] < 100000
     assert checkpoint_steps(run) == [summary["steps"]]
     assert (run / "policy.pt").stat().st_size > 0 and "stopped:" in out
+
+
+def _configure(argv: list[str]):
+    import rclpy
+    from rclpy.node import Node
+
+    from vibr_learner.nodes.learner import configure, split_argv
+    from vibr_learner.run_dir import RunDir
+
+    explicit, full = split_argv(argv)
+    context = rclpy.Context()
+    rclpy.init(args=full, context=context)
+    node = Node("learner", context=context)
+    try:
+        return configure(node, explicit, False, lambda d: RunDir(d).load_config())
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_ros_parameters_override_flags_and_the_params_file(ros_env):
+    config = _configure(["--steps", "7", "--batch-size", "9", "--ros-args", "--params-file",
+                         str(REPO / "src/vibr_learner/config/train.yaml"), "-p", "batch_size:=5",
+                         "-p", "updates_per_step:=1", "-p", "observers:=[C0, C3]"])
+    assert (config.steps, config.batch_size, config.updates_per_step) == (7, 5, 1.0)
+    assert config.observers == ["C0", "C3"] and config.preset == "cpu" and config.attach == []
+
+
+def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):
+    from vibr_learner.config import TrainConfig
+    from vibr_learner.run_dir import RunDir
+
+    RunDir(tmp_path).save_config(TrainConfig(algo="drq").resolve(False))
+    assert _configure(["--resume", str(tmp_path), "--steps", "99"]).steps == 99
+    assert _configure(["--resume", str(tmp_path)]).algo == "drq"
+    with pytest.raises(ValueError, match="cannot change algo"):
+        _configure(["--resume", str(tmp_path), "--algo", "vibr"])
+    with pytest.raises(ValueError, match="cannot change batch_size"):
+        _configure(["--resume", str(tmp_path), "--ros-args", "-p", "batch_size:=3"])
