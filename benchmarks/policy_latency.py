@@ -107,6 +107,8 @@ def main() -> int:
     env.pop("ROS_STATIC_PEERS", None)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(LARGE_IMAGES_PROFILE))
     os.environ.update(env)
+    # A SIGTERM (e.g. from `timeout`) unwinds through the finally below, which ends the node.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -155,9 +157,6 @@ def main() -> int:
                 cpu_ms = (cpu_seconds(proc.pid) - cpu_before) * 1e3 / (args.images + args.warmup)
                 results[key] = (latencies, lost, node_latency(diagnostics, executor, time.monotonic()), cpu_ms)
         finally:
-            executor.shutdown()
-            node.destroy_node()
-            rclpy.shutdown()
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGINT)
                 try:
@@ -166,6 +165,9 @@ def main() -> int:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
             log.close()
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown()  # a signal may have shut the context down already
 
     print(f"policy node latency, image published -> action received, {args.images} images per size, "
           f"torch threads {args.num_threads}, {os.cpu_count()} CPUs, "
