@@ -12,7 +12,7 @@ import pytest
 
 from vibr_learner.config import PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
 from vibr_learner.run_dir import CsvLog, RunDir
-from vibr_learner.training import Trainer, TrainingError  # imported before any World renders (triton)
+from vibr_learner.training import Trainer, TrainingError
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE = 48  # small frames keep the agent's updates cheap

@@ -9,10 +9,8 @@ each in turn. Random actions for the initial collection, then ensembled acting a
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -20,32 +18,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 from tqdm import tqdm
-
-
-
-def _mesa_llvm_loaded() -> bool:
-    """Whether Mesa's LLVM (loaded with EGL, e.g. by ``dm_control.suite``) is in this process."""
-    try:
-        with open("/proc/self/maps", encoding="utf-8") as maps:
-            return any("libLLVM" in line for line in maps)
-    except OSError:
-        return False
-
-
-def _load_triton_safely() -> None:
-    """torch's optimizers import triton on first use, and libtriton's LLVM segfaults once Mesa's
-    LLVM is loaded. Import triton first while that is possible; else make it unavailable (torch
-    then runs without it: nothing here compiles kernels)."""
-    if "triton" in sys.modules:
-        return
-    if _mesa_llvm_loaded():
-        sys.modules["triton"] = None  # `import triton` raises ImportError from now on
-        return
-    with contextlib.suppress(ImportError):
-        import triton  # noqa: F401
-
-
-_load_triton_safely()
 
 from vibr_learner.agent.config import task_defaults
 from vibr_learner.agent.sac import VIBRSAC
