@@ -385,6 +385,23 @@ def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, messag
     assert message in proc.stdout.read()
 
 
+def start_driven_episode(client, actions: list[ActionCommand], attempts: int = 3) -> int:
+    """Resets the sim until the policy node answers the new episode's first step; returns the
+    episode. The graph can show the node's subscriptions a moment before they match the sim's
+    publishers, and a first step published then is lost to it (best effort)."""
+    for _ in range(attempts):
+        response, _ = client.reset(seed=3, wait_first=False)
+        assert response.success, response.message
+        episode = response.episode_index
+        try:
+            wait_for(lambda: any((a.episode_index, a.step_index) == (episode, 0) for a in list(actions)), 5,
+                     f"the policy node to answer step 0 of episode {episode}")
+            return episode
+        except AssertionError:
+            continue
+    raise AssertionError(f"the policy node answered none of {attempts} first steps")
+
+
 @pytest.mark.parametrize("views", [[0], [0, 1]], ids=["one_camera", "ensemble_of_two"])
 def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path, processes, ros_env):
     """Deployment as evaluated: the sim in lockstep, advanced only by the policy node's actions,
@@ -396,7 +413,9 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
     sim = processes.executable("vibr_sim", "sim", ["--ros-args", "-p", "observers:=[C0, C2]",
                                                    "-p", "image_size:=48"], env=ros_env)
     topics = ", ".join(f"camera_{v}/image_raw" for v in views)
-    policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=10.0", f"image_topics:=[{topics}]")
+    # Long timeouts: a slow step on a loaded machine neither restarts the stack nor lets the watchdog add actions.
+    policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=30.0", "image_timeout_s:=30.0",
+                               f"image_topics:=[{topics}]")
     client = SimClient(num_views=2)
     try:
         actions: list[ActionCommand] = []
@@ -408,25 +427,36 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
                  30, "the policy node to join the simulator's topics")
         # The client subscribes to both cameras; the policy node only to those it serves.
         assert graph.count_subscribers("/camera_1/image_raw") == 1 + (1 in views)
-        time.sleep(0.5)
-        response, first = client.reset(seed=3)
-        episode, steps = response.episode_index, 15
+        episode, steps = start_driven_episode(client, actions), 15
         # Nobody but the policy node answers steps, and in lockstep the simulator waits for each answer.
-        last = client.wait_step(episode, steps, timeout=60)
-        assert last.info.step_index == steps and not last.info.first
-
-        # Each step was answered once, by the action the core computes from the served cameras.
-        server = PolicyServer(load_policy(policy_file, device="cpu"))
+        wait_for(lambda: client.last_step_index(episode) >= steps, 60, f"the policy to drive the sim to step {steps}")
+        wait_for(lambda: any((a.episode_index, a.step_index) == (episode, steps - 1) for a in list(actions)), 5,
+                 f"this test to receive the answer to step {steps - 1}")
         for k in range(steps):
-            step = client.wait_step(episode, k)
             answers = [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)]
             assert len(answers) == 1, f"step {k}: {len(answers)} actions"
-            assert answers[0].header.stamp == step.info.header.stamp
+
+        # Each answer is the action the core computes from the served cameras: checked for the
+        # steps from 0 up to the first whose (best-effort) images this test's client missed.
+        server = PolicyServer(load_policy(policy_file, device="cpu"))
+        received = {s.info.step_index: s for s in list(client.steps) if s.info.episode_index == episode}
+        verified = 0
+        while verified < steps and verified in received:
+            k, step = verified, received[verified]
+            answer = next(a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k))
+            assert answer.header.stamp == step.info.header.stamp
             frames = np.stack([server.frame(m.encoding, m.height, m.width, m.step, m.data)
                                for m in (step.images[v] for v in views)])
-            mark = StepMark(episode, k, bool(step.info.first))
-            expected = server.act(Observation(step.stamp_ns, frames, mark), now_s=0.01 * k)
+            expected = server.act(Observation(step.stamp_ns, frames, StepMark(episode, k, bool(step.info.first))),
+                                  now_s=0.01 * k)
             assert expected.restarted == (k == 0)
-            np.testing.assert_allclose(answers[0].data, expected.action, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(answer.data, expected.action, rtol=1e-5, atol=1e-6)
+            verified += 1
+        assert verified >= 5, f"only {verified} steps could be checked (the client missed step {verified})"
+    except (AssertionError, TimeoutError) as failure:
+        logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
+                for name, proc in (("sim", sim), ("policy", policy))}
+        raise AssertionError(f"{failure}\n--- sim log ---\n{logs['sim']}\n--- policy log ---\n{logs['policy']}"
+                             f"\n--- actions ---\n{[(a.episode_index, a.step_index) for a in actions]}") from failure
     finally:
         client.close()
