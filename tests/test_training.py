@@ -174,7 +174,7 @@ def test_recorded_episodes_fill_the_replay_and_count_as_initial_collection(world
     step = world.reset(seed=11)
     meta = episode_metadata(task="cartpole_swingup", observers=world.observer_names, seed=11, num_views=2,
                             namespace="", episode_index=step.episode_index, action_repeat=world.action_repeat)
-    with EpisodeWriter(tmp_path / "episode", meta) as writer:
+    with EpisodeWriter(tmp_path / "episode", meta, chunk_size=32 * 1024) as writer:  # several chunks to salvage
         for t in range(61):
             stamp = 1_000_000_000 + t * 1_000_000
             writer.write_step(step, stamp, task="cartpole_swingup", action_repeat=world.action_repeat)
@@ -190,3 +190,10 @@ def test_recorded_episodes_fill_the_replay_and_count_as_initial_collection(world
     broken.write_bytes(writer.path.read_bytes()[:500])
     with pytest.raises(TrainingError, match="cannot read the dataset.*broken.mcap"):
         Trainer(tiny(), [world], RunDir(tmp_path / "run2")).load_dataset([str(broken)])
+
+    half = tmp_path / "half.mcap"
+    half.write_bytes(writer.path.read_bytes()[: writer.path.stat().st_size // 2])
+    with pytest.raises(TrainingError, match="half.mcap.*--salvage"):
+        Trainer(tiny(), [world], RunDir(tmp_path / "run3")).load_dataset([str(half)])
+    salvaged = Trainer(tiny(salvage=True), [world], RunDir(tmp_path / "run4")).load_dataset([str(half)])
+    assert 0 < salvaged < 60  # the complete messages before the cut, no more

@@ -36,4 +36,5 @@
     step_timeout_s: 5.0  # seconds to wait for the next synced step before giving the episode up
     max_failures: 5  # consecutive failed episodes (timeouts) before training stops with an error
     # dataset: []  # MCAP episode files that fill the replay before training
+    salvage: false  # read a truncated or corrupt dataset file up to where it breaks (its complete messages) instead of stopping with an error
     progress: true  # show a progress bar

@@ -89,6 +89,8 @@ class TrainConfig:
     step_timeout_s: float = param(5.0, "seconds to wait for the next synced step before giving the episode up")
     max_failures: int = param(5, "consecutive failed episodes (timeouts) before training stops with an error")
     dataset: list[str] = param([], "MCAP episode files that fill the replay before training")
+    salvage: bool = param(False, "read a truncated or corrupt dataset file up to where it breaks "
+                                 "(its complete messages) instead of stopping with an error")
     progress: bool = param(True, "show a progress bar")
 
     def resolve(self, cuda_available: bool) -> TrainConfig:

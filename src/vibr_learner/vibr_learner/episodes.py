@@ -646,7 +646,7 @@ def _read_raw(path: Path, salvage: bool) -> _RawFile:
                     elif isinstance(rec, Footer):
                         return raw
                 offset = f.tell()
-            return raw
+            raise EOFError("the records end without a footer")
         except _READ_ERRORS as cause:
             if offset == 0 and not isinstance(cause, mcap.exceptions.InvalidMagic) and path.stat().st_size >= 8:
                 offset = 8  # the magic was fine: the first record broke

@@ -303,7 +303,8 @@ class Trainer:
         from vibr_learner.episodes import McapError, fill_replay, iter_episodes
 
         try:
-            added = fill_replay(iter_episodes(paths, num_views=self.num_views), self.replay,
+            added = fill_replay(iter_episodes(paths, num_views=self.num_views,
+                                                      salvage=self.config.salvage), self.replay,
                                 action_low=self.action_low, action_high=self.action_high,
                                 frame_size=(self.config.image_size, self.config.image_size))
         except (McapError, OSError) as err:
