@@ -29,6 +29,7 @@ from std_msgs.msg import Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
 
+from .node_defaults import load_node_defaults
 from .observers import ObserverSpec
 from .world import ActionError, World, WorldStep
 
@@ -52,18 +53,8 @@ PARAMETERS: dict[str, str] = {
 
 
 def default_parameters() -> dict[str, Any]:
-    """The defaults of config/sim.yaml (installed share folder, else the source tree)."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        path = Path(get_package_share_directory("vibr_sim")) / "config" / "sim.yaml"
-    except (ImportError, LookupError):
-        path = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
-    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
-    missing = set(PARAMETERS) - set(values)
-    if missing:
-        raise RuntimeError(f"{path} lacks defaults for {sorted(missing)}")
-    return values
+    """The defaults of config/sim.yaml."""
+    return load_node_defaults("vibr_sim", "sim.yaml", Path(__file__).resolve().parents[1] / "config", PARAMETERS)
 
 
 def observer_specs(observers: list[str], split: str, cameras: list[int]) -> list[ObserverSpec]:

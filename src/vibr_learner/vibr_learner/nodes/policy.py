@@ -16,7 +16,6 @@ import numpy as np
 import rclpy
 import torch
 import yaml
-from ament_index_python.packages import get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
@@ -31,6 +30,7 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
 from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
+from vibr_sim.node_defaults import load_node_defaults
 
 # Every parameter's description; the defaults live in config/policy.yaml.
 PARAMETERS: dict[str, str] = {
@@ -59,17 +59,9 @@ POSITIVE = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s", "diagnostic
 
 
 def yaml_defaults() -> dict[str, Any]:
-    """The ``/**: ros__parameters`` of config/policy.yaml (the installed share folder, else the
-    source tree)."""
-    try:
-        path = Path(get_package_share_directory("vibr_learner")) / "config" / "policy.yaml"
-    except LookupError:
-        path = Path(__file__).resolve().parents[2] / "config" / "policy.yaml"
-    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
-    missing = sorted(set(PARAMETERS) - set(values))
-    if missing:
-        raise RuntimeError(f"{path} lacks defaults for {missing}")
-    return values
+    """The defaults of config/policy.yaml."""
+    return load_node_defaults("vibr_learner", "policy.yaml", Path(__file__).resolve().parents[2] / "config",
+                              PARAMETERS)
 
 
 def stamp_ns(header: Header) -> int:

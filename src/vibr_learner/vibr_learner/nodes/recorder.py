@@ -18,7 +18,6 @@ from typing import Any
 
 import rclpy
 import yaml
-from ament_index_python.packages import get_package_share_directory
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -28,6 +27,7 @@ from sensor_msgs.msg import Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_learner.episodes import ACTION_TOPIC, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder, camera_topic
+from vibr_sim.node_defaults import load_node_defaults
 
 # Every parameter's description; the defaults live in config/record.yaml.
 PARAMETERS: dict[str, str] = {
@@ -46,16 +46,9 @@ PARAMETERS: dict[str, str] = {
 
 
 def record_defaults() -> dict[str, Any]:
-    """The ``/**: ros__parameters`` of config/record.yaml (installed share folder, else the source tree)."""
-    try:
-        path = Path(get_package_share_directory("vibr_learner")) / "config" / "record.yaml"
-    except LookupError:
-        path = Path(__file__).resolve().parents[2] / "config" / "record.yaml"
-    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
-    missing = sorted(set(PARAMETERS) - set(values))
-    if missing:
-        raise ValueError(f"{path} lacks defaults for {missing}")
-    return values
+    """The defaults of config/record.yaml."""
+    return load_node_defaults("vibr_learner", "record.yaml", Path(__file__).resolve().parents[2] / "config",
+                              PARAMETERS)
 
 
 class RecorderNode(Node):
