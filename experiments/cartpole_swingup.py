@@ -5,8 +5,8 @@ then evaluated on C0-C4 (eval split, single camera) with the ``evaluate`` CLI.
 Training goes through the product: the installed ``train`` executable, its own ``sim`` node and
 DDS (LOCALHOST, a private ROS_DOMAIN_ID). The job is resumable: run it again (after a crash, a
 reboot or ``kill``) and every finished run is skipped, every started one continues from its last
-checkpoint (``train --resume``). On this 2-core CPU it takes hours (about 11 500 updates per run);
-on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
+checkpoint (``train --resume``). On this 2-core CPU it takes about 1.5 hours with the two runs side
+by side (11 500 bf16 updates each, one core each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
 PNGs there, and its table into ``docs/results.md``.
 
     source ros_ws/env.bash
@@ -25,6 +25,7 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from experiments.results_doc import REPO, update_section
@@ -42,7 +43,7 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
             "initial_steps": args.initial_steps, "updates_per_step": 1.0, "batch_size": args.batch_size,
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
-            "threads": args.threads,
+            "threads": args.threads, "lr": args.lr,
             "device": "auto", "preset": "paper", "progress": False}
 
 
@@ -67,16 +68,16 @@ def finished(run_dir: Path, steps: int) -> bool:
     return int(data.get("steps", 0)) >= steps and not data.get("stopped", False)
 
 
-def ros_env() -> dict[str, str]:
+def ros_env(domain_id: int) -> dict[str, str]:
     """LOCALHOST discovery and a private domain for the run (the user's own setting wins)."""
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     if not any(env.get(v) for v in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")):
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(101, 200)))
+    env.setdefault("ROS_DOMAIN_ID", str(domain_id))
     return env
 
 
-def train(run_dir: Path, values: dict[str, object], algo: str, seed: int) -> None:
+def train(run_dir: Path, values: dict[str, object], algo: str, seed: int, domain_id: int) -> None:
     """Trains one run to its budget: fresh, resumed, or skipped when already done."""
     if finished(run_dir, int(values["steps"])):
         print(f"[{algo} seed {seed}] already finished: {run_dir}", flush=True)
@@ -90,7 +91,7 @@ def train(run_dir: Path, values: dict[str, object], algo: str, seed: int) -> Non
         cmd = [str(TRAIN), *flags({**values, "algo": algo, "seed": seed}), "--run-dir", str(run_dir), "--progress"]
         print(f"[{algo} seed {seed}] training into {run_dir}", flush=True)
     started = time.monotonic()
-    code = subprocess.call(cmd, env=ros_env())
+    code = subprocess.call(cmd, env=ros_env(domain_id))
     if code != 0:
         raise SystemExit(f"[{algo} seed {seed}] train exited with {code}; run this script again to resume")
     print(f"[{algo} seed {seed}] done in {(time.monotonic() - started) / 3600:.2f} h", flush=True)
@@ -106,7 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--precision", default="bf16", choices=("fp32", "bf16"),
                         help="bf16 autocast: ~4x faster updates on this CPU, losses within 1%% of fp32 (docs/agent.md)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (the simulator takes the other core)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    parser.add_argument("--jobs", type=int, default=2,
+                        help="runs trained at once (2 on a 2-core CPU: one core per learner, the simulators are light)")
+    parser.add_argument("--lr", type=float, default=1e-3,
+                        help="Adam learning rate (DrQ's and RAD's for 100k frames; the paper's 3e-4 targets 500k)")
     parser.add_argument("--eval-every", type=int, default=1250, help="agent steps between evaluations (10k frames)")
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--checkpoint-every", type=int, default=500)
@@ -123,15 +128,17 @@ def main(argv: list[str] | None = None) -> int:
         args.out = args.runs / "evaluation"
     values = budget(args)
     started = time.monotonic()
-    run_dirs = []
-    for seed in args.seeds:
-        for algo in args.algos:
-            run_dir = args.runs / f"{algo}-seed{seed}"
-            train(run_dir, values, algo, seed)
-            run_dirs.append(run_dir)
+    runs = [(args.runs / f"{algo}-seed{seed}", algo, seed) for seed in args.seeds for algo in args.algos]
+    run_dirs = [run_dir for run_dir, _, _ in runs]
+    first_domain = random.randint(101, 200)
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own train process
+        jobs = [pool.submit(train, run_dir, values, algo, seed, first_domain + i)
+                for i, (run_dir, algo, seed) in enumerate(runs)]
+        for job in jobs:
+            job.result()
     cmd = [str(EVALUATE), *map(str, run_dirs), "--episodes", str(args.final_episodes), "--out", str(args.out)]
     print("evaluating: " + " ".join(cmd), flush=True)
-    if subprocess.call(cmd, env=ros_env()) != 0:
+    if subprocess.call(cmd, env=ros_env(first_domain)) != 0:
         raise SystemExit("evaluate failed; run this script again (training is done and kept)")
     if not args.smoke:
         write_results(args, values, run_dirs, time.monotonic() - started)
@@ -154,7 +161,8 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
 (action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
-{values['batch_size']}, {values['precision']}, {values['threads']} torch thread(s), other hyperparameters as in the paper's appendix F.
+{values['batch_size']}, Adam lr {values['lr']:g}, {values['precision']}, {values['threads']} torch thread(s), {args.jobs} run(s) at
+once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
 Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; whole job {wall_s / 3600:.1f} h
 (resumed parts counted once).

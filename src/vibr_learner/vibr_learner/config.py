@@ -62,6 +62,8 @@ class TrainConfig:
     split: str = param("train", "curriculum split of the training observers", choices=("train", "eval"))
     algo: str = param("vibr", "critic objective: vibr, erm, minmax, drq, fm, curl, spr, dbc")
     beta: float = param(-1.0, "VIBR variance weight; negative: the task's default from the paper")
+    lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "
+                      "(paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)")
     precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast (faster on recent CPUs)",
                            choices=("fp32", "bf16"))
     threads: int = param(0, "torch CPU threads (0: torch's default); 1 often wins on a loaded or 2-core machine")
@@ -121,6 +123,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")
+        if not self.lr > 0:
+            raise ValueError(f"lr={self.lr}: must be positive")
         if self.step_timeout_s <= 0:
             raise ValueError(f"step_timeout_s={self.step_timeout_s}: must be positive")
 

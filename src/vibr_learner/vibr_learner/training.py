@@ -89,7 +89,8 @@ class Trainer:
         if config.threads:
             torch.set_num_threads(config.threads)  # process-wide: the loop owns the process's compute
         self.agent_config = task_defaults(config.task, algo=config.algo, seed=config.seed,
-                                          precision=config.precision,
+                                          precision=config.precision, actor_lr=config.lr,
+                                          critic_lr=config.lr, alpha_lr=config.lr,
                                           **({"beta": config.beta} if config.beta >= 0 else {}))
         obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
         self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=first.action_dim, num_views=self.num_views,
