@@ -7,17 +7,22 @@ info out, an action back, every step), on a private ROS_DOMAIN_ID with LOCALHOST
 Each figure is the Trainer's own ``steps_per_s`` (the loop: episodes, acting, updates; not the
 start-up, nor the final checkpoint and export).
 
-Two regimes, each run alternately in-process and over ROS, ``--repeats`` times (the best run of
+Regimes, each run alternately in-process and over ROS, ``--repeats`` times (the best run of
 each kind counts, as the machine may be shared):
 
-- ``train``: random steps, then acting with the agent and updates at ``--updates-per-step`` (the
-  whole training loop; its figures are the JSON keys ros_steps_per_s and inprocess_steps_per_s);
+- ``train``: the README's main command (the ``cpu`` preset: 1 update per 4 steps, batch 32, one
+  third of the steps random first) over a shorter budget; its figures are the JSON keys
+  ``ros_steps_per_s`` and ``inprocess_steps_per_s``;
+- ``paper``: the paper's update ratio and batch (1 update per step, batch 128; bf16 to keep it
+  short), where the simulator's step runs while the learner updates (DrQ's act-update-step order);
+- ``light``: 1 update per 10 steps, half the steps random: little learner work to hide the
+  round trip behind;
 - ``collect``: random actions only, no agent, no updates: nothing hides the cost of ROS, the worst
-  case for it (collect_ros_steps_per_s, collect_inprocess_steps_per_s).
+  case for it.
 
 Prints a table and, last, one JSON line.
 
-    ros_ws/.venv/bin/python benchmarks/train_loop.py [--steps 500] [--initial-steps 250] [--repeats 2]
+    ros_ws/.venv/bin/python benchmarks/train_loop.py [--regimes train paper light collect] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from vibr_learner.config import TrainConfig
+from vibr_learner.config import PRESETS, TrainConfig
 from vibr_learner.run_dir import RunDir
 from vibr_learner.training import Trainer  # before the World renders (see training.py on triton)
 
@@ -40,13 +45,24 @@ REPO = Path(__file__).resolve().parents[1]
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
 
 
-def settings(args: argparse.Namespace) -> dict:
-    """The TrainConfig fields both runs share."""
-    return {"task": args.task, "observers": ["C0", "C2"], "steps": args.steps, "initial_steps": args.initial_steps,
-            "updates_per_step": args.updates_per_step, "batch_size": args.batch_size,
-            "replay_capacity": max(args.steps, 1000), "eval_every": 0, "eval_episodes": 1, "eval_domains": [],
-            "checkpoint_every": 0, "image_size": args.image_size, "seed": args.seed, "device": "cpu",
-            "preset": "cpu", "progress": False}
+# steps, initial random steps, updates per step after them, batch, precision of each regime.
+REGIMES: dict[str, dict[str, object]] = {
+    "train": {"steps": 600, "initial_steps": 200, "updates_per_step": PRESETS["cpu"]["updates_per_step"],
+              "batch_size": PRESETS["cpu"]["batch_size"], "precision": "fp32"},
+    "paper": {"steps": 100, "initial_steps": 40, "updates_per_step": PRESETS["paper"]["updates_per_step"],
+              "batch_size": PRESETS["paper"]["batch_size"], "precision": "bf16"},
+    "light": {"steps": 500, "initial_steps": 250, "updates_per_step": 0.1, "batch_size": 32, "precision": "fp32"},
+    "collect": {"steps": 500, "initial_steps": 500, "updates_per_step": 0.0, "batch_size": 32, "precision": "fp32"},
+}
+
+
+def settings(args: argparse.Namespace, regime: str) -> dict:
+    """The TrainConfig fields both runs of a regime share."""
+    values = REGIMES[regime]
+    return {"task": args.task, "observers": ["C0", "C2"], **values,
+            "replay_capacity": max(int(values["steps"]), 1000), "eval_every": 0, "eval_episodes": 1,
+            "eval_domains": [], "checkpoint_every": 0, "image_size": args.image_size, "seed": args.seed,
+            "device": "cpu", "preset": "cpu", "time_limit_s": 0.0, "progress": False}
 
 
 def run_inprocess(values: dict, out: Path) -> dict:
@@ -80,21 +96,15 @@ def run_ros(values: dict, out: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="cartpole_swingup")
-    parser.add_argument("--steps", type=int, default=500, help="agent steps per run")
-    parser.add_argument("--initial-steps", type=int, default=250, help="train regime: random steps before updates")
-    parser.add_argument("--updates-per-step", type=float, default=0.1, help="train regime: updates per step after")
-    parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=2, help="alternating runs of each kind; the best counts")
-    parser.add_argument("--regimes", nargs="+", default=["train", "collect"], choices=("train", "collect"))
+    parser.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
     args = parser.parse_args(argv)
     best: dict[tuple[str, str], dict] = {}
     with tempfile.TemporaryDirectory(prefix="train_loop_") as tmp:
         for regime in args.regimes:
-            values = settings(args)
-            if regime == "collect":
-                values["initial_steps"] = values["steps"]
+            values = settings(args, regime)
             for i in range(args.repeats):
                 for kind, run in (("in-process", run_inprocess), ("ros", run_ros)):
                     started = time.monotonic()
@@ -114,12 +124,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{regime:<9}{kind:<12}{s['steps_per_s']:>10.1f}{s['updates_per_s']:>11.2f}{s['steps']:>7}"
                   f"{s['updates']:>9}{s['loop_s']:>8.1f}{s['total_s']:>9.1f}"
                   + (f"{ratio:>16.3f}" if kind == "ros" else ""))
-        prefix = "" if regime == "train" else "collect_"
+        prefix = "" if regime == "train" else regime + "_"
         result.update({f"{prefix}ros_steps_per_s": ros["steps_per_s"],
                        f"{prefix}inprocess_steps_per_s": local["steps_per_s"], f"{prefix}ratio": round(ratio, 4)})
-    print(f"the bar: ROS / in-process >= 0.9; machine: {os.cpu_count()} CPUs, shared, so figures are noisy")
-    result["settings"] = {k: v for k, v in settings(args).items() if k in (
-        "task", "observers", "steps", "initial_steps", "updates_per_step", "batch_size", "image_size")}
+    print(f"the bar: ROS / in-process >= 0.9 (train); machine: {os.cpu_count()} CPUs, shared, so figures are noisy")
+    result["settings"] = {regime: {k: v for k, v in settings(args, regime).items() if k in (
+        "steps", "initial_steps", "updates_per_step", "batch_size", "precision")} for regime in args.regimes}
+    result["settings"].update(task=args.task, observers=["C0", "C2"], image_size=args.image_size)
     result["repeats"] = args.repeats
     print(json.dumps(result))
     return 0

@@ -50,6 +50,43 @@ def test_run_episode_feeds_chosen_views_and_reports_every_step(world):
     assert not stopped.completed and stopped.length == 7
 
 
+class SplitStepWorld:
+    """A World stepped in two halves, as the learner node's simulator is (``step_async`` sends,
+    ``step_wait`` receives); records the order of calls."""
+
+    def __init__(self, world, calls: list[str]) -> None:
+        self.world, self.calls, self._action = world, calls, None
+
+    def reset(self, **kwargs):
+        return self.world.reset(**kwargs)
+
+    def step(self, action):
+        raise AssertionError("an environment with step_async is stepped in two halves")
+
+    def step_async(self, action) -> None:
+        self.calls.append("send")
+        self._action = action
+
+    def step_wait(self):
+        self.calls.append("receive")
+        return self.world.step(self._action)
+
+
+def test_run_episode_runs_the_work_between_sending_an_action_and_receiving_its_step(world):
+    from vibr_learner.rollout import run_episode
+
+    calls: list[str] = []
+    result = run_episode(SplitStepWorld(world, calls), lambda s: np.zeros(1), 3, reset_kwargs={"seed": 1},
+                         while_stepping=lambda: calls.append("work"))
+    assert calls == ["send", "work", "receive"] * result.length and result.length == 1000 // world.action_repeat
+
+    plain: list[str] = []
+    stepped = run_episode(world, lambda s: plain.append("act") or np.zeros(1), 3, reset_kwargs={"seed": 1},
+                          on_step=lambda step, a: plain.append("step") and False,
+                          while_stepping=lambda: plain.append("work"))
+    assert plain == ["step"] + ["act", "work", "step"] * stepped.length  # the same order without step_async
+
+
 # --- training, run directory, resume -----------------------------------------------------
 def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
     from vibr_learner.export import load_policy

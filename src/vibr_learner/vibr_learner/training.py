@@ -159,14 +159,17 @@ class Trainer:
         self.state.step += 1
         if self._bar is not None:
             self._bar.update(1)
-        if self.state.step + self.state.prefilled > self.config.initial_steps:  # after the first learned action
+        if self.config.checkpoint_every and self.state.step >= self.state.next_checkpoint:
+            self.checkpoint()
+        return self._finished()
+
+    def _learn(self) -> None:
+        """The updates owed for the step being taken, run while the simulator computes it."""
+        if self._learning():  # a learned action is on its way
             self.state.update_debt += self.config.updates_per_step
             while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
                 self._update()
                 self.state.update_debt -= 1.0
-        if self.config.checkpoint_every and self.state.step >= self.state.next_checkpoint:
-            self.checkpoint()
-        return self._finished()
 
     def _update(self) -> None:
         batch = self.replay.sample(self.config.batch_size, self.device)
@@ -204,7 +207,8 @@ class Trainer:
                 self.state.episode += 1
                 try:
                     result = run_episode(self.envs[env_index], self._explore, cfg.frame_stack,
-                                         reset_kwargs=reset, on_step=self._on_train_step)
+                                         reset_kwargs=reset, on_step=self._on_train_step,
+                                         while_stepping=self._learn)
                 except StepTimeout as err:
                     self._episode_failed(env_index, err)
                     continue

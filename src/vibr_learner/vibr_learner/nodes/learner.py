@@ -65,9 +65,9 @@ def topic(namespace: str, name: str) -> str:
 class RosEnvironment:
     """One lockstep simulator node as an environment with the World shape.
 
-    ``reset`` calls the ``reset`` service and waits for the episode's first step; ``step``
+    ``reset`` calls the ``reset`` service and waits for the episode's first step; ``step_async``
     publishes an ActionCommand that answers the last step (its stamp, episode and step index)
-    and waits, on a condition set by the subscription callbacks, for the next synced step.
+    and ``step_wait`` waits, on a condition set by the subscription callbacks, for the next synced step.
     A step that does not arrive within ``timeout_s`` raises ``StepTimeout``, with the drops
     counted by the synchronizer (which part was missing), so the trainer can warn, reset and go on.
     """
@@ -171,12 +171,21 @@ class RosEnvironment:
         return self._current
 
     def step(self, action: np.ndarray) -> SyncedStep:
+        self.step_async(action)
+        return self.step_wait()
+
+    def step_async(self, action: np.ndarray) -> None:
+        """Publishes the action; the simulator steps while the caller goes on."""
         if self._current is None:
             raise RuntimeError("step() before reset()")
         last = self._current
         self._action_pub.publish(ActionCommand(
             header=_header(last.stamp_ns), episode_index=last.episode_index, step_index=last.step_index,
             data=[float(a) for a in np.asarray(action, dtype=np.float64).ravel()]))
+
+    def step_wait(self) -> SyncedStep:
+        """The step that answers the action of ``step_async``."""
+        last = self._current
         self._current = self._wait_step(last.episode_index, last.step_index + 1)
         return self._current
 
