@@ -22,6 +22,7 @@ import os
 import platform
 import random
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -127,7 +128,6 @@ def main(argv: list[str] | None = None) -> int:
         args.runs = args.runs.with_name(SECTION + "-smoke")
         args.out = args.runs / "evaluation"
     values = budget(args)
-    started = time.monotonic()
     runs = [(args.runs / f"{algo}-seed{seed}", algo, seed) for seed in args.seeds for algo in args.algos]
     run_dirs = [run_dir for run_dir, _, _ in runs]
     first_domain = random.randint(101, 200)
@@ -136,16 +136,30 @@ def main(argv: list[str] | None = None) -> int:
                 for i, (run_dir, algo, seed) in enumerate(runs)]
         for job in jobs:
             job.result()
-    cmd = [str(EVALUATE), *map(str, run_dirs), "--episodes", str(args.final_episodes), "--out", str(args.out)]
-    print("evaluating: " + " ".join(cmd), flush=True)
-    if subprocess.call(cmd, env=ros_env(first_domain)) != 0:
-        raise SystemExit("evaluate failed; run this script again (training is done and kept)")
+    if evaluated(args.out, run_dirs, args.final_episodes):
+        print(f"evaluation already done: {args.out}", flush=True)
+    else:
+        cmd = [str(EVALUATE), *map(str, run_dirs), "--episodes", str(args.final_episodes), "--out", str(args.out)]
+        print("evaluating: " + " ".join(cmd), flush=True)
+        if subprocess.call(cmd, env=ros_env(first_domain)) != 0:
+            raise SystemExit("evaluate failed; run this script again (training is done and kept)")
     if not args.smoke:
-        write_results(args, values, run_dirs, time.monotonic() - started)
+        write_results(args, values, run_dirs)
     return 0
 
 
-def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs: list[Path], wall_s: float) -> None:
+def evaluated(out: Path, run_dirs: list[Path], episodes: int) -> bool:
+    """Whether ``out`` holds the evaluation of exactly these runs at their final step."""
+    path = out / "episodes.json"
+    if not path.exists():
+        return False
+    data = json.loads(path.read_text(encoding="utf-8"))
+    done = {Path(run["source"]): run["step"] for run in data["runs"]}
+    finals = {run_dir: json.loads((run_dir / "summary.json").read_text())["steps"] for run_dir in run_dirs}
+    return done == finals and data["settings"]["episodes"] == episodes
+
+
+def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs: list[Path]) -> None:
     """The table and curves of the evaluation, and the command that made them, into docs/results.md."""
     table = (args.out / "summary.md").read_text(encoding="utf-8")
     out = args.out.relative_to(REPO / "docs")
@@ -154,7 +168,9 @@ def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs:
         summary = json.loads((run_dir / "summary.json").read_text())
         finals.append(f"| {summary['algo']} | {run_dir.name} | {summary['steps']} | {summary['frames']} | "
                       f"{summary['updates']} | " + ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items())
-                      + f" | {summary['wall_s'] / 3600:.2f} |")
+                      + f" | {summary['failed_episodes']} | {summary['wall_s'] / 3600:.2f} |")
+    returns = mean_returns(args.out / "episodes.json")
+    evaluation = json.loads((args.out / "summary.json").read_text(encoding="utf-8"))
     body = f"""## cartpole_swingup from pixels: vibr vs drq (issue 5)
 
 Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (resumable background job;
@@ -164,14 +180,19 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {values['batch_size']}, Adam lr {values['lr']:g}, {values['precision']}, {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
-Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; whole job {wall_s / 3600:.1f} h
-(resumed parts counted once).
+Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; the evaluation took
+{evaluation['settings']['wall_s'] / 60:.1f} min.
 
 Last in-training evaluation (mean return, view 0, eval split):
 
-| algo | run | agent steps | frames | updates | eval return | wall h (last segment) |
-|---|---|---|---|---|---|---|
+| algo | run | agent steps | frames | updates | eval return | failed episodes | wall h (last segment) |
+|---|---|---|---|---|---|---|---|
 {chr(10).join(finals)}
+
+Mean return per domain of the final policies, mean ± standard deviation over the episodes
+(`{out}/episodes.json`):
+
+{returns}
 
 Curriculum evaluation (`{out}/summary.md`):
 
@@ -182,6 +203,17 @@ Curriculum evaluation (`{out}/summary.md`):
 """
     update_section(SECTION, body)
     print(f"wrote docs/results.md section {SECTION!r} and {args.out}", flush=True)
+
+
+def mean_returns(episodes_json: Path) -> str:
+    """A markdown table: one row per evaluated run, the mean ± std of its returns per domain."""
+    runs = json.loads(episodes_json.read_text(encoding="utf-8"))["runs"]
+    domains = list(runs[0]["returns"])
+    rows = ["| algo | run | " + " | ".join(domains) + " |", "|---|---|" + "---|" * len(domains)]
+    for run in runs:
+        cells = [f"{statistics.fmean(r):.1f} ± {statistics.pstdev(r):.1f}" for r in run["returns"].values()]
+        rows.append(f"| {run['algo']} | {Path(run['source']).name} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
 
 
 if __name__ == "__main__":
