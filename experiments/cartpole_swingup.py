@@ -170,6 +170,10 @@ def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs:
                       f"{summary['updates']} | " + ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items())
                       + f" | {summary['failed_episodes']} | {summary['wall_s'] / 3600:.2f} |")
     returns = mean_returns(args.out / "episodes.json")
+    for run_dir in run_dirs:  # each run's learning curve and logs beside the evaluation
+        for name in ("curve.png", "train.csv", "eval.csv", "summary.json"):
+            shutil.copyfile(run_dir / name, args.out / f"{run_dir.name}-{name}")
+    curves = "\n".join(f"![{d.name}]({out}/{d.name}-curve.png)" for d in run_dirs)
     evaluation = json.loads((args.out / "summary.json").read_text(encoding="utf-8"))
     body = f"""## cartpole_swingup from pixels: vibr vs drq (issue 5)
 
@@ -200,6 +204,11 @@ Curriculum evaluation (`{out}/summary.md`):
 
 ![curriculum]({out}/curriculum.png)
 ![sample efficiency]({out}/sample_efficiency.png)
+
+Training curves (returns of the training episodes and of the in-training evaluations; each run's
+`train.csv`, `eval.csv` and `summary.json` are copied beside them):
+
+{curves}
 """
     update_section(SECTION, body)
     print(f"wrote docs/results.md section {SECTION!r} and {args.out}", flush=True)

@@ -260,6 +260,7 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
             ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.25)
         ax.set_title(domain)
         ax.set_xlabel(xlabel)
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}")  # no overlap
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("IQM (normalized return)")
     axes[0][0].legend(fontsize=8)
