@@ -5,8 +5,8 @@ then evaluated on C0-C4 (eval split, single camera) with the ``evaluate`` CLI.
 Training goes through the product: the installed ``train`` executable, its own ``sim`` node and
 DDS (LOCALHOST, a private ROS_DOMAIN_ID). The job is resumable: run it again (after a crash, a
 reboot or ``kill``) and every finished run is skipped, every started one continues from its last
-checkpoint (``train --resume``). On this 2-core CPU it takes about 2 hours with the two runs side
-by side (11 500 bf16 updates each, one core each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
+checkpoint (``train --resume``). On this 2-core CPU the runs go one after the other, each on both
+cores (11 500 bf16 updates at batch 256, about 1.5 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
 PNGs there, and its table into ``docs/results.md``.
 
     source ros_ws/env.bash
@@ -44,7 +44,7 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
             "initial_steps": args.initial_steps, "updates_per_step": 1.0, "batch_size": args.batch_size,
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
-            "threads": args.threads, "lr": args.lr, "n_step": args.n_step,
+            "threads": args.threads, "lr": args.lr, "n_step": args.n_step, "hidden_dim": args.hidden_dim,
             "device": "auto", "preset": "paper", "progress": False}
 
 
@@ -107,16 +107,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--frames", type=int, default=100_000, help="env steps (frames) per run")
     parser.add_argument("--initial-steps", type=int, default=1000, help="random agent steps first")
-    parser.add_argument("--batch-size", type=int, default=128)
+    parser.add_argument("--batch-size", type=int, default=256,
+                        help="DrQ reproduces its paper at 512; 128 (the paper's) learnt to ~250 here in two runs")
+    parser.add_argument("--hidden-dim", type=int, default=1024, help="hidden units of the heads (DrQ's; the paper's 512)")
     parser.add_argument("--precision", default="bf16", choices=("fp32", "bf16"),
                         help="bf16 autocast: ~4x faster updates on this CPU, losses within 1%% of fp32 (docs/agent.md)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per run")
-    parser.add_argument("--jobs", type=int, default=2,
-                        help="runs trained at once (2 on a 2-core CPU: one core per learner, the simulators are light)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads per run")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="runs trained at once (1 on a 2-core CPU: each run gets both cores and the first "
+                             "one's results come in half the time)")
     parser.add_argument("--lr", type=float, default=1e-3,
                         help="Adam learning rate (DrQ's and RAD's for 100k frames; the paper's 3e-4 targets 500k)")
-    parser.add_argument("--n-step", type=int, default=3,
-                        help="steps of the bootstrapped return (DrQ-v2's 3; the paper's 1)")
+    parser.add_argument("--n-step", type=int, default=1,
+                        help="steps of the bootstrapped return (the paper's 1; 3-step was no better on K=1, docs/results.md)")
     parser.add_argument("--eval-every", type=int, default=1250, help="agent steps between evaluations (10k frames)")
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--checkpoint-every", type=int, default=500)
@@ -188,7 +191,7 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
 (action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
-{values['batch_size']}, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
+{values['batch_size']}, hidden {values['hidden_dim']}, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
 Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; the evaluation took

@@ -126,6 +126,18 @@ def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
         assert all(len(row) == 8 for row in csv.reader(f))  # no cut row left
 
 
+def test_a_finished_run_continued_for_more_steps_does_not_evaluate_its_last_step_twice(world, tmp_path):
+    run = RunDir(tmp_path / "run")
+    Trainer(tiny(eval_every=160, hidden_dim=64), [world], run).train()  # checkpoint, then the final evaluation, at 160
+    run.close()
+    run2 = RunDir(tmp_path / "run")
+    trainer = Trainer(tiny(steps=300, eval_every=160, hidden_dim=64), [world], run2)
+    assert trainer.agent.critic.q1[0].out_features == 64  # hidden_dim reaches the agent's heads
+    assert trainer.restore() == 160
+    trainer.train()  # its first episode ends at 285: past the checkpoint's next_eval (160), not a new one's
+    assert sorted({int(r["step"]) for r in run2.eval_log.rows()}) == [160, 300]
+
+
 def test_a_corrupt_checkpoint_falls_back_to_the_previous_one(world, tmp_path):
     run = RunDir(tmp_path / "run")
     Trainer(tiny(steps=120, checkpoint_every=60, initial_steps=200), [world], run).train()

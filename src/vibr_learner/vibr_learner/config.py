@@ -65,6 +65,8 @@ class TrainConfig:
     lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "
                       "(paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)")
     n_step: int = param(1, "steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)")
+    hidden_dim: int = param(512, "units of each of the two hidden layers of the actor and critic heads "
+                            "(paper: 512; DrQ uses 1024)")
     precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears "
                            "(heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16)",
                            choices=("fp32", "bf16"))
@@ -117,7 +119,7 @@ class TrainConfig:
         if not self.observers:
             raise ValueError("observers: at least one observer is needed")
         for name in ("steps", "batch_size", "replay_capacity", "eval_episodes", "frame_stack", "image_size",
-                     "max_failures", "n_step"):
+                     "max_failures", "n_step", "hidden_dim"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name}={value}: must be at least 1")

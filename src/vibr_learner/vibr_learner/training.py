@@ -90,7 +90,7 @@ class Trainer:
             torch.set_num_threads(config.threads)  # process-wide: the loop owns the process's compute
         self.agent_config = task_defaults(config.task, algo=config.algo, seed=config.seed,
                                           precision=config.precision, actor_lr=config.lr,
-                                          critic_lr=config.lr, alpha_lr=config.lr,
+                                          critic_lr=config.lr, alpha_lr=config.lr, hidden_dim=config.hidden_dim,
                                           **({"beta": config.beta} if config.beta >= 0 else {}))
         obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
         self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=first.action_dim, num_views=self.num_views,
@@ -245,10 +245,12 @@ class Trainer:
         return summary
 
     def _needs_final_eval(self) -> bool:
-        if not self.config.eval_domains:
-            return False
+        return bool(self.config.eval_domains) and self._last_eval_step() != self.state.step
+
+    def _last_eval_step(self) -> int | None:
+        """The step of the newest evaluation in the log (None before the first)."""
         rows = self.run.eval_log.rows()
-        return not rows or int(rows[-1]["step"]) != self.state.step
+        return int(rows[-1]["step"]) if rows else None
 
     def _episode_failed(self, env_index: int, err: Exception) -> None:
         if self._stop:
@@ -357,6 +359,11 @@ class Trainer:
             self.rng.bit_generator.state = state["rng"]
             self.last_eval = dict(state.get("last_eval", {}))
             self.run.rewind(step)
+            # An evaluation logged after this checkpoint at its step (the final one of a finished
+            # run, or one at a step that was also a checkpoint's) is not run again.
+            last_eval = self._last_eval_step()
+            if last_eval is not None and last_eval >= self.state.next_eval:
+                self.state.next_eval = last_eval + (self.config.eval_every or self.config.steps)
             self._resumed_from = step
             self.log(f"resumed from step {step} ({self.state.updates} updates, replay {len(replay)} transitions)")
             return step
