@@ -133,6 +133,25 @@ def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang
     assert time.monotonic() - started < 60
 
 
+def test_a_lost_image_is_published_again_and_costs_no_episode(processes, ros_env, tmp_path):
+    start_sim(processes, ros_env, ["-r", "camera_1/image_raw:=camera_1/unrelayed"])
+    relay = processes.python([str(PEERS / "camera_relay.py"), "/camera_1/unrelayed", "/camera_1/image_raw",
+                              "150", "0"], env=ros_env)  # drops one image, mid-episode 2
+    assert relay.stdout.readline().strip() == "ready"
+    run = tmp_path / "run"
+    log = tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(run), "--steps", "300",
+                                                 "--initial-steps", "300"])
+    out = wait_exit(proc, log, 60)
+    assert proc.returncode == 0, out
+    assert relay.stdout.readline().strip() == "paused"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["steps"] == 300 and summary["failed_episodes"] == 0, out
+    drops = summary["drops"][0]
+    assert drops["resent_actions"] >= 1 and drops["dropped"] == 0, drops
+    assert drops["duplicates"] >= 1  # the parts that had arrived came twice; the first copy is kept
+
+
 def test_a_camera_that_never_comes_back_ends_training_with_a_clear_error(processes, ros_env, tmp_path):
     start_sim(processes, ros_env, ["-r", "camera_1/image_raw:=camera_1/unrelayed"])
     relay = processes.python([str(PEERS / "camera_relay.py"), "/camera_1/unrelayed", "/camera_1/image_raw",

@@ -66,9 +66,19 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     client.act(step, [0.1, 0.2])
     client.act(step, [float("nan")])
     client.act(step, [float("inf")])
-    client.act(step, [0.3], step_index=step.info.step_index - 1)
+    client.act(step, [0.3], step_index=step.info.step_index - 2)
     time.sleep(1.0)
     assert client.count() == before + 5
+    # The action of the step before (its sender lacks the current step) gets the current step
+    # again, under its own stamp, and does not step.
+    client.act(step, [0.3], step_index=step.info.step_index - 1)
+    deadline = time.monotonic() + 5
+    while client.count() < before + 6 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    again = client.steps[-1]
+    assert client.count() == before + 6 and again is not step
+    assert again.info.header.stamp == step.info.header.stamp and again.info.step_index == step.info.step_index
+    assert again.rgb(0).tobytes() == step.rgb(0).tobytes()
     client.act(step, [25.0])
     nxt = client.wait_step(response.episode_index, step.info.step_index + 1)
     assert nxt.info.reward >= 0.0
@@ -84,7 +94,7 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     log = proc.stdout.read()
     assert log.count("refused an action") == 2, log  # once per kind: length, nonfinite
     assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
-    assert "refused actions 1 wrong length, 2 NaN/inf" in log  # counted, reported at shutdown
+    assert "1 steps re-published; refused actions 1 wrong length, 2 NaN/inf" in log  # reported at shutdown
 
 
 def test_episode_end_starts_the_next_episode_by_itself(processes, ros_env, client_factory) -> None:

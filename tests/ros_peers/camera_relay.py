@@ -1,8 +1,8 @@
 """A second ROS process for the learner test: a camera that stops publishing.
 
 Forwards ``sensor_msgs/Image`` from IN to OUT (sensor-data QoS both ways) for the first AFTER
-images, then forwards nothing for GAP seconds (``inf``: never again), then forwards again.
-Prints "paused" and "resumed" when it does.
+images, then forwards nothing for GAP seconds (``inf``: never again; 0: drops just the next
+image), then forwards again. Prints "paused" and "resumed" when it does.
 
 Usage: camera_relay.py IN OUT AFTER GAP
 """

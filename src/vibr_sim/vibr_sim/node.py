@@ -2,8 +2,10 @@
 
 Per step it publishes ``camera_<k>/image_raw`` (rgb8, sensor-data QoS), then ``joint_states``,
 then ``step_info`` (reliable), all with one ``header.stamp``. ``lockstep`` mode steps when the
-ActionCommand answering the current (episode_index, step_index) arrives; ``realtime`` mode
-steps on a timer with the last valid action. The ``reset`` service starts a new episode and
+ActionCommand answering the current (episode_index, step_index) arrives, and an action that
+answers the step before (its sender lacks the current step: a lost best-effort image) makes it
+publish that step again, with its own stamp; ``realtime`` mode steps on a timer with the last
+valid action. The ``reset`` service starts a new episode and
 publishes its first step after the response; after a last step the next episode starts by
 itself. Parameters: config/sim.yaml (defaults) and PARAMETERS (descriptions).
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +116,11 @@ class SimNode(Node):
         self.create_service(ResetEpisode, "reset", self._on_reset)
         self.refused: dict[str, int] = {"length": 0, "nonfinite": 0}
         self.steps_published = 0
+        self.republished = 0
+        # What a repeated action can ask for again, with the stamps it went out with: the current
+        # step and, while it is an episode's first, the previous episode's last step (lockstep
+        # follows a last step at once with the next episode's first).
+        self._recent: deque[tuple[WorldStep, Time]] = deque(maxlen=2)
         # Wall-clock and process CPU time in World.step (rendering included) and in building and
         # publishing messages; CPU time is what the code costs whatever else runs on the machine.
         self._world_s = self._publish_s = self._world_cpu_s = self._publish_cpu_s = 0.0
@@ -140,10 +148,26 @@ class SimNode(Node):
 
     # --- publishing ------------------------------------------------------------------------
     def _publish_current(self) -> None:
-        """Publishes the current step: the K images, the joint state, then step_info."""
-        started, started_cpu = time.perf_counter(), time.process_time()
+        """Publishes the current step under a new stamp; in lockstep, a last step is followed
+        by the next episode's first."""
         step = self._current
         stamp = _stamp(self.get_clock().now().nanoseconds)
+        self._publish(step, stamp)
+        if self._recent and not self._recent[-1][0].last:
+            self._recent.clear()
+        self._recent.append((step, stamp))
+        self.steps_published += 1
+        self._published_at = time.monotonic()
+        if self._first_published is None:
+            self._first_published = self._published_at
+        if step.last and self.mode == "lockstep":
+            # No action leads to a first step: start the next episode right away.
+            self._step_world(self._held_action)
+            self._publish_pending.trigger()
+
+    def _publish(self, step: WorldStep, stamp: Time) -> None:
+        """The K images, the joint state, then step_info, all stamped ``stamp``."""
+        started, started_cpu = time.perf_counter(), time.process_time()
         for pub, msg, image in zip(self._image_pubs, self._image_msgs, step.images):
             msg.header.stamp = stamp
             msg.data = image.tobytes()
@@ -157,16 +181,8 @@ class SimNode(Node):
         info.reward, info.discount, info.first, info.last = step.reward, step.discount, step.first, step.last
         info.observer_names = self.world.observer_names
         self._info_pub.publish(info)
-        self.steps_published += 1
-        self._published_at = time.monotonic()
-        if self._first_published is None:
-            self._first_published = self._published_at
         self._publish_s += time.perf_counter() - started
         self._publish_cpu_s += time.process_time() - started_cpu
-        if step.last and self.mode == "lockstep":
-            # No action leads to a first step: start the next episode right away.
-            self._step_world(self._held_action)
-            self._publish_pending.trigger()
 
     def _step_world(self, action: np.ndarray) -> None:
         started, started_cpu = time.perf_counter(), time.process_time()
@@ -197,11 +213,18 @@ class SimNode(Node):
                 self._held_action = action
             return
         step = self._current
-        if step is None or (msg.episode_index, msg.step_index) != (step.episode_index, step.step_index):
-            return  # answers an older step (or one of an earlier episode): stale
-        action = self._checked(msg)
-        if action is not None:
-            self._advance(action)
+        answered = (msg.episode_index, msg.step_index)
+        if step is not None and answered == (step.episode_index, step.step_index):
+            action = self._checked(msg)
+            if action is not None:
+                self._advance(action)
+            return
+        for sent, stamp in self._recent:  # an action repeated: the step that answered it again
+            if (sent.episode_index, sent.step_index - 1) == answered:
+                self._publish(sent, stamp)
+                self.republished += 1
+                return
+        # Otherwise it answers an older step (or one of an earlier episode): stale, ignored.
 
     def _realtime_step(self) -> None:
         self._advance(self._held_action)
@@ -249,7 +272,7 @@ class SimNode(Node):
         return (f"stats: {self.steps_published} steps published; world {1e3 * self._world_s / n:.3f} ms/step, "
                 f"publishing {1e3 * self._publish_s / n:.3f} ms/step, wall {1e3 * wall:.3f} ms/step; CPU time: "
                 f"world {1e3 * self._world_cpu_s / n:.3f} ms/step, publishing {1e3 * self._publish_cpu_s / n:.3f} "
-                "ms/step; refused actions "
+                f"ms/step; {self.republished} steps re-published; refused actions "
                 f"{self.refused['length']} wrong length, {self.refused['nonfinite']} NaN/inf")
 
     def destroy_node(self) -> None:

@@ -46,6 +46,10 @@ RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "eval_every", "
                        "attach", "step_timeout_s", "max_failures", "progress", "resume", "quality"})
 SIM_START_TIMEOUT_S = 120.0  # the simulator imports dm_control and sets up EGL before it serves
 READY_STEPS = 16  # completed steps the environment keeps; in lockstep only one is ever in flight
+# A step not complete this long after the learner starts waiting for it lost a best-effort
+# image (the simulator answers in milliseconds): the action goes out again, and the simulator
+# publishes the step again.
+RESEND_AFTER_S = 0.5
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -68,8 +72,10 @@ class RosEnvironment:
     ``reset`` calls the ``reset`` service and waits for the episode's first step; ``step_async``
     publishes an ActionCommand that answers the last step (its stamp, episode and step index)
     and ``step_wait`` waits, on a condition set by the subscription callbacks, for the next synced step.
-    A step that does not arrive within ``timeout_s`` raises ``StepTimeout``, with the drops
-    counted by the synchronizer (which part was missing), so the trainer can warn, reset and go on.
+    A step still incomplete after RESEND_AFTER_S has its action published again (the simulator
+    then re-publishes the step); one that does not arrive within ``timeout_s`` raises
+    ``StepTimeout``, with the drops counted by the synchronizer (which part was missing), so the
+    trainer can warn, reset and go on.
     """
 
     def __init__(self, node: Node, namespace: str, num_views: int, image_size: int, task: str,
@@ -88,6 +94,8 @@ class RosEnvironment:
         self._cond = threading.Condition()
         self._ready: deque[SyncedStep] = deque(maxlen=READY_STEPS)
         self._current: SyncedStep | None = None
+        self._action: ActionCommand | None = None  # the last one sent; None after a reset
+        self.resent_actions = 0
         self._interrupted = False
         self._node = node
         state_qos = QoSProfile(depth=10)  # reliable, as the simulator publishes joint_states and step_info
@@ -153,6 +161,7 @@ class RosEnvironment:
                                        split=split or "")
         with self._cond:
             self._ready.clear()
+        self._action = None
         future = self._reset_client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
@@ -179,9 +188,10 @@ class RosEnvironment:
         if self._current is None:
             raise RuntimeError("step() before reset()")
         last = self._current
-        self._action_pub.publish(ActionCommand(
+        self._action = ActionCommand(
             header=_header(last.stamp_ns), episode_index=last.episode_index, step_index=last.step_index,
-            data=[float(a) for a in np.asarray(action, dtype=np.float64).ravel()]))
+            data=[float(a) for a in np.asarray(action, dtype=np.float64).ravel()])
+        self._action_pub.publish(self._action)
 
     def step_wait(self) -> SyncedStep:
         """The step that answers the action of ``step_async``."""
@@ -198,6 +208,7 @@ class RosEnvironment:
     def _wait_step(self, episode: int, step_index: int) -> SyncedStep:
         """The synced step (episode, step_index); steps of other episodes/indices are stale and skipped."""
         deadline = time.monotonic() + self.timeout_s
+        resend_at = time.monotonic() + RESEND_AFTER_S
         with self._cond:
             while True:
                 if self._interrupted:
@@ -206,10 +217,17 @@ class RosEnvironment:
                     step = self._ready.popleft()
                     if step.episode_index == episode and step.step_index == step_index:
                         return step
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                now = time.monotonic()
+                if now >= deadline:
                     break
-                self._cond.wait(remaining)
+                if self._action is None:  # the first step of an episode: nothing to send again
+                    self._cond.wait(deadline - now)
+                    continue
+                if now >= resend_at:
+                    self._action_pub.publish(self._action)
+                    self.resent_actions += 1
+                    resend_at = now + RESEND_AFTER_S
+                self._cond.wait(min(deadline, resend_at) - now)
             dropped = self.sync.expire(time.monotonic_ns() + self.sync.timeout_ns + 1)
         stats = self.sync.stats
         missing = sorted({part for d in dropped for part in d.missing})
@@ -221,7 +239,8 @@ class RosEnvironment:
     def drop_stats(self) -> dict[str, Any]:
         """What the synchronizer completed and dropped (by missing part), for the summary."""
         with self._cond:
-            return {"namespace": topic(self.namespace, ""), **self.sync.stats.as_dict()}
+            return {"namespace": topic(self.namespace, ""), **self.sync.stats.as_dict(),
+                    "resent_actions": self.resent_actions}
 
     def close(self) -> None:
         for sub in self._subs:
