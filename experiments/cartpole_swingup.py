@@ -142,7 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         jobs = [pool.submit(train, run_dir, values, algo, seed, first_domain + i)
                 for i, (run_dir, algo, seed) in enumerate(runs)]
         for job in jobs:
-            job.result()
+            try:
+                job.result()
+            except BaseException:  # a run stopped or failed: the queued ones must not start
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
     if evaluated(args.out, run_dirs, args.final_episodes):
         print(f"evaluation already done: {args.out}", flush=True)
     else:

@@ -57,6 +57,19 @@ def test_update_trains_critic_encoder_actor_and_moves_the_target_by_tau():
     assert agent.update_count == 1
 
 
+def test_critic_gradient_clipping_bounds_the_step_and_logs_the_norm_before_it():
+    batch = make_batch(8, 2)
+    free = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    norm = free.update(batch)["critic_grad_norm"]
+    clipped = VIBRSAC(OBS, 2, 2, small_config(critic_grad_clip=norm / 10), "cpu")
+    metrics = clipped.update(batch)  # same seed, weights and batch: the same gradient, then clipped
+    assert metrics["critic_grad_norm"] == pytest.approx(norm, rel=1e-4)
+    grads = torch.cat([p.grad.flatten() for p in [*clipped.encoder.parameters(), *clipped.critic.parameters()]])
+    assert grads.norm().item() == pytest.approx(norm / 10, rel=1e-3)
+    with pytest.raises(ValueError, match="critic_grad_clip"):
+        small_config(critic_grad_clip=-1.0)
+
+
 @pytest.mark.parametrize("algo", ["erm", "minmax", "drq"])
 def test_with_one_view_every_objective_is_sac(algo):
     batch = make_batch(8, 1)

@@ -65,6 +65,8 @@ class TrainConfig:
     lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "
                       "(paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)")
     n_step: int = param(1, "steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)")
+    critic_grad_clip: float = param(0.0, "max global norm of the critic's and encoder's gradient per update; "
+                                    "0: no clipping (the paper)")
     hidden_dim: int = param(512, "units of each of the two hidden layers of the actor and critic heads "
                             "(paper: 512; DrQ uses 1024)")
     precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears "
@@ -127,6 +129,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")
+        if self.critic_grad_clip < 0:
+            raise ValueError(f"critic_grad_clip={self.critic_grad_clip}: must not be negative (0: no clipping)")
         if not self.lr > 0:
             raise ValueError(f"lr={self.lr}: must be positive")
         if self.step_timeout_s <= 0:

@@ -31,6 +31,7 @@ class AgentConfig:
     log_std_min: float = -10.0
     log_std_max: float = 2.0
     aug_pad: int = 4  # random shift of up to this many pixels, per view
+    critic_grad_clip: float = 0.0  # max global norm of the critic's and encoder's gradient; 0: none (paper)
     precision: str = "fp32"  # "fp32" or "bf16" (autocast for the forward passes)
     channels_last: bool = True  # memory format of the conv stack (faster on CPU and GPU)
     seed: int = 0  # seeds the agent's own generator (augmentation, action noise)
@@ -40,6 +41,8 @@ class AgentConfig:
             raise ValueError(f"precision must be 'fp32' or 'bf16', not {self.precision!r}")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, not {self.beta}")
+        if self.critic_grad_clip < 0:
+            raise ValueError(f"critic_grad_clip must be >= 0 (0: no clipping), not {self.critic_grad_clip}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], not {self.tau}")
 

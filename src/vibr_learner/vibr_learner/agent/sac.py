@@ -27,7 +27,8 @@ from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, Encoder, sample_action
 from vibr_learner.agent.objectives import CriticTerms, get_objective
 
-METRICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean", "entropy")
+METRICS = ("critic_loss", "critic_grad_norm", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean",
+           "entropy")
 
 
 def default_device() -> torch.device:
@@ -78,7 +79,8 @@ class VIBRSAC:
         self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
         self.target_entropy = float(cfg.target_entropy if cfg.target_entropy is not None else -self.action_dim)
 
-        self.critic_opt = adam([*self.encoder.parameters(), *self.critic.parameters()], cfg.critic_lr, self.device)
+        self._critic_params = [*self.encoder.parameters(), *self.critic.parameters()]
+        self.critic_opt = adam(self._critic_params, cfg.critic_lr, self.device)
         self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr, self.device)
         self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr, self.device)
         self.generator = torch.Generator(device=self.device)
@@ -188,6 +190,10 @@ class VIBRSAC:
         critic_loss = self.objective.loss(terms, cfg.beta, cfg.fm_weight)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
+        # The norm before clipping (logged either way): a spike of it is what precedes an
+        # encoder whose activations blow up and a critic whose ReLUs die (docs/results.md).
+        grad_norm = torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.critic_grad_clip or math.inf,
+                                                   foreach=True)
         self.critic_opt.step()
 
         # Actor on detached conv features, against the updated critic; the critic's trunk
@@ -216,7 +222,7 @@ class VIBRSAC:
             torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.tau)
         self.update_count += 1
 
-        values = torch.stack([critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), alpha,
+        values = torch.stack([critic_loss.detach(), grad_norm, actor_loss.detach(), alpha_loss.detach(), alpha,
                               terms.q.detach().mean(), target.mean(), -log_prob.detach().mean()])
         return dict(zip(METRICS, values.tolist()))
 

@@ -43,7 +43,8 @@ from vibr_learner.sync import StepSynchronizer, SyncedStep
 
 # Fields a resumed run may change; the others define the run and come from its config.yaml.
 RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "eval_every", "eval_episodes", "eval_domains", "checkpoint_every", "device",
-                       "attach", "step_timeout_s", "max_failures", "progress", "resume", "quality"})
+                       "attach", "step_timeout_s", "max_failures", "progress", "resume", "quality",
+                       "critic_grad_clip"})
 SIM_START_TIMEOUT_S = 120.0  # the simulator imports dm_control and sets up EGL before it serves
 READY_STEPS = 16  # completed steps the environment keeps; in lockstep only one is ever in flight
 # A step not complete this long after the learner starts waiting for it lost a best-effort
