@@ -1,0 +1,94 @@
+"""Health of a checkpointed critic on its replay: what docs/results.md quotes for round 3's collapse.
+
+For one or more checkpoints, on a batch from a replay snapshot: the scale of the conv features,
+the share of ReLU units of Q head 1 that are dead (never positive on the batch), and how much
+min-Q varies over the action range; then, over every transition of the replay, the TD errors
+|Q(o^k, a) - y^l| of all view pairs (k, l), to tell a bad transition from a critic gone wrong.
+
+    source ros_ws/env.bash
+    python -m experiments.critic_health RUN/checkpoints/replay_000008000.npz RUN/checkpoints/step_*.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from vibr_learner.agent.sac import VIBRSAC
+from vibr_learner.checkpoint import load_checkpoint
+from vibr_learner.replay import MultiViewReplay
+
+
+class _FixedIndices:
+    """Stands in for the replay's generator so that ``sample`` returns exactly these transitions."""
+
+    def __init__(self, index: np.ndarray) -> None:
+        self.index = index
+
+    def integers(self, low: int, high: int, size: int) -> np.ndarray:
+        return self.index.copy()
+
+
+@torch.no_grad()
+def network_health(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    critic = agent.critic
+    num_views = batch["obs"].shape[1]
+    conv = agent._encode(batch["obs"].flatten(0, 1)).float()
+    features = agent._features(critic.trunk, conv)
+    x = torch.cat([features, batch["action"].repeat_interleave(num_views, 0)], dim=-1)
+    hidden1 = torch.relu(critic.q1[0](x))
+    hidden2 = torch.relu(critic.q1[2](hidden1))
+    actions = torch.linspace(-1.0, 1.0, 11)[:, None, None].expand(11, len(features), agent.action_dim)
+    q = torch.stack([critic.heads(features, a).min(dim=0).values for a in actions])  # [11, N]
+    return {"conv_mean": conv.mean().item(), "conv_max": conv.max().item(),
+            "q1_dead_layer1": ((hidden1 > 0).sum(0) == 0).float().mean().item(),
+            "q1_dead_layer2": ((hidden2 > 0).sum(0) == 0).float().mean().item(),
+            "q_range_over_actions": (q.max(0).values - q.min(0).values).mean().item()}
+
+
+@torch.no_grad()
+def td_errors(agent: VIBRSAC, replay: MultiViewReplay, chunk: int = 256) -> np.ndarray:
+    """|Q_h(o^k, a) - y^l| of every transition of the replay, [N, 2, K, K] (no augmentation)."""
+    lo = replay._window_start()
+    index = np.arange(lo, replay._total)
+    index = index[replay._step[index % replay._slots] != 0]  # episode starts hold no transition
+    gamma = agent.config.gamma
+    out = []
+    for part in np.array_split(index, max(1, len(index) // chunk)):
+        replay.rng = _FixedIndices(part)
+        b = replay.sample(len(part))
+        n, k = b["obs"].shape[:2]
+        next_conv = agent._encode(b["next_obs"].flatten(0, 1))
+        next_action, next_log_prob = agent._sample(next_conv)
+        soft = (agent._q(agent.critic_target, next_conv, next_action).min(dim=0).values
+                - agent.log_alpha.exp() * next_log_prob.squeeze(-1))
+        target = b["reward"][:, None] + gamma * b["discount"][:, None] * soft.view(n, k)  # [N, K]
+        q = agent._q(agent.critic, agent._encode(b["obs"].flatten(0, 1)), b["action"].repeat_interleave(k, 0))
+        q = q.view(2, n, k).permute(1, 0, 2)  # [N, 2, K]
+        out.append((q[:, :, :, None] - target[:, None, None, :]).abs().numpy())
+    return np.concatenate(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("replay", help="a replay snapshot (replay_*.npz of a run's checkpoints)")
+    parser.add_argument("checkpoints", nargs="+", help="checkpoints (step_*.pt) to inspect")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    replay = MultiViewReplay.load(args.replay)
+    for path in args.checkpoints:
+        agent = VIBRSAC.from_state_dict(load_checkpoint(path)["agent"], device="cpu")
+        replay.rng = np.random.default_rng(0)
+        health = network_health(agent, replay.sample(256))
+        worst = td_errors(agent, replay).reshape(-1, 2 * agent.num_views ** 2).max(axis=1)
+        health.update(td_p99=float(np.percentile(worst, 99)), td_max=float(worst.max()), transitions=len(worst))
+        print(json.dumps({"checkpoint": path, **{k: round(v, 4) for k, v in health.items()}}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
