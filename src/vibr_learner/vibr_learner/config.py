@@ -125,12 +125,11 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name}={value}: must be at least 1")
-        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s", "threads"):
+        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s", "threads",
+                     "critic_grad_clip"):
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")
-        if self.critic_grad_clip < 0:
-            raise ValueError(f"critic_grad_clip={self.critic_grad_clip}: must not be negative (0: no clipping)")
         if not self.lr > 0:
             raise ValueError(f"lr={self.lr}: must be positive")
         if self.step_timeout_s <= 0:

@@ -4,7 +4,7 @@ Per step it publishes ``camera_<k>/image_raw`` (rgb8, sensor-data QoS), then ``j
 then ``step_info`` (reliable), all with one ``header.stamp``. ``lockstep`` mode steps when the
 ActionCommand answering the current (episode_index, step_index) arrives, and an action that
 answers the step before (its sender lacks the current step: a lost best-effort image) makes it
-publish that step again, with its own stamp; ``realtime`` mode steps on a timer with the last
+publish that step again, under the stamp it first went out with; ``realtime`` mode steps on a timer with the last
 valid action. The ``reset`` service starts a new episode and
 publishes its first step after the response; after a last step the next episode starts by
 itself. Parameters: config/sim.yaml (defaults) and PARAMETERS (descriptions).
