@@ -25,6 +25,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -142,15 +143,22 @@ def main(argv: list[str] | None = None) -> int:
     runs = [(args.runs / f"{algo}-seed{seed}", algo, seed) for seed in args.seeds for algo in args.algos]
     run_dirs = [run_dir for run_dir, _, _ in runs]
     first_domain = random.randint(101, 200)
+    stopped = threading.Event()  # a run stopped or failed: the queued ones must not start
+
+    def train_unless_stopped(*job_args) -> None:
+        if stopped.is_set():
+            return
+        try:
+            train(*job_args)
+        except BaseException:
+            stopped.set()
+            raise
+
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own train process
-        jobs = [pool.submit(train, run_dir, values, algo, seed, first_domain + i)
+        jobs = [pool.submit(train_unless_stopped, run_dir, values, algo, seed, first_domain + i)
                 for i, (run_dir, algo, seed) in enumerate(runs)]
         for job in jobs:
-            try:
-                job.result()
-            except BaseException:  # a run stopped or failed: the queued ones must not start
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
+            job.result()
     if evaluated(args.out, run_dirs, args.final_episodes):
         print(f"evaluation already done: {args.out}", flush=True)
     else:
