@@ -55,17 +55,13 @@ def td_errors(agent: VIBRSAC, replay: MultiViewReplay, chunk: int = 256) -> np.n
     lo = replay._window_start()
     index = np.arange(lo, replay._total)
     index = index[replay._step[index % replay._slots] != 0]  # episode starts hold no transition
-    gamma = agent.config.gamma
     out = []
     for part in np.array_split(index, max(1, len(index) // chunk)):
         replay.rng = _FixedIndices(part)
         b = replay.sample(len(part))
         n, k = b["obs"].shape[:2]
-        next_conv = agent._encode(b["next_obs"].flatten(0, 1))
-        next_action, next_log_prob = agent._sample(next_conv)
-        soft = (agent._q(agent.critic_target, next_conv, next_action).min(dim=0).values
-                - agent.log_alpha.exp() * next_log_prob.squeeze(-1))
-        target = b["reward"][:, None] + gamma * b["discount"][:, None] * soft.view(n, k)  # [N, K]
+        target = agent.soft_target(b["next_obs"].flatten(0, 1), b["reward"], b["discount"],
+                                   agent.log_alpha.exp())  # [N, K]
         q = agent._q(agent.critic, agent._encode(b["obs"].flatten(0, 1)), b["action"].repeat_interleave(k, 0))
         q = q.view(2, n, k).permute(1, 0, 2)  # [N, 2, K]
         out.append((q[:, :, :, None] - target[:, None, None, :]).abs().numpy())

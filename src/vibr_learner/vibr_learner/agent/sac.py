@@ -158,6 +158,20 @@ class VIBRSAC:
             if tuple(batch[key].shape) != shape:
                 raise ValueError(f"batch[{key!r}] must have shape {shape}, got {tuple(batch[key].shape)}")
 
+    @torch.no_grad()
+    def soft_target(self, next_obs: torch.Tensor, reward: torch.Tensor, discount: torch.Tensor,
+                    alpha: torch.Tensor) -> torch.Tensor:
+        """y^l = r + gamma * d * (min Q_target(o'^l, a') - alpha log pi(a'|o'^l)), a' ~ pi(o'^l).
+
+        next_obs: [B*K, C, H, W] (view-major within each transition), reward and discount [B]
+        -> [B, K]. One conv pass serves the actor's sample and the target critic."""
+        b = reward.shape[0]
+        next_conv = self._encode(next_obs)
+        next_action, next_log_prob = self._sample(next_conv)
+        next_q = self._q(self.critic_target, next_conv, next_action).min(dim=0).values
+        soft_value = next_q - alpha * next_log_prob.squeeze(-1)
+        return reward[:, None] + self.config.gamma * discount[:, None] * soft_value.view(b, -1)
+
     def update(self, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
         """One gradient step of critic (and encoder), actor and temperature; then the EMA."""
         self._check_batch(batch)
@@ -173,12 +187,7 @@ class VIBRSAC:
         next_obs = random_shift(next_obs.flatten(0, 1), cfg.aug_pad, self.generator)
         alpha = self.log_alpha.detach().exp()
 
-        with torch.no_grad():
-            next_conv = self._encode(next_obs)
-            next_action, next_log_prob = self._sample(next_conv)
-            next_q = self._q(self.critic_target, next_conv, next_action).min(dim=0).values
-            soft_value = next_q - alpha * next_log_prob.squeeze(-1)
-            target = reward[:, None] + cfg.gamma * discount[:, None] * soft_value.view(b, k)
+        target = self.soft_target(next_obs, reward, discount, alpha)
         conv = self._encode(obs)
         features = self._features(self.critic.trunk, conv)
         q = self.critic.heads(features, action.repeat_interleave(k, dim=0))
