@@ -46,7 +46,7 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
             "threads": args.threads, "lr": args.lr, "n_step": args.n_step, "hidden_dim": args.hidden_dim,
-            "critic_grad_clip": args.critic_grad_clip,
+            "critic_grad_clip": args.critic_grad_clip, "target_encoder": args.target_encoder,
             "device": "auto", "preset": "paper", "progress": False}
 
 
@@ -115,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--critic-grad-clip", type=float, default=100.0,
                         help="max global norm of the critic's gradient (about its median at 60k frames; "
                              "without it round 3's vibr collapsed at 61k frames, docs/results.md)")
+    parser.add_argument("--target-encoder", action=argparse.BooleanOptionalAction, default=True,
+                        help="target critic on an EMA copy of the conv stack, as DrQ (the paper: the online stack)")
     parser.add_argument("--precision", default="bf16", choices=("fp32", "bf16"),
                         help="bf16 autocast: ~4x faster updates on this CPU, losses within 1%% of fp32 (docs/agent.md)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads per run")
@@ -207,7 +209,7 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
 (action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
-{values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
+{values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
 Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; the evaluation took

@@ -57,6 +57,41 @@ def test_update_trains_critic_encoder_actor_and_moves_the_target_by_tau():
     assert agent.update_count == 1
 
 
+def test_a_target_encoder_lags_the_online_one_by_tau_and_feeds_the_target():
+    shared = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    assert shared.encoder_target is None and "encoder_target" not in shared.state_dict()
+    agent = VIBRSAC(OBS, 2, 2, small_config(target_encoder=True), "cpu")
+    assert all(not p.requires_grad for p in agent.encoder_target.parameters())
+    before = copy.deepcopy(agent.state_dict())
+    agent.update(make_batch(8, 2))
+    online = agent.encoder.state_dict()
+    for key, target in agent.encoder_target.state_dict().items():
+        assert not torch.equal(target, online[key]), key  # the online stack took an Adam step, the copy lags
+        expected = before["encoder_target"][key] * (1 - agent.config.tau) + online[key] * agent.config.tau
+        assert torch.allclose(target, expected, atol=1e-6), key
+    batch = make_batch(4, 2, seed=1)
+    next_obs, reward, discount = batch["next_obs"].flatten(0, 1), batch["reward"], batch["discount"]
+    alpha = torch.tensor(0.1)
+
+    def target() -> torch.Tensor:
+        agent.generator.manual_seed(3)
+        return agent.soft_target(next_obs, reward, discount, alpha)
+
+    reference = target()
+    with torch.no_grad():
+        for p in agent.encoder.parameters():
+            p.add_(1.0)  # the online stack moves: the targets do not
+    assert torch.equal(target(), reference)
+    with torch.no_grad():
+        next(agent.encoder_target.parameters()).add_(1.0)
+    assert not torch.allclose(target(), reference)
+    restored = VIBRSAC.from_state_dict(agent.state_dict(), "cpu")
+    assert all(torch.equal(a, b) for a, b in zip(restored.encoder_target.state_dict().values(),
+                                                 agent.encoder_target.state_dict().values()))
+    with pytest.raises(ValueError, match="encoder_target"):
+        agent.load_state_dict(shared.state_dict())
+
+
 def test_critic_gradient_clipping_bounds_the_step_and_logs_the_norm_before_it():
     batch = make_batch(8, 2)
     free = VIBRSAC(OBS, 2, 2, small_config(), "cpu")

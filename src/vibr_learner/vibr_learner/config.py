@@ -67,6 +67,8 @@ class TrainConfig:
     n_step: int = param(1, "steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)")
     critic_grad_clip: float = param(0.0, "max global norm of the critic's and encoder's gradient per update; "
                                     "0: no clipping (the paper)")
+    target_encoder: bool = param(False, "target critic on an EMA copy of the conv stack (DrQ); false: on the "
+                                 "online conv stack (the paper, DrQ-v2)")
     hidden_dim: int = param(512, "units of each of the two hidden layers of the actor and critic heads "
                             "(paper: 512; DrQ uses 1024)")
     precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears "

@@ -20,6 +20,7 @@ class AgentConfig:
     fm_weight: float = 1.0  # weight of the feature-matching loss (algo "fm")
     gamma: float = 0.99
     tau: float = 5e-3  # EMA rate of the target critic
+    target_encoder: bool = False  # the target critic on an EMA copy of the conv stack (DrQ); False: on the online one (paper, DrQ-v2)
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     alpha_lr: float = 3e-4

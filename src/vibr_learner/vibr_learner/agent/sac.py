@@ -5,10 +5,12 @@ One update, in order:
 1. random-shift every view of obs and next_obs (its own shift each);
 2. next_obs -> conv features once, under no_grad, shared by the actor (a' ~ pi) and the
    target critic: y^l = r + gamma * d * (min Q_target(o'^l, a') - alpha log pi(a'|o'^l));
+   the conv stack is the online one, or its EMA copy with ``target_encoder`` (DrQ);
 3. obs (all B*K views in one call) -> conv -> critic -> Q [2, K, B]; the objective turns
    (Q, y, features) into the critic loss, which also trains the conv stack;
 4. the actor works on the detached conv features of step 3 and the updated critic;
-5. temperature, then the EMA of the critic (trunk and heads) into the target critic.
+5. temperature, then the EMA of the critic (trunk and heads, and the conv stack with
+   ``target_encoder``) into the target critic.
 """
 
 from __future__ import annotations
@@ -70,10 +72,19 @@ class VIBRSAC:
                                cfg.log_std_min, cfg.log_std_max)
             self.critic = Critic(repr_dim, self.action_dim, cfg.feature_dim, cfg.hidden_dim)
         self.critic_target = copy.deepcopy(self.critic)
-        for p in self.critic_target.parameters():
-            p.requires_grad_(False)
+        # DrQ's target critic has its own, lagging conv stack: the targets then do not move
+        # with every encoder step, which is what let the online-encoder runs blow up at
+        # lr 1e-3 (docs/results.md). Without it the target critic reads the online stack.
+        self.encoder_target = copy.deepcopy(self.encoder) if cfg.target_encoder else None
+        self._target_nets = [self.critic_target] + ([self.encoder_target] if self.encoder_target is not None else [])
+        self._online_nets = [self.critic] + ([self.encoder] if self.encoder_target is not None else [])
         memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
-        self.encoder.to(self.device, memory_format=memory_format)
+        for net in self._target_nets:
+            for p in net.parameters():
+                p.requires_grad_(False)
+        for net in (self.encoder, self.encoder_target):
+            if net is not None:
+                net.to(self.device, memory_format=memory_format)
         for net in (self.actor, self.critic, self.critic_target):
             net.to(self.device)
         self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
@@ -95,13 +106,14 @@ class VIBRSAC:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _encode(self, images: torch.Tensor) -> torch.Tensor:
-        """uint8 pixels -> conv features (bf16 under bf16). The conversion to the conv's dtype
-        (bf16 holds the raw pixel values exactly) and memory format is one copy."""
+    def _encode(self, images: torch.Tensor, encoder: Encoder | None = None) -> torch.Tensor:
+        """uint8 pixels -> conv features of `encoder` (the online one by default; bf16 under
+        bf16). The conversion to the conv's dtype (bf16 holds the raw pixel values exactly)
+        and memory format is one copy."""
         dtype = torch.bfloat16 if self.config.precision == "bf16" else torch.float32
         memory_format = torch.channels_last if self.config.channels_last else torch.contiguous_format
         with self._autocast():
-            return self.encoder(images.to(dtype, memory_format=memory_format))
+            return (encoder or self.encoder)(images.to(dtype, memory_format=memory_format))
 
     def _features(self, trunk: torch.nn.Module, conv: torch.Tensor) -> torch.Tensor:
         """A trunk's fp32 features. Under bf16 only the convs and the trunk's linear (nearly
@@ -164,9 +176,11 @@ class VIBRSAC:
         """y^l = r + gamma * d * (min Q_target(o'^l, a') - alpha log pi(a'|o'^l)), a' ~ pi(o'^l).
 
         next_obs: [B*K, C, H, W] (view-major within each transition), reward and discount [B]
-        -> [B, K]. One conv pass serves the actor's sample and the target critic."""
+        -> [B, K]. One conv pass serves the actor's sample and the target critic: with
+        ``target_encoder`` both read the lagging stack (DrQ's actor reads the online one, at
+        the cost of a second pass; the two differ by the EMA's lag only)."""
         b = reward.shape[0]
-        next_conv = self._encode(next_obs)
+        next_conv = self._encode(next_obs, self.encoder_target)
         next_action, next_log_prob = self._sample(next_conv)
         next_q = self._q(self.critic_target, next_conv, next_action).min(dim=0).values
         soft_value = next_q - alpha * next_log_prob.squeeze(-1)
@@ -228,7 +242,8 @@ class VIBRSAC:
         self.alpha_opt.step()
 
         with torch.no_grad():
-            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.tau)
+            torch._foreach_lerp_([p for net in self._target_nets for p in net.parameters()],
+                                 [p for net in self._online_nets for p in net.parameters()], cfg.tau)
         self.update_count += 1
 
         values = torch.stack([critic_loss.detach(), grad_norm, actor_loss.detach(), alpha_loss.detach(), alpha,
@@ -248,6 +263,7 @@ class VIBRSAC:
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
             "critic_target": self.critic_target.state_dict(),
+            **({"encoder_target": self.encoder_target.state_dict()} if self.encoder_target is not None else {}),
             "log_alpha": self.log_alpha.detach().cpu().clone(),
             "critic_opt": self.critic_opt.state_dict(),
             "actor_opt": self.actor_opt.state_dict(),
@@ -267,6 +283,10 @@ class VIBRSAC:
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])
+        if self.encoder_target is not None:
+            if "encoder_target" not in state:
+                raise ValueError("state has no encoder_target, this agent has one (config.target_encoder)")
+            self.encoder_target.load_state_dict(state["encoder_target"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         # Optimizer.load_state_dict keeps the given tensors when dtype and device match;
