@@ -115,6 +115,8 @@ def test_n_step_transitions_by_hand_stop_at_episode_ends_and_at_the_newest_step(
     assert stack_ids(one_step["next_obs"][b, 0], 0) == [3, 3, 4]
     with pytest.raises(ReplayError, match="n_step"):
         buffer.sample(1, n_step=0)
+    with pytest.raises(ReplayError, match="gamma"):
+        buffer.sample(1, n_step=3)
 
 
 def test_wrap_around_never_serves_overwritten_frames():

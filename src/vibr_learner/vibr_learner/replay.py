@@ -130,17 +130,19 @@ class MultiViewReplay:
         return length
 
     def sample(self, batch_size: int, device: str | torch.device = "cpu", n_step: int = 1,
-               gamma: float = 0.99) -> dict[str, torch.Tensor]:
+               gamma: float | None = None) -> dict[str, torch.Tensor]:
         """Uniform batch: obs, next_obs [B, K, 3F, H, W] uint8, action [B, A], reward [B], discount [B].
 
         With ``n_step`` > 1 a transition spans m <= n steps (DrQ-v2's n-step returns):
         reward = sum_j gamma^j r_{t+j} and discount = gamma^(m-1) * prod_j d_{t+j}, so that the
-        agent's target r + gamma * discount * V(next_obs) is the m-step one; n_step=1 is
-        the one-step transition."""
+        agent's target r + gamma * discount * V(next_obs) is the m-step one (so ``gamma`` is
+        the agent's and must be given); n_step=1 is the one-step transition."""
         if len(self) == 0:
             raise ReplayError("cannot sample from a replay buffer without transitions")
         if n_step < 1:
             raise ReplayError(f"n_step must be >= 1, not {n_step}")
+        if n_step > 1 and gamma is None:
+            raise ReplayError("n_step > 1 needs the agent's gamma to sum the rewards")
         lo = self._window_start()
         index = self.rng.integers(lo, self._total, size=batch_size)
         while True:  # redraw episode starts (they hold no transition)
@@ -157,7 +159,8 @@ class MultiViewReplay:
             step_slots = (index + j) % self._slots
             reward += np.where(j < length, weight * self._reward[step_slots], 0.0)
             discount = np.where(j == length - 1, weight * self._discount[step_slots], discount)
-            weight = weight * gamma * self._discount[step_slots]
+            if j + 1 < length.max():
+                weight = weight * gamma * self._discount[step_slots]
         start = index - self._step[slots].astype(np.int64)  # episode's first step
         frames_at = np.concatenate([self._stack_frames(index - 1, start),
                                     self._stack_frames(index + length - 1, start)], axis=1)
