@@ -1,8 +1,10 @@
 """Health of a checkpointed critic on its replay: what docs/results.md quotes for round 3's collapse.
 
 For one or more checkpoints, on a batch from a replay snapshot: the scale of the conv features,
-the share of ReLU units of Q head 1 that are dead (never positive on the batch), and how much
-min-Q varies over the action range; then, over every transition of the replay, the TD errors
+the share of ReLU units of Q head 1 that are dead (never positive on the batch), how much
+min-Q varies over the action range, and the K x K view-pair residuals L(k, l) with the weight
+VIBR's loss gives each (its gradient: negative where the variance term pushes that pair's error
+up rather than down); then, over every transition of the replay, the TD errors
 |Q(o^k, a) - y^l| of all view pairs (k, l), to tell a bad transition from a critic gone wrong.
 
     source ros_ws/env.bash
@@ -17,6 +19,7 @@ import json
 import numpy as np
 import torch
 
+from vibr_learner.agent.objectives import pairwise_residuals, vibr_loss
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.checkpoint import load_checkpoint
 from vibr_learner.replay import MultiViewReplay
@@ -49,6 +52,19 @@ def network_health(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> dict[str, 
             "q_range_over_actions": (q.max(0).values - q.min(0).values).mean().item()}
 
 
+def pair_weights(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> tuple[np.ndarray, np.ndarray]:
+    """L(k, l) of Q head 1 on the batch (no augmentation), [K, K], and dloss/dL(k, l) of the
+    VIBR loss at the agent's beta: 1/K^2 for plain ERM, below 0 where the variance term wins."""
+    n, k = batch["obs"].shape[:2]
+    with torch.no_grad():
+        target = agent.soft_target(batch["next_obs"].flatten(0, 1), batch["reward"], batch["discount"],
+                                   agent.log_alpha.exp())  # [N, K]
+        q = agent._q(agent.critic, agent._encode(batch["obs"].flatten(0, 1)), batch["action"].repeat_interleave(k, 0))
+    residuals = pairwise_residuals(q[0].view(n, k).t(), target.t()).requires_grad_(True)  # [K, K]
+    vibr_loss(residuals, agent.config.beta).backward()
+    return residuals.detach().numpy(), residuals.grad.numpy()
+
+
 @torch.no_grad()
 def td_errors(agent: VIBRSAC, replay: MultiViewReplay, chunk: int = 256) -> np.ndarray:
     """|Q_h(o^k, a) - y^l| of every transition of the replay, [N, 2, K, K] (no augmentation)."""
@@ -79,7 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.checkpoints:
         agent = VIBRSAC.from_state_dict(load_checkpoint(path)["agent"], device="cpu")
         replay.rng = np.random.default_rng(0)
-        health = network_health(agent, replay.sample(256))
+        batch = replay.sample(256)
+        health = network_health(agent, batch)
+        residuals, weights = pair_weights(agent, batch)
+        health.update({f"L{k}{l}": float(residuals[k, l]) for k in range(len(residuals)) for l in range(len(residuals))})
+        health.update(vibr_weight_min=float(weights.min()), vibr_weight_max=float(weights.max()))
         worst = td_errors(agent, replay).reshape(-1, 2 * agent.num_views ** 2).max(axis=1)
         health.update(td_p99=float(np.percentile(worst, 99)), td_max=float(worst.max()), transitions=len(worst))
         print(json.dumps({"checkpoint": path, **{k: round(v, 4) for k, v in health.items()}}), flush=True)

@@ -49,10 +49,26 @@ def test_td_errors_cover_every_transition_and_match_a_hand_computation(tmp_path)
     np.testing.assert_allclose(td[5], expected, rtol=1e-4, atol=1e-4)
 
 
+def test_pair_weights_are_the_vibr_gradient_and_turn_negative_for_a_low_residual(tmp_path):
+    agent, replay = small_run(tmp_path)
+    replay.rng = np.random.default_rng(0)
+    batch = replay.sample(16)
+    agent.config.beta = 0.0  # ERM: every pair weighs 1/K^2
+    residuals, weights = critic_health.pair_weights(agent, batch)
+    assert residuals.shape == weights.shape == (2, 2)
+    np.testing.assert_allclose(weights, 0.25, rtol=1e-6)
+    agent.config.beta = 1.0  # dL/dL_kl = (1 + 2 beta (L_kl - mean L)) / K^2
+    residuals, weights = critic_health.pair_weights(agent, batch)
+    np.testing.assert_allclose(weights, (1 + 2 * (residuals - residuals.mean())) / 4, rtol=1e-5, atol=1e-6)
+    agent.config.beta = 2.0 / (residuals.mean() - residuals.min())  # beyond 1 / (2 (mean - min L)): negative
+    assert critic_health.pair_weights(agent, batch)[1].min() < 0
+
+
 def test_main_prints_one_json_line_per_checkpoint(tmp_path, capsys):
     small_run(tmp_path)
     critic_health.main([str(tmp_path / "replay.npz"), str(tmp_path / "step.pt"), "--threads", "1"])
     line = json.loads(capsys.readouterr().out.strip())
     assert line["transitions"] == 28
+    assert {"L00", "L01", "L10", "L11", "vibr_weight_min", "vibr_weight_max"} <= set(line)
     assert 0.0 <= line["q1_dead_layer1"] <= 1.0 and 0.0 <= line["q1_dead_layer2"] <= 1.0
     assert 0.0 <= line["td_p99"] <= line["td_max"] and line["conv_max"] >= line["conv_mean"] >= 0.0
