@@ -46,7 +46,7 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
             "threads": args.threads, "lr": args.lr, "n_step": args.n_step, "hidden_dim": args.hidden_dim,
-            "critic_grad_clip": args.critic_grad_clip, "target_encoder": args.target_encoder,
+            "critic_grad_clip": args.critic_grad_clip, "target_encoder": args.target_encoder, "quality": args.quality,
             "device": "auto", "preset": "paper", "progress": False}
 
 
@@ -117,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
                              "without it round 3's vibr collapsed at 61k frames, docs/results.md)")
     parser.add_argument("--target-encoder", action=argparse.BooleanOptionalAction, default=True,
                         help="target critic on an EMA copy of the conv stack, as DrQ (the paper: the online stack)")
+    parser.add_argument("--quality", default="standard", choices=("fast", "standard"),
+                        help="rendering of training and evaluation: standard is DMC's (multisampled, shadows; "
+                             "2-5x more pixel change per small pole angle than fast, +40 ms per step here)")
     parser.add_argument("--precision", default="bf16", choices=("fp32", "bf16"),
                         help="bf16 autocast: ~4x faster updates on this CPU, losses within 1%% of fp32 (docs/agent.md)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads per run")
@@ -161,13 +164,14 @@ def main(argv: list[str] | None = None) -> int:
                 for i, (run_dir, algo, seed) in enumerate(runs)]
         for job in jobs:
             job.result()
-    if evaluated(args.out, run_dirs, args.final_episodes):
+    if evaluated(args.out, run_dirs, args.final_episodes, args.quality):
         print(f"evaluation already done: {args.out}", flush=True)
     else:
         # Run directories relative to the repository, so that the committed episodes.json
         # names them the same way on every checkout.
         sources = [os.path.relpath(run_dir, REPO) for run_dir in run_dirs]
-        cmd = [str(EVALUATE), *sources, "--episodes", str(args.final_episodes), "--out", str(args.out)]
+        cmd = [str(EVALUATE), *sources, "--episodes", str(args.final_episodes), "--quality", args.quality,
+               "--out", str(args.out)]
         print("evaluating: " + " ".join(cmd), flush=True)
         if subprocess.call(cmd, env=ros_env(first_domain), cwd=REPO) != 0:
             raise SystemExit("evaluate failed; run this script again (training is done and kept)")
@@ -176,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def evaluated(out: Path, run_dirs: list[Path], episodes: int) -> bool:
+def evaluated(out: Path, run_dirs: list[Path], episodes: int, quality: str) -> bool:
     """Whether ``out`` holds the evaluation of exactly these runs at their final step."""
     path = out / "episodes.json"
     if not path.exists():
@@ -184,7 +188,7 @@ def evaluated(out: Path, run_dirs: list[Path], episodes: int) -> bool:
     data = json.loads(path.read_text(encoding="utf-8"))
     done = {(REPO / run["source"]).resolve(): run["step"] for run in data["runs"]}  # relative or absolute
     finals = {run_dir.resolve(): json.loads((run_dir / "summary.json").read_text())["steps"] for run_dir in run_dirs}
-    return done == finals and data["settings"]["episodes"] == episodes
+    return done == finals and (data["settings"]["episodes"], data["settings"]["quality"]) == (episodes, quality)
 
 
 def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs: list[Path]) -> None:
@@ -209,9 +213,9 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
 (action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
-{values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
+{values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, {values['quality']} rendering, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
-Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only), {args.final_episodes} episodes per domain.
+Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only, {args.quality} rendering), {args.final_episodes} episodes per domain.
 Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; the evaluation took
 {evaluation['settings']['wall_s'] / 60:.1f} min.
 
