@@ -72,9 +72,9 @@ class VIBRSAC:
                                cfg.log_std_min, cfg.log_std_max)
             self.critic = Critic(repr_dim, self.action_dim, cfg.feature_dim, cfg.hidden_dim)
         self.critic_target = copy.deepcopy(self.critic)
-        # DrQ's target critic has its own, lagging conv stack: the targets then do not move
-        # with every encoder step, which is what let the online-encoder runs blow up at
-        # lr 1e-3 (docs/results.md). Without it the target critic reads the online stack.
+        # DrQ's target critic has its own, lagging conv stack, so that the targets do not move
+        # with every encoder step; DrQ-v2 (and the paper) read the online stack. docs/results.md
+        # compares the two on cartpole_swingup.
         self.encoder_target = copy.deepcopy(self.encoder) if cfg.target_encoder else None
         self._target_nets = [self.critic_target] + ([self.encoder_target] if self.encoder_target is not None else [])
         self._online_nets = [self.critic] + ([self.encoder] if self.encoder_target is not None else [])
@@ -113,7 +113,7 @@ class VIBRSAC:
         dtype = torch.bfloat16 if self.config.precision == "bf16" else torch.float32
         memory_format = torch.channels_last if self.config.channels_last else torch.contiguous_format
         with self._autocast():
-            return (encoder or self.encoder)(images.to(dtype, memory_format=memory_format))
+            return (self.encoder if encoder is None else encoder)(images.to(dtype, memory_format=memory_format))
 
     def _features(self, trunk: torch.nn.Module, conv: torch.Tensor) -> torch.Tensor:
         """A trunk's fp32 features. Under bf16 only the convs and the trunk's linear (nearly
