@@ -52,15 +52,21 @@ def network_health(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> dict[str, 
             "q_range_over_actions": (q.max(0).values - q.min(0).values).mean().item()}
 
 
+@torch.no_grad()
+def q_and_target(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both heads' Q(o^k, a) [2, N, K] and the soft targets y^l [N, K] of a batch, unaugmented."""
+    n, k = batch["obs"].shape[:2]
+    target = agent.soft_target(batch["next_obs"].flatten(0, 1), batch["reward"], batch["discount"],
+                               agent.log_alpha.exp())
+    q = agent._q(agent.critic, agent._encode(batch["obs"].flatten(0, 1)), batch["action"].repeat_interleave(k, 0))
+    return q.view(2, n, k), target
+
+
 def pair_weights(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> tuple[np.ndarray, np.ndarray]:
     """L(k, l) of Q head 1 on the batch (no augmentation), [K, K], and dloss/dL(k, l) of the
     VIBR loss at the agent's beta: 1/K^2 for plain ERM, below 0 where the variance term wins."""
-    n, k = batch["obs"].shape[:2]
-    with torch.no_grad():
-        target = agent.soft_target(batch["next_obs"].flatten(0, 1), batch["reward"], batch["discount"],
-                                   agent.log_alpha.exp())  # [N, K]
-        q = agent._q(agent.critic, agent._encode(batch["obs"].flatten(0, 1)), batch["action"].repeat_interleave(k, 0))
-    residuals = pairwise_residuals(q[0].view(n, k).t(), target.t()).requires_grad_(True)  # [K, K]
+    q, target = q_and_target(agent, batch)
+    residuals = pairwise_residuals(q[0].t(), target.t()).requires_grad_(True)  # [K, K]
     vibr_loss(residuals, agent.config.beta).backward()
     return residuals.detach().numpy(), residuals.grad.numpy()
 
@@ -74,12 +80,8 @@ def td_errors(agent: VIBRSAC, replay: MultiViewReplay, chunk: int = 256) -> np.n
     out = []
     for part in np.array_split(index, max(1, len(index) // chunk)):
         replay.rng = _FixedIndices(part)
-        b = replay.sample(len(part))
-        n, k = b["obs"].shape[:2]
-        target = agent.soft_target(b["next_obs"].flatten(0, 1), b["reward"], b["discount"],
-                                   agent.log_alpha.exp())  # [N, K]
-        q = agent._q(agent.critic, agent._encode(b["obs"].flatten(0, 1)), b["action"].repeat_interleave(k, 0))
-        q = q.view(2, n, k).permute(1, 0, 2)  # [N, 2, K]
+        q, target = q_and_target(agent, replay.sample(len(part)))
+        q = q.permute(1, 0, 2)  # [N, 2, K]
         out.append((q[:, :, :, None] - target[:, None, None, :]).abs().numpy())
     return np.concatenate(out)
 
