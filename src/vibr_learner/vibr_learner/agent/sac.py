@@ -76,17 +76,20 @@ class VIBRSAC:
         # with every encoder step; DrQ-v2 (and the paper) read the online stack. docs/results.md
         # compares the two on cartpole_swingup.
         self.encoder_target = copy.deepcopy(self.encoder) if cfg.target_encoder else None
-        self._target_nets = [self.critic_target] + ([self.encoder_target] if self.encoder_target is not None else [])
-        self._online_nets = [self.critic] + ([self.encoder] if self.encoder_target is not None else [])
         memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
-        for net in self._target_nets:
-            for p in net.parameters():
-                p.requires_grad_(False)
         for net in (self.encoder, self.encoder_target):
             if net is not None:
                 net.to(self.device, memory_format=memory_format)
         for net in (self.actor, self.critic, self.critic_target):
             net.to(self.device)
+        # (target, online) parameter lists of the EMA, built once for the update's hot path.
+        pairs = [(self.critic_target, self.critic)]
+        if self.encoder_target is not None:
+            pairs.append((self.encoder_target, self.encoder))
+        self._ema_target = [p for target, _ in pairs for p in target.parameters()]
+        self._ema_online = [p for _, online in pairs for p in online.parameters()]
+        for p in self._ema_target:
+            p.requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
         self.target_entropy = float(cfg.target_entropy if cfg.target_entropy is not None else -self.action_dim)
 
@@ -242,8 +245,7 @@ class VIBRSAC:
         self.alpha_opt.step()
 
         with torch.no_grad():
-            torch._foreach_lerp_([p for net in self._target_nets for p in net.parameters()],
-                                 [p for net in self._online_nets for p in net.parameters()], cfg.tau)
+            torch._foreach_lerp_(self._ema_target, self._ema_online, cfg.tau)
         self.update_count += 1
 
         values = torch.stack([critic_loss.detach(), grad_norm, actor_loss.detach(), alpha_loss.detach(), alpha,
