@@ -46,7 +46,8 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
             "threads": args.threads, "lr": args.lr, "n_step": args.n_step, "hidden_dim": args.hidden_dim,
-            "critic_grad_clip": args.critic_grad_clip, "target_encoder": args.target_encoder, "quality": args.quality,
+            "critic_grad_clip": args.critic_grad_clip, "tau": args.tau, "beta": args.beta,
+            "target_encoder": args.target_encoder, "quality": args.quality,
             "device": "auto", "preset": "paper", "progress": False}
 
 
@@ -115,8 +116,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--critic-grad-clip", type=float, default=100.0,
                         help="max global norm of the critic's gradient (about its median at 60k frames; "
                              "without it round 3's vibr collapsed at 61k frames, docs/results.md)")
-    parser.add_argument("--target-encoder", action=argparse.BooleanOptionalAction, default=True,
-                        help="target critic on an EMA copy of the conv stack, as DrQ (the paper: the online stack)")
+    parser.add_argument("--target-encoder", action=argparse.BooleanOptionalAction, default=False,
+                        help="target critic on an EMA copy of the conv stack, as DrQ (the paper: the online stack; "
+                             "no better in the fifth and sixth runs, docs/results.md)")
+    parser.add_argument("--tau", type=float, default=0.01,
+                        help="EMA rate of the target critic (DrQ's and DrQ-v2's; the paper's 5e-3)")
+    parser.add_argument("--beta", type=float, default=0.1,
+                        help="VIBR's variance weight (the paper's 1 for cartpole gives the clean view's residual a "
+                             "negative weight at this reward scale; 0.1 is its ball_in_cup value; docs/results.md)")
     parser.add_argument("--quality", default="standard", choices=("fast", "standard"),
                         help="rendering of training and evaluation: standard is DMC's (multisampled, shadows; "
                              "2-5x more pixel change per small pole angle than fast, +40 ms per step here)")
@@ -213,7 +220,7 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
 (action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
-{values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, {values['quality']} rendering, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
+{values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, target EMA rate {values['tau']:g}, VIBR beta {values['beta']:g}, {values['quality']} rendering, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only, {args.quality} rendering), {args.final_episodes} episodes per domain.
 Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; the evaluation took

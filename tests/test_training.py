@@ -158,6 +158,16 @@ def test_views_must_match_the_configured_observers(world, tmp_path):
         Trainer(tiny(observers=["C0", "C1", "C2"]), [world], RunDir(tmp_path))
 
 
+def test_the_agent_takes_its_hyperparameters_from_the_train_config(world, tmp_path):
+    overrides = dict(algo="drq", beta=0.1, lr=1e-3, tau=0.01, hidden_dim=64, critic_grad_clip=5.0, target_encoder=True)
+    agent = Trainer(tiny(**overrides), [world], RunDir(tmp_path / "run")).agent.config
+    assert (agent.algo, agent.beta, agent.actor_lr, agent.critic_lr, agent.alpha_lr, agent.tau, agent.hidden_dim,
+            agent.critic_grad_clip, agent.target_encoder) == ("drq", 0.1, 1e-3, 1e-3, 1e-3, 0.01, 64, 5.0, True)
+    assert Trainer(tiny(), [world], RunDir(tmp_path / "run2")).agent.config.beta == 1.0  # cartpole: the paper's default
+    with pytest.raises(ValueError, match="tau=0"):
+        tiny(tau=0.0)
+
+
 def test_csv_log_truncates_to_a_step(tmp_path):
     log = CsvLog(tmp_path / "m.csv", ("step", "value"))
     for step in (1, 2, 3):

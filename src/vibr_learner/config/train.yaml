@@ -15,6 +15,7 @@
     lr: 0.0003  # Adam learning rate of the actor, the critic (with its encoder) and the temperature (paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)
     n_step: 1  # steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)
     critic_grad_clip: 0.0  # max global norm of the critic's and encoder's gradient per update; 0: no clipping (the paper)
+    tau: 0.005  # EMA rate of the target critic (and of the target encoder); the paper's 5e-3, DrQ and DrQ-v2 use 0.01
     target_encoder: false  # target critic on an EMA copy of the conv stack (DrQ); false: on the online one (paper, DrQ-v2)
     hidden_dim: 512  # units of each of the two hidden layers of the actor and critic heads (paper: 512; DrQ uses 1024)
     precision: fp32  # agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears (heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16)

@@ -67,6 +67,8 @@ class TrainConfig:
     n_step: int = param(1, "steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)")
     critic_grad_clip: float = param(0.0, "max global norm of the critic's and encoder's gradient per update; "
                                     "0: no clipping (the paper)")
+    tau: float = param(5e-3, "EMA rate of the target critic (and of the target encoder); the paper's 5e-3, "
+                       "DrQ and DrQ-v2 use 0.01")
     target_encoder: bool = param(False, "target critic on an EMA copy of the conv stack (DrQ); false: on the "
                                  "online conv stack (the paper, DrQ-v2)")
     hidden_dim: int = param(512, "units of each of the two hidden layers of the actor and critic heads "
@@ -132,6 +134,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau={self.tau}: must be in (0, 1]")
         if not self.lr > 0:
             raise ValueError(f"lr={self.lr}: must be positive")
         if self.step_timeout_s <= 0:

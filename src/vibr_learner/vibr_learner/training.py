@@ -92,7 +92,7 @@ class Trainer:
                                           precision=config.precision, actor_lr=config.lr,
                                           critic_lr=config.lr, alpha_lr=config.lr, hidden_dim=config.hidden_dim,
                                           critic_grad_clip=config.critic_grad_clip,
-                                          target_encoder=config.target_encoder,
+                                          target_encoder=config.target_encoder, tau=config.tau,
                                           **({"beta": config.beta} if config.beta >= 0 else {}))
         obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
         self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=first.action_dim, num_views=self.num_views,
