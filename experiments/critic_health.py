@@ -25,16 +25,6 @@ from vibr_learner.checkpoint import load_checkpoint
 from vibr_learner.replay import MultiViewReplay
 
 
-class _FixedIndices:
-    """Stands in for the replay's generator so that ``sample`` returns exactly these transitions."""
-
-    def __init__(self, index: np.ndarray) -> None:
-        self.index = index
-
-    def integers(self, low: int, high: int, size: int) -> np.ndarray:
-        return self.index.copy()
-
-
 @torch.no_grad()
 def network_health(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> dict[str, float]:
     critic = agent.critic
@@ -74,13 +64,10 @@ def pair_weights(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> tuple[np.nda
 @torch.no_grad()
 def td_errors(agent: VIBRSAC, replay: MultiViewReplay, chunk: int = 256) -> np.ndarray:
     """|Q_h(o^k, a) - y^l| of every transition of the replay, [N, 2, K, K] (no augmentation)."""
-    lo = replay._window_start()
-    index = np.arange(lo, replay._total)
-    index = index[replay._step[index % replay._slots] != 0]  # episode starts hold no transition
+    index = replay.transitions()
     out = []
     for part in np.array_split(index, max(1, len(index) // chunk)):
-        replay.rng = _FixedIndices(part)
-        q, target = q_and_target(agent, replay.sample(len(part)))
+        q, target = q_and_target(agent, replay.batch(part))
         q = q.permute(1, 0, 2)  # [N, 2, K]
         out.append((q[:, :, :, None] - target[:, None, None, :]).abs().numpy())
     return np.concatenate(out)

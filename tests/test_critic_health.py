@@ -37,8 +37,7 @@ def test_td_errors_cover_every_transition_and_match_a_hand_computation(tmp_path)
     td = critic_health.td_errors(agent, replay, chunk=8)
     assert td.shape == (len(replay), 2, 2, 2) == (28, 2, 2, 2)
     # Transition 5 of the replay (absolute index 6: index 0 is the first step), by hand.
-    replay.rng = critic_health._FixedIndices(np.array([6]))
-    b = replay.sample(1)
+    b = replay.batch(replay.transitions()[5:6])
     with torch.no_grad():
         next_conv = agent.encoder(b["next_obs"][0].float())
         next_action = torch.tanh(agent.actor(next_conv)[0])

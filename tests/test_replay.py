@@ -75,6 +75,20 @@ def test_frame_stacks_by_hand_across_an_episode_boundary():
     check_batch(batch, fill(MultiViewReplay(100, 2, (H, W, 3), 2), [2, 4]))
 
 
+def test_transitions_and_batch_serve_every_held_transition_exactly_once():
+    buffer = MultiViewReplay(100, 2, (H, W, 3), action_dim=2, frame_stack=3, seed=0)
+    episodes = fill(buffer, [2, 4])
+    index = buffer.transitions()
+    assert len(index) == len(buffer) == 6
+    batch = buffer.batch(index)
+    assert [int(a) for a in batch["action"][:, 0]] == [1, 2, 4, 5, 6, 7]  # oldest first, starts left out
+    check_batch(batch, episodes)
+    with pytest.raises(ReplayError, match="transitions the replay holds"):
+        buffer.batch(np.array([0]))  # an episode's first step: no transition
+    with pytest.raises(ReplayError, match="transitions the replay holds"):
+        buffer.batch(np.array([8]))  # not added yet
+
+
 def test_stacks_equal_what_frame_stack_gave_the_actor():
     buffer = MultiViewReplay(100, 2, (H, W, 3), action_dim=2, seed=1)
     (ids,) = fill(buffer, [5])

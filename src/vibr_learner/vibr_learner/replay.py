@@ -139,10 +139,6 @@ class MultiViewReplay:
         the agent's and must be given); n_step=1 is the one-step transition."""
         if len(self) == 0:
             raise ReplayError("cannot sample from a replay buffer without transitions")
-        if n_step < 1:
-            raise ReplayError(f"n_step must be >= 1, not {n_step}")
-        if n_step > 1 and gamma is None:
-            raise ReplayError("n_step > 1 needs the agent's gamma to sum the rewards")
         lo = self._window_start()
         index = self.rng.integers(lo, self._total, size=batch_size)
         while True:  # redraw episode starts (they hold no transition)
@@ -150,6 +146,25 @@ class MultiViewReplay:
             if not bad.any():
                 break
             index[bad] = self.rng.integers(lo, self._total, size=int(bad.sum()))
+        return self.batch(index, device, n_step, gamma)
+
+    def transitions(self) -> np.ndarray:
+        """Indices of every transition held, oldest first (what ``batch`` takes)."""
+        index = np.arange(self._window_start(), self._total)
+        return index[self._step[index % self._slots] != 0]  # episode starts hold no transition
+
+    def batch(self, index: np.ndarray, device: str | torch.device = "cpu", n_step: int = 1,
+              gamma: float | None = None) -> dict[str, torch.Tensor]:
+        """The batch of the transitions ``index`` (from ``transitions``), as ``sample`` returns it."""
+        if n_step < 1:
+            raise ReplayError(f"n_step must be >= 1, not {n_step}")
+        if n_step > 1 and gamma is None:
+            raise ReplayError("n_step > 1 needs the agent's gamma to sum the rewards")
+        index = np.asarray(index, np.int64)
+        lo = self._window_start()
+        if index.ndim != 1 or ((index < lo) | (index >= self._total)).any() or (self._step[index % self._slots] == 0).any():
+            raise ReplayError("batch: indices must be transitions the replay holds (see transitions())")
+        batch_size = len(index)
         slots = index % self._slots
         length = self._n_step_lengths(index, n_step)
         reward = np.zeros(batch_size, np.float64)
