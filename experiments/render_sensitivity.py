@@ -27,14 +27,9 @@ def pixel_change(quality: str, angles_deg: tuple[float, ...] = ANGLES_DEG, size:
     """Summed |image(angle) - image(0)| over pixels and channels, per tilt in degrees."""
     with World("cartpole_swingup", ["C0"], size, quality=quality, seed=0) as world:
         world.reset(seed=0)
-        physics = world._env.physics
 
         def image(angle_deg: float) -> np.ndarray:
-            physics.named.data.qpos["slider"] = 0.0
-            physics.named.data.qpos["hinge_1"] = np.deg2rad(angle_deg)
-            physics.named.data.qvel[:] = 0.0
-            physics.forward()
-            return world._make_step(0.0, 1.0, False, False).images[0].astype(np.int64)
+            return world.pose({"slider": 0.0, "hinge_1": np.deg2rad(angle_deg)}).images[0].astype(np.int64)
 
         upright = image(0.0)
         return {angle: int(np.abs(image(angle) - upright).sum()) for angle in angles_deg}

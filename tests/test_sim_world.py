@@ -45,6 +45,21 @@ def test_world_contract_attributes(cartpole_c0_c2: World) -> None:
     np.testing.assert_allclose(step.joint_velocities, physics.data.qvel)
 
 
+def test_pose_renders_the_joints_where_they_are_put() -> None:
+    with World("cartpole_swingup", ["C0"], 48) as world:
+        with pytest.raises(RuntimeError, match="reset"):
+            world.pose({"hinge_1": 0.0})
+        world.reset(seed=0)
+        upright = world.pose({"slider": 0.0, "hinge_1": 0.0})
+        tilted = world.pose({"slider": 0.0, "hinge_1": np.deg2rad(5.0)})
+        np.testing.assert_allclose(tilted.joint_positions, [0.0, np.deg2rad(5.0)])
+        np.testing.assert_array_equal(tilted.joint_velocities, [0.0, 0.0])
+        assert not np.array_equal(upright.images[0], tilted.images[0])
+        np.testing.assert_array_equal(world.pose({"hinge_1": 0.0}).images[0], upright.images[0])  # slider stayed
+        with pytest.raises(ValueError, match="unknown joints \\['elbow'\\]"):
+            world.pose({"elbow": 1.0})
+
+
 def test_two_c0_observers_on_one_camera_give_identical_images() -> None:
     with World("walker_walk", [ObserverSpec("C0", seed=1), ObserverSpec("C0", seed=9)]) as world:
         for views in _run(world, 5):

@@ -4,7 +4,7 @@ by the task's action repeat and renders all K views of that one state (no ROS he
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import mujoco
 import numpy as np
@@ -171,6 +171,22 @@ class World:
         for observer in self._observers:
             observer.step()
         return self._make_step(reward=reward, discount=discount if last else 1.0, first=False, last=last)
+
+    def pose(self, joint_positions: Mapping[str, float]) -> WorldStep:
+        """Puts the named joints at these positions (m or rad; the rest stay), every joint at
+        rest, and renders the K views there: a probe of what the cameras resolve. The
+        episode goes on from this state; its step index and reward do not move."""
+        if self._episode_index < 0:
+            raise RuntimeError("pose() needs an episode: call reset() first")
+        unknown = sorted(set(joint_positions) - set(self.joint_names))
+        if unknown:
+            raise ValueError(f"unknown joints {unknown}; {self.task} has {self.joint_names}")
+        data = self._scene.data
+        for name, value in joint_positions.items():
+            data.qpos[self._qpos_index[self.joint_names.index(name)]] = float(value)
+        data.qvel[:] = 0.0
+        self._env.physics.forward()
+        return self._make_step(reward=0.0, discount=1.0, first=False, last=False)
 
     def _make_step(self, reward: float, discount: float, first: bool, last: bool) -> WorldStep:
         self._renderer.make_current()
