@@ -6,7 +6,7 @@ Training goes through the product: the installed ``train`` executable, its own `
 DDS (LOCALHOST, a private ROS_DOMAIN_ID). The job is resumable: run it again (after a crash, a
 reboot or ``kill``) and every finished run is skipped, every started one continues from its last
 checkpoint (``train --resume``). On this 2-core CPU the runs go one after the other, each on both
-cores (11 500 bf16 updates at batch 256, about 1.7 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
+cores (11 500 bf16 updates at batch 256, about 1.9 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
 PNGs there, and its table into ``docs/results.md``.
 
     source ros_ws/env.bash
