@@ -103,7 +103,7 @@ def train(run_dir: Path, values: dict[str, object], algo: str, seed: int, domain
     print(f"[{algo} seed {seed}] done in {(time.monotonic() - started) / 3600:.2f} h", flush=True)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--algos", nargs="+", default=["vibr", "drq"])
@@ -145,7 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / SECTION)
     parser.add_argument("--smoke", action="store_true",
                         help="a tiny budget into runs/experiments/cartpole_swingup-smoke; docs untouched")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.smoke:
         args.frames, args.initial_steps, args.batch_size = 200 * ACTION_REPEAT, 150, 16
         args.eval_every, args.eval_episodes, args.checkpoint_every, args.final_episodes = 100, 1, 100, 1
