@@ -87,6 +87,8 @@ def test_transitions_and_batch_serve_every_held_transition_exactly_once():
         buffer.batch(np.array([0]))  # an episode's first step: no transition
     with pytest.raises(ReplayError, match="transitions the replay holds"):
         buffer.batch(np.array([8]))  # not added yet
+    with pytest.raises(ReplayError, match="non-empty"):
+        buffer.batch(np.array([], np.int64))
 
 
 def test_stacks_equal_what_frame_stack_gave_the_actor():

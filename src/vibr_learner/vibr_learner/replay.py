@@ -146,7 +146,7 @@ class MultiViewReplay:
             if not bad.any():
                 break
             index[bad] = self.rng.integers(lo, self._total, size=int(bad.sum()))
-        return self.batch(index, device, n_step, gamma)
+        return self._gather(index, device, n_step, gamma)
 
     def transitions(self) -> np.ndarray:
         """Indices of every transition held, oldest first (what ``batch`` takes)."""
@@ -156,14 +156,21 @@ class MultiViewReplay:
     def batch(self, index: np.ndarray, device: str | torch.device = "cpu", n_step: int = 1,
               gamma: float | None = None) -> dict[str, torch.Tensor]:
         """The batch of the transitions ``index`` (from ``transitions``), as ``sample`` returns it."""
+        index = np.asarray(index, np.int64)
+        lo = self._window_start()
+        if (index.ndim != 1 or len(index) == 0 or ((index < lo) | (index >= self._total)).any()
+                or (self._step[index % self._slots] == 0).any()):
+            raise ReplayError("batch: indices must be a non-empty 1-d array of transitions the replay holds "
+                              "(see transitions())")
+        return self._gather(index, device, n_step, gamma)
+
+    def _gather(self, index: np.ndarray, device: str | torch.device, n_step: int,
+                gamma: float | None) -> dict[str, torch.Tensor]:
+        """The batch of valid transition indices (``sample`` draws only those, ``batch`` checks)."""
         if n_step < 1:
             raise ReplayError(f"n_step must be >= 1, not {n_step}")
         if n_step > 1 and gamma is None:
             raise ReplayError("n_step > 1 needs the agent's gamma to sum the rewards")
-        index = np.asarray(index, np.int64)
-        lo = self._window_start()
-        if index.ndim != 1 or ((index < lo) | (index >= self._total)).any() or (self._step[index % self._slots] == 0).any():
-            raise ReplayError("batch: indices must be transitions the replay holds (see transitions())")
         batch_size = len(index)
         slots = index % self._slots
         length = self._n_step_lengths(index, n_step)
