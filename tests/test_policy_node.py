@@ -436,23 +436,29 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
             answers = [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)]
             assert len(answers) == 1, f"step {k}: {len(answers)} actions"
 
-        # Each answer is the action the core computes from the served cameras: checked for the
-        # steps from 0 up to the first whose (best-effort) images this test's client missed.
-        server = PolicyServer(load_policy(policy_file, device="cpu"))
+        # Each answer is the action the core computes from the served cameras. A fresh core fed
+        # the frames of steps k-F+1..k holds the node's frame stack at step k, so every step whose
+        # last F steps this test's client received (images are best-effort) is checked.
+        policy_core = load_policy(policy_file, device="cpu")
         received = {s.info.step_index: s for s in list(client.steps) if s.info.episode_index == episode}
-        verified = 0
-        while verified < steps and verified in received:
-            k, step = verified, received[verified]
+        verified = []
+        for k in range(steps):
+            window = range(max(0, k - policy_core.frame_stack + 1), k + 1)
+            if not all(j in received for j in window):
+                continue
+            server = PolicyServer(policy_core)
+            for j in window:
+                step = received[j]
+                frames = np.stack([server.frame(m.encoding, m.height, m.width, m.step, m.data)
+                                   for m in (step.images[v] for v in views)])
+                expected = server.act(Observation(step.stamp_ns, frames, StepMark(episode, j, bool(step.info.first))),
+                                      now_s=0.01 * j)
             answer = next(a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k))
-            assert answer.header.stamp == step.info.header.stamp
-            frames = np.stack([server.frame(m.encoding, m.height, m.width, m.step, m.data)
-                               for m in (step.images[v] for v in views)])
-            expected = server.act(Observation(step.stamp_ns, frames, StepMark(episode, k, bool(step.info.first))),
-                                  now_s=0.01 * k)
+            assert answer.header.stamp == received[k].info.header.stamp
             assert expected.restarted == (k == 0)
             np.testing.assert_allclose(answer.data, expected.action, rtol=1e-5, atol=1e-6)
-            verified += 1
-        assert verified >= 5, f"only {verified} steps could be checked (the client missed step {verified})"
+            verified.append(k)
+        assert len(verified) >= 5, f"only steps {verified} could be checked (the client received {sorted(received)})"
     except (AssertionError, TimeoutError) as failure:
         logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
                 for name, proc in (("sim", sim), ("policy", policy))}
