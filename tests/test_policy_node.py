@@ -432,9 +432,9 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
         wait_for(lambda: client.last_step_index(episode) >= steps, 60, f"the policy to drive the sim to step {steps}")
         wait_for(lambda: any((a.episode_index, a.step_index) == (episode, steps - 1) for a in list(actions)), 5,
                  f"this test to receive the answer to step {steps - 1}")
-        for k in range(steps):
-            answers = [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)]
-            assert len(answers) == 1, f"step {k}: {len(answers)} actions"
+        answers = {k: [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)] for k in range(steps)}
+        for k, answered in answers.items():
+            assert len(answered) == 1, f"step {k}: {len(answered)} actions"
 
         # Each answer is the action the core computes from the served cameras. A fresh core fed
         # the frames of steps k-F+1..k holds the node's frame stack at step k, so every step whose
@@ -453,7 +453,7 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
                                    for m in (step.images[v] for v in views)])
                 expected = server.act(Observation(step.stamp_ns, frames, StepMark(episode, j, bool(step.info.first))),
                                       now_s=0.01 * j)
-            answer = next(a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k))
+            (answer,) = answers[k]
             assert answer.header.stamp == received[k].info.header.stamp
             assert expected.restarted == (k == 0)
             np.testing.assert_allclose(answer.data, expected.action, rtol=1e-5, atol=1e-6)
