@@ -6,7 +6,7 @@ Training goes through the product: the installed ``train`` executable, its own `
 DDS (LOCALHOST, a private ROS_DOMAIN_ID). The job is resumable: run it again (after a crash, a
 reboot or ``kill``) and every finished run is skipped, every started one continues from its last
 checkpoint (``train --resume``). On this 2-core CPU the runs go one after the other, each on both
-cores (11 500 bf16 updates at batch 256, about 1.9 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
+cores (23 000 bf16 updates at batch 128, about 2 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
 PNGs there, and its table into ``docs/results.md``.
 
     source ros_ws/env.bash
@@ -42,7 +42,7 @@ def budget(args: argparse.Namespace) -> dict[str, object]:
     """``train`` parameters of every run; the paper's hyperparameters with a 100k-frame budget."""
     steps = args.frames // ACTION_REPEAT
     return {"task": "cartpole_swingup", "observers": ["C0", "C2"], "steps": steps,
-            "initial_steps": args.initial_steps, "updates_per_step": 1.0, "batch_size": args.batch_size,
+            "initial_steps": args.initial_steps, "updates_per_step": args.updates_per_step, "batch_size": args.batch_size,
             "replay_capacity": 100_000, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
             "eval_domains": ["C0", "C2"], "checkpoint_every": args.checkpoint_every, "precision": args.precision,
             "threads": args.threads, "lr": args.lr, "n_step": args.n_step, "hidden_dim": args.hidden_dim,
@@ -110,8 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--frames", type=int, default=100_000, help="env steps (frames) per run")
     parser.add_argument("--initial-steps", type=int, default=1000, help="random agent steps first")
-    parser.add_argument("--batch-size", type=int, default=256,
-                        help="DrQ reproduces its paper at 512; 128 (the paper's) learnt to ~250 here in two runs")
+    parser.add_argument("--batch-size", type=int, default=128,
+                        help="the paper's; DrQ reproduces its paper at 512 (the seventh run: 256 at 1 update per step)")
+    parser.add_argument("--updates-per-step", type=float, default=2.0,
+                        help="updates per agent step: 2 at batch 128 costs what 1 at 256 does and bootstraps twice as "
+                             "often (the critic's Q rises at the target EMA's pace, docs/results.md)")
     parser.add_argument("--hidden-dim", type=int, default=1024, help="hidden units of the heads (DrQ's; the paper's 512)")
     parser.add_argument("--critic-grad-clip", type=float, default=100.0,
                         help="max global norm of the critic's gradient (about its median at 60k frames; "
@@ -223,7 +226,7 @@ def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs:
 Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (resumable background job;
 {', '.join(args.algos)} x seeds {' '.join(map(str, args.seeds))}). Training: `train` over ROS with its own
 `sim` node, K=2 observers C0 + C2 (train split), {values['steps']} agent steps = {args.frames} frames
-(action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then 1 update per step, batch
+(action repeat {ACTION_REPEAT}), {values['initial_steps']} random steps, then {values['updates_per_step']:g} update(s) per step, batch
 {values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, target EMA rate {values['tau']:g}, VIBR beta {values['beta']:g}, {values['quality']} rendering, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only, {args.quality} rendering), {args.final_episodes} episodes per domain.

@@ -6,15 +6,18 @@ from vibr_learner.config import parse_args
 
 
 def test_the_budget_parses_back_into_the_same_train_config():
-    args = cartpole_swingup.build_parser().parse_args(["--beta", "0.5", "--tau", "0.02", "--target-encoder"])
+    args = cartpole_swingup.build_parser().parse_args(["--beta", "0.5", "--tau", "0.02", "--target-encoder",
+                                                                "--updates-per-step", "0.5"])
     values = cartpole_swingup.budget(args)
     config = parse_args(cartpole_swingup.flags({**values, "algo": "drq", "seed": 3}) + ["--run-dir", "x"])
     assert {name: getattr(config, name) for name in values} == values
     assert (config.algo, config.seed, config.beta, config.tau, config.target_encoder) == ("drq", 3, 0.5, 0.02, True)
+    assert config.updates_per_step == 0.5
     assert config.steps == 100_000 // cartpole_swingup.ACTION_REPEAT and config.observers == ["C0", "C2"]
 
 
-def test_the_default_recipe_is_the_seventh_run():
+def test_the_default_recipe_is_the_eighth_run():
     values = cartpole_swingup.budget(cartpole_swingup.build_parser().parse_args([]))
     assert (values["tau"], values["beta"], values["target_encoder"], values["quality"]) == (0.01, 0.1, False, "standard")
-    assert (values["batch_size"], values["hidden_dim"], values["lr"], values["critic_grad_clip"]) == (256, 1024, 1e-3, 100.0)
+    assert (values["batch_size"], values["updates_per_step"]) == (128, 2.0)
+    assert (values["hidden_dim"], values["lr"], values["critic_grad_clip"]) == (1024, 1e-3, 100.0)
