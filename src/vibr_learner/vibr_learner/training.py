@@ -109,6 +109,7 @@ class Trainer:
         self._update_count = 0
         self._bar: tqdm | None = None
         self._started = time.monotonic()
+        self._started_updates = 0  # updates done before this train() call (a resumed run's)
         self._resumed_from: int | None = None
         self.last_eval: dict[str, float] = {}
 
@@ -199,7 +200,7 @@ class Trainer:
         periodic evaluations and checkpoints), not the final evaluation, checkpoint and export."""
         cfg = self.config
         self._started = time.monotonic()
-        start_step, start_updates = self.state.step, self.state.updates
+        start_step, self._started_updates = self.state.step, self.state.updates
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
                          disable=not cfg.progress, desc=f"{cfg.algo} {cfg.task}")
         try:
@@ -236,7 +237,7 @@ class Trainer:
             "updates": self.state.updates, "failed_episodes": self.state.failed_episodes,
             "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2),
             "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
-            "updates_per_s": round((self.state.updates - start_updates) / max(loop_s, 1e-9), 3),
+            "updates_per_s": round((self.state.updates - self._started_updates) / max(loop_s, 1e-9), 3),
             "eval": self.last_eval, "stopped": self._stop, "time_limited": self._time_up,
             "resumed_from": self._resumed_from,
             "drops": [env.drop_stats() for env in self.envs if hasattr(env, "drop_stats")],
@@ -274,7 +275,8 @@ class Trainer:
         if self._bar is not None:
             elapsed = max(time.monotonic() - self._started, 1e-9)
             self._bar.set_postfix(ret=f"{result.return_:.1f}", upd=self.state.updates,
-                                  upd_s=f"{self.state.updates / elapsed:.2f}", refresh=False)
+                                  upd_s=f"{(self.state.updates - self._started_updates) / elapsed:.2f}",
+                                  refresh=False)
 
     # --- evaluation ----------------------------------------------------------------------
     def evaluate(self) -> dict[str, float]:
