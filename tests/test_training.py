@@ -12,7 +12,7 @@ import pytest
 
 from vibr_learner.config import PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
 from vibr_learner.run_dir import CsvLog, RunDir
-from vibr_learner.training import Trainer, TrainingError
+from vibr_learner.training import StepTimeout, Trainer, TrainingError
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE = 48  # small frames keep the agent's updates cheap
@@ -136,6 +136,38 @@ def test_a_finished_run_continued_for_more_steps_does_not_evaluate_its_last_step
     assert trainer.restore() == 160
     trainer.train()  # its first episode ends at 285: past the checkpoint's next_eval (160), not a new one's
     assert sorted({int(r["step"]) for r in run2.eval_log.rows()}) == [160, 300]
+
+
+class StopDuringStep:
+    """The world, except that its step call number ``at`` never answers: the trainer is asked to
+    stop while that step is computed and the step times out, as under SIGTERM over ROS."""
+
+    def __init__(self, world, at: int) -> None:
+        self.world, self.at, self.calls, self.trainer = world, at, 0, None
+
+    def __getattr__(self, name):
+        return getattr(self.world, name)
+
+    def step(self, action):
+        self.calls += 1
+        if self.calls == self.at:
+            self.trainer.request_stop()
+            raise StepTimeout("no step: stopping")
+        return self.world.step(action)
+
+
+@pytest.mark.parametrize("updates_per_step", [2.0, 0.5])
+def test_a_run_stopped_during_a_step_resumes_with_exactly_its_updates(world, tmp_path, updates_per_step):
+    config = dict(steps=60, initial_steps=20, hidden_dim=64, updates_per_step=updates_per_step)
+    env = StopDuringStep(world, at=31)  # learning starts after step 20; step 31 never arrives
+    trainer = env.trainer = Trainer(tiny(**config), [env], RunDir(tmp_path / "run"))
+    summary = trainer.train()
+    assert summary["stopped"] and summary["steps"] == 30 and summary["failed_episodes"] == 0
+    trainer.run.close()
+    resumed = Trainer(tiny(**config), [world], RunDir(tmp_path / "run"))
+    assert resumed.restore() == 30
+    summary = resumed.train()
+    assert summary["steps"] == 60 and summary["updates"] == int((60 - 20) * updates_per_step)
 
 
 def test_a_corrupt_checkpoint_falls_back_to_the_previous_one(world, tmp_path):

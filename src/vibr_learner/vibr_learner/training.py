@@ -54,7 +54,7 @@ class LoopState:
     step: int = 0  # agent steps taken in training episodes
     episode: int = 0  # training episodes started
     updates: int = 0
-    update_debt: float = 0.0  # fractional updates owed at updates_per_step
+    update_debt: float = 0.0  # fractional updates owed at updates_per_step (< 0 after a lost step had its updates)
     failures: int = 0  # consecutive episodes given up
     failed_episodes: int = 0  # episodes given up in total
     next_eval: int = 0
@@ -105,6 +105,7 @@ class Trainer:
         self._stop = False
         self._time_up = False
         self._last_unit_action = np.zeros(first.action_dim, dtype=np.float32)
+        self._step_owes_updates = False  # _learn charged the step in flight, which has not arrived yet
         self._update_sums: dict[str, float] = {}
         self._update_count = 0
         self._bar: tqdm | None = None
@@ -159,6 +160,7 @@ class Trainer:
         self.replay.add(views, self._last_unit_action, float(step.reward), float(step.discount), bool(step.first))
         if action is None:
             return self._finished()
+        self._step_owes_updates = False
         self.state.step += 1
         if self._bar is not None:
             self._bar.update(1)
@@ -170,9 +172,19 @@ class Trainer:
         """The updates owed for the step being taken, run while the simulator computes it."""
         if self._learning():  # a learned action is on its way
             self.state.update_debt += self.config.updates_per_step
+            self._step_owes_updates = True
             while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
                 self._update()
                 self.state.update_debt -= 1.0
+
+    def _uncharge_lost_step(self) -> None:
+        """A step that never arrived (a timeout, or a stop request while it was computed) is
+        taken again, and charged again: take back its first charge. Updates already run for it
+        count against the next steps, so a run stopped mid-step and resumed does exactly
+        updates_per_step per counted step."""
+        if self._step_owes_updates:
+            self.state.update_debt -= self.config.updates_per_step
+            self._step_owes_updates = False
 
     def _update(self) -> None:
         batch = self.replay.sample(self.config.batch_size, self.device, self.config.n_step, self.agent.config.gamma)
@@ -213,6 +225,7 @@ class Trainer:
                                          reset_kwargs=reset, on_step=self._on_train_step,
                                          while_stepping=self._learn)
                 except StepTimeout as err:
+                    self._uncharge_lost_step()
                     self._episode_failed(env_index, err)
                     continue
                 self.state.failures = 0
