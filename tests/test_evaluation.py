@@ -200,6 +200,7 @@ def test_evaluate_two_runs_end_to_end(tmp_path, processes):
 
     episodes = json.loads((out / "episodes.json").read_text())
     assert [r["algo"] for r in episodes["runs"]] == ["vibr", "vibr", "drq"]
+    assert episodes["settings"]["threads"] == 1  # the returns depend on it
     for r in episodes["runs"]:
         assert r["task"] == TASK and r["step"] == 1000 and r["camera"] == 0
         assert set(r["returns"]) == {"C0", "C1"}

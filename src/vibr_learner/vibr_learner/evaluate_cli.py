@@ -188,7 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quality", default="fast", choices=("fast", "standard"), help="rendering quality")
     parser.add_argument("--background-dir", default=None, help="DAVIS-style video folder (default: built-in set)")
     parser.add_argument("--reps", type=int, default=ev.DEFAULT_REPS, help="bootstrap replications")
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch CPU threads (0: torch's default); the returns are reproducible for one thread "
+                             "count, and a different count can change them (the float sums differ and the task is "
+                             "chaotic), so it is recorded")
     return parser
 
 
@@ -211,9 +214,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FileNotFoundError as err:
         print(f"evaluate: {err}", file=sys.stderr)
         return 2
-    if args.threads:
-        import torch
+    import torch
 
+    if args.threads:
         torch.set_num_threads(args.threads)
     started = time.monotonic()
     total = len(args.sources) * len(args.domains) * args.episodes
@@ -223,7 +226,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             runs.append(evaluate_policy(source, args.domains, args.episodes, args.seed, args.quality,
                                         args.background_dir, bar))
     settings = {"episodes": args.episodes, "domains": list(args.domains), "seed": args.seed, "quality": args.quality,
-                "background_dir": args.background_dir, "reps": args.reps, "machine": platform.node(),
+                "background_dir": args.background_dir, "reps": args.reps, "threads": torch.get_num_threads(),
+                "machine": platform.node(),
                 "platform": platform.platform(), "wall_s": round(time.monotonic() - started, 1)}
     try:
         paths = write_report(args.out, runs, args.domains, settings, args.reps, args.seed)
