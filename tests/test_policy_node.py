@@ -416,7 +416,7 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
     # Long timeouts: a slow step on a loaded machine neither restarts the stack nor lets the watchdog add actions.
     policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=30.0", "image_timeout_s:=30.0",
                                f"image_topics:=[{topics}]")
-    client = SimClient(num_views=2)
+    client = SimClient(num_views=2, image_depth=200)  # keeps every step's images on a loaded machine
     try:
         actions: list[ActionCommand] = []
         client.node.create_subscription(ActionCommand, "/action", actions.append, 200)

@@ -44,7 +44,12 @@ def _ns(stamp) -> int:
 class SimClient:
     """Subscribes to one sim node under ``namespace`` in its own rclpy context and thread."""
 
-    def __init__(self, namespace: str = "", num_views: int = 2, name: str = "sim_client") -> None:
+    def __init__(self, namespace: str = "", num_views: int = 2, name: str = "sim_client",
+                 image_depth: int = qos_profile_sensor_data.depth) -> None:
+        """``image_depth``: the history of the best-effort image subscriptions. The sensor-data
+        profile's 5 is what a deployed subscriber has; a client that must see every step (a
+        test checking each one) keeps more, so that its thread being held up on a loaded
+        machine does not cost it the images published meanwhile."""
         self.num_views = num_views
         prefix = "/" + namespace.strip("/") + "/" if namespace.strip("/") else "/"
         self._context = rclpy.Context()
@@ -54,9 +59,12 @@ class SimClient:
         self._partial: dict[int, ReceivedStep] = {}
         self.steps: list[ReceivedStep] = []
         self._last_index: dict[int, int] = {}  # episode -> highest step index seen in step_info
+        image_qos = QoSProfile(reliability=qos_profile_sensor_data.reliability,
+                               durability=qos_profile_sensor_data.durability,
+                               history=qos_profile_sensor_data.history, depth=image_depth)
         self._subs = [self.node.create_subscription(Image, f"{prefix}camera_{k}/image_raw",
                                                     lambda m, k=k: self._add(m.header.stamp, "image", m, k),
-                                                    qos_profile_sensor_data) for k in range(num_views)]
+                                                    image_qos) for k in range(num_views)]
         reliable = QoSProfile(depth=100)
         self._subs.append(self.node.create_subscription(JointState, f"{prefix}joint_states",
                                                         lambda m: self._add(m.header.stamp, "joint", m), reliable))
