@@ -240,7 +240,7 @@ def test_help_lists_every_parameter_with_its_default():
     for f in dataclasses.fields(TrainConfig):
         assert "--" + f.name.replace("_", "-") in text
     assert "cpu: 3000, paper: 525000" in " ".join(text.split())
-    assert "cpu: 450.0, paper: 0.0" in " ".join(text.split())
+    assert "cpu: 300.0, paper: 0.0" in " ".join(text.split())
 
 
 def test_package_yaml_holds_the_defaults():

@@ -3,7 +3,7 @@
 # Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
 # Budget parameters (steps .. checkpoint_every) left unset take the preset's value, and empty
 # lists stay commented out (a ROS params file cannot give an empty array a type);
-# presets: cpu: steps=3000, initial_steps=1000, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=1000, eval_episodes=1, checkpoint_every=1000, time_limit_s=450.0; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
+# presets: cpu: steps=3000, initial_steps=1000, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=1000, eval_episodes=1, checkpoint_every=1000, time_limit_s=300.0; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
 /**:
   ros__parameters:
     preset: auto  # budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), paper (appendix F budget), auto (paper on CUDA, cpu otherwise)

@@ -25,12 +25,14 @@ PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "re
 
 # cpu: the whole default run (start-up included) ends within ~10 minutes on a 2-core CPU; the
 # time limit keeps that promise on a loaded machine (training then ends early, results intact).
+# Quiet, the preset takes ~2 min; with another training job on the cores a fresh clone's set-up
+# took 4.5 min and 450 s of loop made 10.4 min in all, hence 300 s.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps).
 PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {"steps": 3000, "initial_steps": 1000, "updates_per_step": 0.25, "batch_size": 32,
             "replay_capacity": 10_000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 1000,
-            "time_limit_s": 450.0},
+            "time_limit_s": 300.0},
     "paper": {"steps": 525_000, "initial_steps": 25_000, "updates_per_step": 1.0, "batch_size": 128,
               "replay_capacity": 100_000, "eval_every": 50_000, "eval_episodes": 10,
               "checkpoint_every": 10_000, "time_limit_s": 0.0},
