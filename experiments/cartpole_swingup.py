@@ -6,7 +6,7 @@ Training goes through the product: the installed ``train`` executable, its own `
 DDS (LOCALHOST, a private ROS_DOMAIN_ID). The job is resumable: run it again (after a crash, a
 reboot or ``kill``) and every finished run is skipped, every started one continues from its last
 checkpoint (``train --resume``). On this 2-core CPU the runs go one after the other, each on both
-cores (23 000 bf16 updates at batch 128, about 2 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
+cores (23 000 bf16 updates at batch 128, about 2.3 hours each); on CUDA, minutes. Writes the evaluation under ``docs/results/cartpole_swingup/``, the curves as
 PNGs there, and its table into ``docs/results.md``.
 
     source ros_ws/env.bash
@@ -113,8 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch-size", type=int, default=128,
                         help="the paper's; DrQ reproduces its paper at 512 (the seventh run: 256 at 1 update per step)")
     parser.add_argument("--updates-per-step", type=float, default=2.0,
-                        help="updates per agent step: 2 at batch 128 costs what 1 at 256 does and bootstraps twice as "
-                             "often (the critic's Q rises at the target EMA's pace, docs/results.md)")
+                        help="updates per agent step: 2 at batch 128 bootstraps twice as often as 1 at 256 (the "
+                             "critic's Q rises at the target EMA's pace, docs/results.md), for ~1.25x its time here")
     parser.add_argument("--hidden-dim", type=int, default=1024, help="hidden units of the heads (DrQ's; the paper's 512)")
     parser.add_argument("--critic-grad-clip", type=float, default=100.0,
                         help="max global norm of the critic's gradient (about its median at 60k frames; "

@@ -6,8 +6,8 @@ from vibr_learner.config import parse_args
 
 
 def test_the_budget_parses_back_into_the_same_train_config():
-    args = cartpole_swingup.build_parser().parse_args(["--beta", "0.5", "--tau", "0.02", "--target-encoder",
-                                                                "--updates-per-step", "0.5"])
+    args = cartpole_swingup.build_parser().parse_args(
+        ["--beta", "0.5", "--tau", "0.02", "--target-encoder", "--updates-per-step", "0.5"])
     values = cartpole_swingup.budget(args)
     config = parse_args(cartpole_swingup.flags({**values, "algo": "drq", "seed": 3}) + ["--run-dir", "x"])
     assert {name: getattr(config, name) for name in values} == values
