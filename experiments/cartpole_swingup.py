@@ -178,14 +178,17 @@ def main(argv: list[str] | None = None) -> int:
                 for i, (run_dir, algo, seed) in enumerate(runs)]
         for job in jobs:
             job.result()
-    if evaluated(args.out, run_dirs, args.final_episodes, args.quality):
+    earlier = args.out / "episodes.json"
+    done = evaluated(earlier, run_dirs, args.final_episodes, args.quality)
+    pending = [run_dir for run_dir in run_dirs if run_dir not in done]
+    if not pending:
         print(f"evaluation already done: {args.out}", flush=True)
     else:
         # Run directories relative to the repository, so that the committed episodes.json
         # names them the same way on every checkout.
-        sources = [os.path.relpath(run_dir, REPO) for run_dir in run_dirs]
+        sources = [os.path.relpath(run_dir, REPO) for run_dir in pending]
         cmd = [str(EVALUATE), *sources, "--episodes", str(args.final_episodes), "--quality", args.quality,
-               "--out", str(args.out)]
+               "--out", str(args.out)] + (["--merge", str(earlier)] if done else [])
         print("evaluating: " + " ".join(cmd), flush=True)
         if subprocess.call(cmd, env=ros_env(first_domain), cwd=REPO) != 0:
             raise SystemExit("evaluate failed; run this script again (training is done and kept)")
@@ -194,15 +197,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def evaluated(out: Path, run_dirs: list[Path], episodes: int, quality: str) -> bool:
-    """Whether ``out`` holds the evaluation of exactly these runs at their final step."""
-    path = out / "episodes.json"
-    if not path.exists():
-        return False
-    data = json.loads(path.read_text(encoding="utf-8"))
+def evaluated(episodes_json: Path, run_dirs: list[Path], episodes: int, quality: str) -> set[Path]:
+    """The runs that ``episodes_json`` holds at their final step with these settings: evaluating
+    the others and merging these (``evaluate --merge``) spares their episodes, and their
+    checkpoints need not exist any more. Empty when it holds a run that is not one of these."""
+    if not episodes_json.exists():
+        return set()
+    data = json.loads(episodes_json.read_text(encoding="utf-8"))
+    if (data["settings"]["episodes"], data["settings"]["quality"]) != (episodes, quality):
+        return set()
     done = {(REPO / run["source"]).resolve(): run["step"] for run in data["runs"]}  # relative or absolute
     finals = {run_dir.resolve(): json.loads((run_dir / "summary.json").read_text())["steps"] for run_dir in run_dirs}
-    return done == finals and (data["settings"]["episodes"], data["settings"]["quality"]) == (episodes, quality)
+    if not set(done) <= set(finals):
+        return set()
+    return {run_dir for run_dir in run_dirs if done.get(run_dir.resolve()) == finals[run_dir.resolve()]}
 
 
 def write_results(args: argparse.Namespace, values: dict[str, object], run_dirs: list[Path]) -> None:
@@ -230,8 +238,7 @@ Command: `source ros_ws/env.bash && python -m experiments.cartpole_swingup` (res
 {values['batch_size']}, hidden {values['hidden_dim']}, critic gradient norm clipped at {values['critic_grad_clip']:g}, {'EMA target encoder' if values['target_encoder'] else 'online encoder in the target'}, target EMA rate {values['tau']:g}, VIBR beta {values['beta']:g}, {values['quality']} rendering, Adam lr {values['lr']:g}, {values['n_step']}-step returns, {values['precision']} (convs and trunk linears; heads fp32), {values['threads']} torch thread(s), {args.jobs} run(s) at
 once; other hyperparameters as in the paper's appendix F.
 Evaluation: `evaluate` on C0-C4 (eval split, camera 0 only, {args.quality} rendering), {args.final_episodes} episodes per domain.
-Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; the evaluation took
-{evaluation['settings']['wall_s'] / 60:.1f} min.
+Machine: {platform.machine()} {os.cpu_count()} CPUs ({platform.node()}), shared; {evaluation_time(evaluation['settings'])}.
 
 Last in-training evaluation (mean return, view 0, eval split):
 
@@ -258,6 +265,16 @@ Training curves (returns of the training episodes and of the in-training evaluat
 """
     update_section(SECTION, body)
     print(f"wrote docs/results.md section {SECTION!r} and {args.out}", flush=True)
+
+
+def evaluation_time(settings: dict) -> str:
+    """How long the evaluation took, and of which runs, when some were merged from an earlier one."""
+    merged = settings.get("merged")
+    text = f"the evaluation took {settings['wall_s'] / 60:.1f} min"
+    if merged:
+        names = ", ".join(Path(source).name for source in merged["runs"])
+        text += f" ({names} merged from an earlier evaluation of {merged['settings']['wall_s'] / 60:.1f} min)"
+    return text
 
 
 def mean_returns(episodes_json: Path) -> str:

@@ -229,3 +229,44 @@ def test_evaluate_rejects_what_it_cannot_evaluate(tmp_path, capsys):
     assert "without policy.pt" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         evaluate_cli.main([str(tmp_path), "--domains", "C1", "C2"])  # the gap needs C0 first
+
+
+def test_evaluate_merges_an_earlier_evaluation_and_refuses_other_settings(tmp_path, capsys):
+    # An earlier report of two runs whose checkpoints are gone: only their episodes remain.
+    gone = [{"source": str(tmp_path / f"gone_{algo}"), "policy": "-", "algo": algo, "task": TASK, "step": 1000,
+             "camera": 0, "returns": {"C0": [c0], "C1": [c0 / 2]}} for algo, c0 in (("vibr", 600.0), ("drq", 400.0))]
+    settings = {"episodes": 1, "domains": ["C0", "C1"], "seed": 0, "quality": "fast", "background_dir": None,
+                "reps": 200, "threads": 1, "wall_s": 60.0}
+    earlier = tmp_path / "earlier.json"
+    earlier.write_text(json.dumps({"settings": settings, "runs": gone}))
+    new = make_policy(tmp_path / "drq_1.pt", "drq", seed=3)
+    out = tmp_path / "eval"
+    common = ["--episodes", "1", "--domains", "C0", "C1", "--reps", "200", "--threads", "1"]
+    assert evaluate_cli.main([str(new), *common, "--out", str(out), "--merge", str(earlier)]) == 0
+    episodes = json.loads((out / "episodes.json").read_text())
+    assert [r["source"] for r in episodes["runs"]] == [gone[0]["source"], gone[1]["source"], str(new)]
+    assert episodes["runs"][:2] == gone  # kept as they were, not evaluated again
+    assert episodes["settings"]["merged"] == {"from": str(earlier), "runs": [r["source"] for r in gone],
+                                              "settings": settings}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs_per_algo"] == {"vibr": 1, "drq": 2}
+    assert summary["summary"]["vibr"]["iqm"]["C0"]["point"] == pytest.approx(0.6)
+
+    # A source the earlier report holds is evaluated again and replaces it.
+    replaced = dict(gone[1], source=str(new), returns={"C0": [1.0], "C1": [1.0]})
+    earlier.write_text(json.dumps({"settings": settings, "runs": [gone[0], replaced]}))
+    assert evaluate_cli.main([str(new), *common, "--out", str(out), "--merge", str(earlier)]) == 0
+    runs = json.loads((out / "episodes.json").read_text())["runs"]
+    assert [r["source"] for r in runs] == [gone[0]["source"], str(new)] and runs[1]["returns"] != replaced["returns"]
+
+    capsys.readouterr()
+    for argv, message in (
+            ([*common[:1], "2", *common[2:]], "differ in episodes (1, here 2)"),  # other episodes: no merge
+            ([*common[:4], "C2", *common[5:]], "differ in domains"),
+    ):
+        assert evaluate_cli.main([str(new), *argv, "--out", str(tmp_path / "x"), "--merge", str(earlier)]) == 2
+        assert message in capsys.readouterr().err
+    earlier.write_text('{"settings": {"episodes": 1')  # cut off mid-write
+    assert evaluate_cli.main([str(new), *common, "--out", str(tmp_path / "x"), "--merge", str(earlier)]) == 2
+    assert "not an evaluation's episodes.json" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # refused before any episode: nothing written

@@ -6,9 +6,12 @@ in-process ``vibr_sim.world.World``. Runs are grouped by algo (policy metadata);
 the IQM per domain and over C1-C4 and the generalization gap, with 95% stratified bootstrap
 intervals. Writes ``episodes.json``, ``summary.json``, ``summary.md``, ``curriculum.png`` (the
 paper's Figure 3a) and, for run directories with evaluations logged during training,
-``sample_efficiency.png``.
+``sample_efficiency.png``. ``--merge`` adds the runs of an earlier evaluation with the same
+settings, so that a new run joins a report without evaluating the old ones again (or after their
+checkpoints are gone).
 
     ros_ws/run vibr_learner evaluate runs/a runs/b policy.pt --episodes 10 --out eval/
+    ros_ws/run vibr_learner evaluate runs/c --episodes 10 --out eval/ --merge eval/episodes.json
 """
 
 from __future__ import annotations
@@ -104,6 +107,26 @@ def evaluate_policy(source: str, domains: Sequence[str], episodes: int, seed: in
     return result
 
 
+MERGE_KEYS = ("episodes", "domains", "seed", "quality", "background_dir")  # what makes episodes comparable
+
+
+def merged_runs(path: Path, settings: Mapping, sources: Sequence[str]) -> tuple[list[RunResult], dict]:
+    """The runs of an earlier ``episodes.json`` that ``sources`` do not evaluate again, and its
+    settings; a ValueError when it cannot be read or its episodes are not comparable."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        earlier, runs = data["settings"], data["runs"]
+        differ = [k for k in MERGE_KEYS if earlier.get(k) != settings[k]]
+        results = [RunResult(**run) for run in runs]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--merge {path}: not an evaluation's episodes.json ({err})") from err
+    if differ:
+        raise ValueError(f"--merge {path}: its episodes differ in " + ", ".join(
+            f"{k} ({earlier.get(k)!r}, here {settings[k]!r})" for k in differ))
+    again = {Path(s).resolve() for s in sources}
+    return [r for r in results if Path(r.source).resolve() not in again], earlier
+
+
 def score_matrices(runs: Sequence[RunResult], domains: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
     """``{algo: {domain: [runs, tasks]}}`` of mean normalized returns, tasks sorted by name.
 
@@ -192,6 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="torch CPU threads (0: torch's default); the returns are reproducible for one thread "
                              "count, and a different count can change them (the float sums differ and the task is "
                              "chaotic), so it is recorded")
+    parser.add_argument("--merge", type=Path, default=None, metavar="EPISODES_JSON",
+                        help="an earlier evaluation's episodes.json with the same --episodes, --domains, --seed, "
+                             "--quality and --background-dir: its runs that the sources do not replace join the "
+                             "report, first, without being evaluated again")
     return parser
 
 
@@ -214,6 +241,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FileNotFoundError as err:
         print(f"evaluate: {err}", file=sys.stderr)
         return 2
+    settings = {"episodes": args.episodes, "domains": list(args.domains), "seed": args.seed, "quality": args.quality,
+                "background_dir": args.background_dir, "reps": args.reps}
+    kept: list[RunResult] = []
+    if args.merge is not None:
+        try:
+            kept, earlier = merged_runs(args.merge, settings, args.sources)
+        except ValueError as err:
+            print(f"evaluate: {err}", file=sys.stderr)
+            return 2
+        settings["merged"] = {"from": str(args.merge), "runs": [r.source for r in kept], "settings": earlier}
     import torch
 
     if args.threads:
@@ -225,12 +262,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for source in args.sources:
             runs.append(evaluate_policy(source, args.domains, args.episodes, args.seed, args.quality,
                                         args.background_dir, bar))
-    settings = {"episodes": args.episodes, "domains": list(args.domains), "seed": args.seed, "quality": args.quality,
-                "background_dir": args.background_dir, "reps": args.reps, "threads": torch.get_num_threads(),
-                "machine": platform.node(),
-                "platform": platform.platform(), "wall_s": round(time.monotonic() - started, 1)}
+    settings.update(threads=torch.get_num_threads(), machine=platform.node(), platform=platform.platform(),
+                    wall_s=round(time.monotonic() - started, 1))
     try:
-        paths = write_report(args.out, runs, args.domains, settings, args.reps, args.seed)
+        paths = write_report(args.out, kept + runs, args.domains, settings, args.reps, args.seed)
     except ValueError as err:
         print(f"evaluate: {err}", file=sys.stderr)
         return 2
