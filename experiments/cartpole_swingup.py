@@ -184,11 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     if not pending:
         print(f"evaluation already done: {args.out}", flush=True)
     else:
-        # Run directories relative to the repository, so that the committed episodes.json
-        # names them the same way on every checkout.
+        # Run directories and the merged file relative to the repository, so that the committed
+        # episodes.json names them the same way on every checkout.
         sources = [os.path.relpath(run_dir, REPO) for run_dir in pending]
         cmd = [str(EVALUATE), *sources, "--episodes", str(args.final_episodes), "--quality", args.quality,
-               "--out", str(args.out)] + (["--merge", str(earlier)] if done else [])
+               "--out", str(args.out)] + (["--merge", os.path.relpath(earlier, REPO)] if done else [])
         print("evaluating: " + " ".join(cmd), flush=True)
         if subprocess.call(cmd, env=ros_env(first_domain), cwd=REPO) != 0:
             raise SystemExit("evaluate failed; run this script again (training is done and kept)")
