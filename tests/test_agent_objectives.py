@@ -41,9 +41,52 @@ def test_minmax_is_the_worst_pair():
     assert get_objective("minmax").loss(terms, 1.0, 0.0).item() == pytest.approx(9.0)
 
 
-def test_drq_regresses_every_view_onto_the_view_averaged_target():
-    # averaged target [1, 1.5]; squared errors 0, 0.25, 4, 6.25
-    assert drq_loss(Q, Y).item() == pytest.approx(10.5 / 4)
+def test_drq_is_the_mean_of_each_views_own_residual():
+    # the diagonal of RESIDUALS: L(0, 0) = 1, L(1, 1) = 2.5
+    assert drq_loss(Q, Y).item() == pytest.approx((1.0 + 2.5) / 2)
+    terms = CriticTerms(Q, Y, torch.zeros(2, 2, 3))
+    assert get_objective("drq").loss(terms, 7.0, 0.0).item() == pytest.approx(1.75)
+
+
+def _gradient(name: str, q: torch.Tensor, y: torch.Tensor, beta: float = 1.0) -> torch.Tensor:
+    q = q.clone().requires_grad_(True)
+    loss = get_objective(name).loss(CriticTerms(q, y, torch.zeros(q.shape[1], q.shape[2], 3)), beta, 0.0)
+    (grad,) = torch.autograd.grad(loss, q)
+    return grad
+
+
+def test_drq_and_erm_have_different_gradients_when_the_views_targets_differ():
+    """The property that separates the two baselines: erm's gradient is that of regressing every
+    view onto the view-averaged target (all K^2 pairs), drq's that of each view's own target."""
+    torch.manual_seed(3)
+    q = torch.randn(2, 3, 16)  # [H, K, B]
+    y = torch.randn(3, 16)     # per-view targets that differ
+    erm, drq = _gradient("erm", q, y), _gradient("drq", q, y)
+    assert (erm - drq).abs().max() > 1e-2
+    # erm = all-pairs mean = every view regressed onto the mean target (the constant var_l y drops out)
+    averaged = q.clone().requires_grad_(True)
+    (onto_mean,) = torch.autograd.grad((averaged - y.mean(0)).pow(2).mean(dim=(-2, -1)).sum(), averaged)
+    assert torch.allclose(erm, onto_mean, atol=1e-6)
+    # drq = each view onto its own target
+    own = q.clone().requires_grad_(True)
+    (onto_own,) = torch.autograd.grad((own - y).pow(2).mean(dim=(-2, -1)).sum(), own)
+    assert torch.allclose(drq, onto_own, atol=1e-6)
+    # with identical targets across views the two coincide (the cross terms carry nothing new)
+    same = y[:1].expand(3, 16)
+    assert torch.allclose(_gradient("erm", q, same), _gradient("drq", q, same), atol=1e-6)
+
+
+def test_every_objective_has_its_own_gradient_and_beta_moves_vibrs():
+    torch.manual_seed(4)
+    q = torch.randn(2, 2, 16)
+    y = torch.randn(2, 16)
+    grads = {name: _gradient(name, q, y) for name in ("vibr", "erm", "drq", "minmax")}
+    names = list(grads)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert (grads[a] - grads[b]).abs().max() > 1e-3, (a, b)
+    assert (_gradient("vibr", q, y, beta=0.1) - _gradient("vibr", q, y, beta=5.0)).abs().max() > 1e-3
+    assert torch.allclose(_gradient("vibr", q, y, beta=0.0), grads["erm"])
 
 
 def test_feature_matching_by_hand():
@@ -110,8 +153,5 @@ def test_shape_mismatch_is_a_clear_error():
 
 def test_registry_names_what_is_supported():
     assert set(OBJECTIVES) == {"vibr", "erm", "minmax", "drq", "fm"}
-    for planned in ("curl", "spr", "dbc"):
-        with pytest.raises(ValueError, match="not implemented yet; supported: vibr, erm, minmax, drq, fm"):
-            get_objective(planned)
-    with pytest.raises(ValueError, match="unknown algo 'sac'"):
+    with pytest.raises(ValueError, match="unknown algo 'sac'; supported: vibr, erm, minmax, drq, fm"):
         get_objective("sac")

@@ -113,15 +113,31 @@ def test_with_one_view_every_objective_is_sac(algo):
     assert other["critic_loss"] == pytest.approx(reference["critic_loss"], rel=1e-6)
 
 
-def test_every_objective_updates_with_two_views():
-    for algo in ("vibr", "erm", "minmax", "drq", "fm"):
-        metrics = VIBRSAC(OBS, 2, 2, small_config(algo=algo), "cpu").update(make_batch(4, 2))
-        assert np.isfinite(metrics["critic_loss"]), algo
+def _critic_gradient(algo: str, batch, **overrides) -> torch.Tensor:
+    """The encoder's and critic's gradient of one update (left in .grad by the update)."""
+    agent = VIBRSAC(OBS, 2, 2, small_config(algo=algo, **overrides), "cpu")
+    metrics = agent.update(batch)
+    assert np.isfinite(metrics["critic_loss"]), algo
+    return torch.cat([p.grad.flatten() for p in [*agent.encoder.parameters(), *agent.critic.parameters()]])
+
+
+def test_with_two_views_every_objective_has_its_own_gradient_and_beta_matters():
+    """Same weights, batch and augmentation: each objective must move the critic differently."""
+    batch = make_batch(8, 2)
+    grads = {algo: _critic_gradient(algo, batch, beta=1.0) for algo in ("vibr", "erm", "minmax", "drq", "fm")}
+    names = list(grads)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            relative = (grads[a] - grads[b]).norm() / grads[a].norm()
+            assert relative > 1e-3, (a, b, relative.item())
+    relative = (_critic_gradient("vibr", batch, beta=5.0) - grads["vibr"]).norm() / grads["vibr"].norm()
+    assert relative > 1e-3
+    assert torch.allclose(_critic_gradient("vibr", batch, beta=0.0), grads["erm"], rtol=1e-5, atol=1e-7)
 
 
 def test_unsupported_algo_and_bad_batches_are_clear_errors():
-    with pytest.raises(ValueError, match="not implemented yet"):
-        VIBRSAC(OBS, 2, 2, small_config(algo="curl"), "cpu")
+    with pytest.raises(ValueError, match="unknown algo 'sac'"):
+        VIBRSAC(OBS, 2, 2, small_config(algo="sac"), "cpu")
     with pytest.raises(ValueError, match="at least 2 views"):
         VIBRSAC(OBS, 2, 1, small_config(algo="fm"), "cpu")
     agent = VIBRSAC(OBS, 2, 2, small_config(), "cpu")

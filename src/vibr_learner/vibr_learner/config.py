@@ -20,6 +20,8 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from vibr_learner.agent.objectives import OBJECTIVES
+
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
 
@@ -62,7 +64,9 @@ class TrainConfig:
     task: str = param("cartpole_swingup", "DCS task")
     observers: list[str] = param(["C0", "C2"], "curriculum domain of each training observer (K = their number)")
     split: str = param("train", "curriculum split of the training observers", choices=("train", "eval"))
-    algo: str = param("vibr", "critic objective: vibr, erm, minmax, drq, fm, curl, spr, dbc")
+    algo: str = param("vibr", "critic objective (vibr: the paper's method; erm: vibr at beta 0; drq: each view's "
+                      "own Bellman residual, no cross-view term; fm: drq plus feature matching)",
+                      choices=tuple(OBJECTIVES))
     beta: float = param(-1.0, "VIBR variance weight; negative: the task's default from the paper")
     lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "
                       "(paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)")

@@ -42,10 +42,16 @@ def minmax_loss(residuals: torch.Tensor) -> torch.Tensor:
 
 
 def drq_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """DrQ with the K views as its augmentations: the target averaged over the views, every
-    view's Q regressed onto it; no pairwise residual terms. Summed over Q heads."""
-    averaged = target.mean(dim=0)  # [B]
-    return (q - averaged).pow(2).mean(dim=(-2, -1)).sum()
+    """The DrQ baseline fed with K views: each view's Q regressed onto the target from the same
+    view's next observation, averaged over the views (the diagonal L_BR(k, k) of the residual
+    matrix; no cross-view term). Summed over Q heads.
+
+    Averaging the targets over the views instead would not be a different baseline: since
+    mean_l (Q_k - y_l)^2 = (Q_k - mean_l y_l)^2 + var_l y_l with detached targets, it has exactly
+    erm's gradient."""
+    if q.shape[-2:] != target.shape:
+        raise ValueError(f"q [..., K, B] {tuple(q.shape)} and target [K, B] {tuple(target.shape)} disagree")
+    return (q - target).pow(2).mean(dim=(-2, -1)).sum()
 
 
 def feature_matching_loss(features: torch.Tensor) -> torch.Tensor:
@@ -80,23 +86,14 @@ OBJECTIVES: dict[str, Objective] = {
     "erm": Objective("erm", lambda t, beta, w: vibr_loss(pairwise_residuals(t.q, t.target), 0.0)),
     "minmax": Objective("minmax", lambda t, beta, w: minmax_loss(pairwise_residuals(t.q, t.target))),
     "drq": Objective("drq", lambda t, beta, w: drq_loss(t.q, t.target)),
-    # Representation baselines add an auxiliary loss to the DrQ critic loss.
+    # Representation baselines add an auxiliary loss to the DrQ critic loss (the diagonal).
     "fm": Objective("fm", lambda t, beta, w: drq_loss(t.q, t.target) + w * feature_matching_loss(t.features),
                     min_views=2),
 }
-
-# The paper's other representation baselines. Each needs networks of its own (CURL: a
-# projection head and a momentum encoder; SPR: a transition model and projection; DBC: a
-# reward and dynamics model), so adding one means registering an Objective here and giving
-# the agent those modules and their optimizer.
-PLANNED_OBJECTIVES = ("curl", "spr", "dbc")
 
 
 def get_objective(name: str) -> Objective:
     """The objective called `name`, or a ValueError that lists what is supported."""
     if name in OBJECTIVES:
         return OBJECTIVES[name]
-    supported = ", ".join(OBJECTIVES)
-    if name in PLANNED_OBJECTIVES:
-        raise ValueError(f"algo {name!r} is not implemented yet; supported: {supported}")
-    raise ValueError(f"unknown algo {name!r}; supported: {supported}")
+    raise ValueError(f"unknown algo {name!r}; supported: {', '.join(OBJECTIVES)}")
