@@ -85,6 +85,34 @@ def pixel_difference(task: str, steps: int = 10) -> dict:
             "share_off_by_16": float((diff.max(axis=-1) > 16).mean())}
 
 
+def skybox_cost(task: str, views: int = 200) -> dict:
+    """ms per C2 view, fast quality, of the two ways to show a background on the skybox:
+    the observer's (the frame sampled along each pixel's ray, composited: what World.render
+    does) and DCS's (the frame uploaded as the skybox texture, then rendered), interleaved."""
+    import mujoco
+
+    from vibr_sim import skybox
+
+    with World(task, ["C2"], quality="fast") as world:
+        world.reset(seed=0)
+        observer, scene = world._observers[0], world._scene
+        renderer, data = scene.renderer, scene.data
+        width = renderer.skybox_width
+        ours, dcs = [], []
+        for _ in range(views):
+            world.step(np.zeros(world.action_dim))
+            start = time.perf_counter()
+            observer.render()
+            ours.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            renderer.upload_skybox(skybox.texture(observer.background.frame, width))
+            renderer.render(data, observer.camera_id, skybox=True)
+            dcs.append(time.perf_counter() - start)
+        renderer.upload_skybox(None)
+    return {"ours_ms": statistics.median(ours) * 1e3, "dcs_upload_ms": statistics.median(dcs) * 1e3,
+            "skybox_texture": f"{width}x{6 * width}", "mujoco": mujoco.__version__}
+
+
 def node_speed(task: str, observers: list[str], quality: str, seconds: float, mode: str) -> dict:
     """Steps per second a subscriber in this process receives from a `sim` node: free-running
     realtime (rate_hz 0) or lockstep answered by this process as fast as it can."""
@@ -221,8 +249,12 @@ def main() -> int:
     print(f"{'task':>18} | {'mean |diff|':>11} {'PSNR dB':>8} {'px off >16':>10}")
     for t, d in pixels.items():
         print(f"{t:>18} | {d['mean_abs']:11.2f} {d['psnr_db']:8.1f} {d['share_off_by_16']:10.3f}")
+    sky = skybox_cost(args.task)
+    print(f"\nbackground on the skybox, one C2 view (fast): ray-sampled composite {sky['ours_ms']:.2f} ms, "
+          f"DCS's texture upload ({sky['skybox_texture']}) + render {sky['dcs_upload_ms']:.2f} ms "
+          f"({sky['dcs_upload_ms'] / sky['ours_ms']:.1f}x)")
     head = rows[0]
-    summary = {"task": args.task, "image_size": 84,
+    summary = {"skybox": sky, "task": args.task, "image_size": 84,
                "headline": {"observers": head["observers"], "quality": "fast",
                             "core_steps_per_s": head["core"]["steps_per_s"],
                             "core_steps_per_s_best": head["core"]["steps_per_s_best"],

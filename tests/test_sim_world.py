@@ -3,11 +3,15 @@ reproducibility, bad input."""
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 import pytest
 
+from vibr_sim import skybox
 from vibr_sim.curriculum import DOMAINS
+from vibr_sim.distractions import VideoPlayback
 from vibr_sim.observers import ObserverSpec
 from vibr_sim.tasks import TASKS
 from vibr_sim.world import ActionError, World
@@ -173,32 +177,38 @@ def _segmentation(world: World, camera_id: int) -> np.ndarray:
 
 @pytest.mark.parametrize("task", ["cartpole_swingup", "reacher_easy", "finger_spin", "walker_walk"])
 def test_background_goes_exactly_where_sky_and_floor_show(task: str) -> None:
-    """The depth-based sky/floor masks equal MuJoCo's segmentation, also for a moved camera;
-    the segmentation pass also draws planes seen from behind, which the colour pass (whose
-    depth the masks use) leaves out, so those pixels are not compared."""
+    """The sky/floor masks of the observer's render (floor translucent, no skybox) equal
+    MuJoCo's segmentation, also for a moved camera; the segmentation pass also draws planes
+    seen from behind, which the colour pass leaves out, so those pixels are not compared."""
     with World(task, ["C4"]) as world:
         observer = world._observers[0]
         scene = world._scene
         world.reset()
         for _ in range(5):
             world.step(np.zeros(world.action_dim))
-        data = scene.data
+        data, model = scene.data, scene.model
         data.cam_xpos[observer.camera_id], mat = observer._pose
         data.cam_xmat[observer.camera_id] = mat.reshape(-1)
-        world._renderer.render(data, observer.camera_id, skybox=False, with_depth=True)
+        opaque = model.mat_rgba[scene.floor_material, 3]
+        model.mat_rgba[scene.floor_material, 3] = scene.floor_alpha
         _, raw = world._renderer.render(data, observer.camera_id, skybox=False, with_depth=True)
-        raw = raw.copy()
-        floor = world._renderer._plane_pixels(raw, scene.floor_geoms, data)
+        sky, floor = world._renderer.background_masks(raw.copy(), scene.floor_geoms, data,
+                                                      world._renderer.view_directions())
+        model.mat_rgba[scene.floor_material, 3] = opaque
         truth = _segmentation(world, observer.camera_id)
-        assert np.array_equal(raw <= 0, truth == -1)
         on_floor = np.isin(truth, scene.floor_geoms)
-        assert on_floor.sum() > 100
-        model, cam = scene.model, data.cam_xpos[observer.camera_id]
+        cam = data.cam_xpos[observer.camera_id]
         behind = [g for g in range(model.ngeom) if int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)
                   and data.geom_xmat[g].reshape(3, 3)[:, 2] @ (cam - data.geom_xpos[g]) < 0]
         compared = ~np.isin(truth, behind)
-        # Objects touching the floor may share a few boundary pixels with it.
-        assert (floor != on_floor)[compared].sum() <= 3
+        if scene.floor_alpha < 1.0:
+            assert on_floor.sum() > 100
+            # Objects touching the floor may share a few boundary pixels with it.
+            assert (floor != on_floor)[compared].sum() <= 3
+            assert (sky != (truth == -1))[compared].sum() <= 3
+        else:  # an opaque floor (walker) hides the skybox: only the sky shows it
+            assert not floor.any()
+            assert np.array_equal(sky, truth == -1)
 
 
 def test_background_plays_forward_then_backward_in_the_world() -> None:
@@ -207,13 +217,13 @@ def test_background_plays_forward_then_backward_in_the_world() -> None:
         playback = world._observers[0].background
         n = len(playback.frames)
         indices = [playback.index]
-        for _ in range(2 * n + 5):
+        for _ in range(2 * n // world.action_repeat + 5):
             world.step([0.0])
             indices.append(playback.index)
         steps = np.diff(indices)
-        assert set(steps.tolist()) <= {-1, 0, 1}
-        assert 1 in steps and -1 in steps
-        assert min(indices) == 0 and max(indices) == n - 1
+        assert np.abs(steps).max() <= world.action_repeat  # one frame per control step
+        assert (steps > 0).any() and (steps < 0).any()
+        assert min(indices) <= world.action_repeat and max(indices) >= n - 1 - world.action_repeat
         shown = world.step([0.0]).images[0]
         assert shown.shape == (84, 84, 3)
 
@@ -296,11 +306,11 @@ def test_standard_and_fast_quality_differ_slightly() -> None:
             assert 0.0 < diff.mean() < 25.0
 
 
-def test_compositing_replaces_the_sky_and_blends_the_floor() -> None:
+def test_compositing_replaces_the_sky_and_adds_the_skybox_through_the_floor() -> None:
     from vibr_sim.observers import _composite
 
     rng = np.random.default_rng(0)
-    image = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    image = rng.integers(0, 100, (20, 30, 3), dtype=np.uint8)  # the translucent floor over black
     background = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
     sky = np.zeros((20, 30), bool)
     sky[:5] = True
@@ -310,7 +320,7 @@ def test_compositing_replaces_the_sky_and_blends_the_floor() -> None:
     _composite(out, background, sky, floor, 0.3)
     np.testing.assert_array_equal(out[sky], background[sky])
     np.testing.assert_array_equal(out[5:15], image[5:15])
-    expected = 0.3 * image[floor].astype(float) + 0.7 * background[floor].astype(float)
+    expected = np.minimum(image[floor].astype(float) + 0.49 * background[floor].astype(float), 255)
     assert np.abs(out[floor].astype(float) - expected).max() <= 1.0
 
 
@@ -320,6 +330,79 @@ def test_background_video_shows_in_both_qualities(quality: str) -> None:
         world.reset(seed=4)
         for _ in range(2):
             image = world.step([0.0]).images[0]
-        frame = world._observers[0].background.frame
-        same = np.all(image == frame, axis=-1).mean()
-        assert 0.3 < same < 0.95  # the sky shows the video exactly; cart, rails, floor do not
+        sky = skybox.sample(world._observers[0].background.frame, world._scene.renderer.view_directions())
+        same = np.all(image == sky, axis=-1).mean()
+        assert 0.3 < same < 0.95  # the sky shows the video's skybox exactly; cart, rails, floor do not
+
+
+def test_one_agent_step_advances_the_distractions_by_every_control_step() -> None:
+    """DCS moves colours, camera and video on each control step of the action repeat and the
+    view is rendered once at its end: one agent step of cartpole (repeat 8) is 8 walk steps."""
+    with World("cartpole_swingup", ["C4"]) as world:  # camera 0 is fixed: its walk ignores the physics
+        world.reset(seed=3)
+        observer = world._observers[0]
+        colours, camera, video = (copy.deepcopy(x) for x in (observer.colours, observer.camera, observer.background))
+        once = copy.deepcopy(observer.colours)
+        once.step()
+        task_pose = observer._task_camera()
+        world.step([0.0])
+        for _ in range(world.action_repeat):
+            colours.step()
+            video.step()
+            pose = camera.step(*task_pose)
+        np.testing.assert_array_equal(observer.colours.rgb, colours.rgb)
+        assert observer.background.index == video.index
+        np.testing.assert_allclose(observer._pose[0], pose[0])
+        np.testing.assert_allclose(observer._pose[1], pose[1])
+        assert np.abs(observer.colours.rgb - once.rgb).max() > 1e-4  # not where a single step puts it
+
+
+def _hold_video(observer) -> None:
+    """Replaces the observer's video by its current frame alone (a clip that cannot move)."""
+    frames = observer.background.frames
+    observer.background = VideoPlayback(frames[observer.background.index:][:1], np.random.default_rng(0))
+
+
+def test_the_background_moves_with_the_camera_even_when_the_video_is_held() -> None:
+    """On the skybox (DCS), the background turns in the image as the camera walks; pasted in
+    screen space it would stay put while the frame is held."""
+    with World("cartpole_swingup", ["C2", "C1"]) as world:  # C2: camera walk; C1: fixed camera
+        world.reset(seed=5)
+        for observer in world._observers:
+            _hold_video(observer)
+        before = world.step([0.0]).images
+        after = world.step([0.0]).images
+        sky_rows = slice(0, 12)  # above the cart and rails in cartpole's views
+        moving = np.abs(before[0][sky_rows].astype(int) - after[0][sky_rows].astype(int)).mean()
+        still = np.abs(before[1][sky_rows].astype(int) - after[1][sky_rows].astype(int)).mean()
+        assert still == 0.0
+        assert moving > 1.0
+
+
+def test_the_composited_background_matches_dcs_skybox_texture() -> None:
+    """The cheap path (the frame sampled along each pixel's ray) against DCS's own: the frame
+    uploaded as the skybox texture and the floor material made translucent by the alpha."""
+    with World("cartpole_swingup", ["C2"]) as world:
+        world.reset(seed=2)
+        observer = world._observers[0]
+        scene = world._scene
+        model, data, renderer = scene.model, scene.data, scene.renderer
+        grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
+        errors = []
+        for _ in range(3):
+            ours = world.step([0.5]).images[0]
+            saved_rgba, saved_pos, saved_mat = model.mat_rgba.copy(), data.cam_xpos.copy(), data.cam_xmat.copy()
+            model.mat_rgba[:, :3] = observer.colours.rgb
+            model.mat_rgba[grid, 3] = scene.floor_alpha
+            data.cam_xpos[observer.camera_id] = observer._pose[0]
+            data.cam_xmat[observer.camera_id] = observer._pose[1].reshape(-1)
+            renderer.upload_skybox(skybox.texture(observer.background.frame, renderer.skybox_width))
+            try:
+                dcs, _ = renderer.render(data, observer.camera_id, skybox=True)
+            finally:
+                renderer.upload_skybox(None)
+                model.mat_rgba[:], data.cam_xpos[:], data.cam_xmat[:] = saved_rgba, saved_pos, saved_mat
+            errors.append(np.abs(dcs.astype(int) - ours.astype(int)))
+        error = np.stack(errors)
+        assert error.mean() < 1.5, error.mean()
+        assert np.percentile(error, 99) <= 12, np.percentile(error, 99)

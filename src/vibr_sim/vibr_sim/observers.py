@@ -13,6 +13,7 @@ import cv2
 import mujoco
 import numpy as np
 
+from . import skybox
 from .backgrounds import BackgroundError, BackgroundSource
 from .curriculum import Domain, check_split, domain_videos, get_domain
 from .distractions import CameraWalk, ColourWalk, VideoPlayback
@@ -77,6 +78,7 @@ class Scene:
     renderer: ViewRenderer
     backgrounds: BackgroundSource
     floor_geoms: list[int]
+    floor_material: int   # the floor planes' material (DCS sets its alpha); -1: none
     floor_alpha: float
     camera_upper_half: bool
     agent_body: int = 1  # DCS centres moving cameras on the first body's subtree
@@ -123,11 +125,13 @@ class Observer:
         if self.videos:
             self.video = self.videos[int(video_rng.integers(len(self.videos)))]
             r = scene.renderer
-            self.background = VideoPlayback(scene.backgrounds.frames(self.video, r.height, r.width), video_rng)
+            width = skybox.face_size(r.height, float(scene.model.cam_fovy[self.camera_id]))
+            self.background = VideoPlayback(scene.backgrounds.frames(self.video, skybox.FRAME_HEIGHT, width),
+                                            video_rng)
         self._pose = self._advance_camera()
 
     def step(self) -> None:
-        """Advances the distractions by one agent step (after the physics has stepped)."""
+        """Advances the distractions by one control step (after the physics has stepped)."""
         if self.colours is not None:
             self.colours.step()
         if self.background is not None:
@@ -146,10 +150,13 @@ class Observer:
         """This observer's view of the current physics state, ``H x W x 3 uint8``."""
         scene = self._scene
         model, data = scene.model, scene.data
-        saved_rgb = saved_pos = saved_mat = None
+        saved_rgba = saved_pos = saved_mat = None
+        if self.colours is not None or self.background is not None:
+            saved_rgba = model.mat_rgba.copy()
         if self.colours is not None:
-            saved_rgb = model.mat_rgba[:, :3].copy()
             model.mat_rgba[:, :3] = self.colours.rgb
+        if self.background is not None and scene.floor_material >= 0:
+            model.mat_rgba[scene.floor_material, 3] = scene.floor_alpha  # DCS's translucent floor
         if self._pose is not None:
             saved_pos = data.cam_xpos[self.camera_id].copy()
             saved_mat = data.cam_xmat[self.camera_id].copy()
@@ -160,22 +167,25 @@ class Observer:
                 image, _ = scene.renderer.render(data, self.camera_id)
                 return image
             image, depth = scene.renderer.render(data, self.camera_id, skybox=False, with_depth=True)
-            replace, blend = scene.renderer.background_masks(depth, scene.floor_geoms, data, scene.floor_alpha)
+            directions = scene.renderer.view_directions()
+            sky, floor = scene.renderer.background_masks(depth, scene.floor_geoms, data, directions)
         finally:
-            if saved_rgb is not None:
-                model.mat_rgba[:, :3] = saved_rgb
+            if saved_rgba is not None:
+                model.mat_rgba[:] = saved_rgba
             if saved_pos is not None:
                 data.cam_xpos[self.camera_id] = saved_pos
                 data.cam_xmat[self.camera_id] = saved_mat
-        _composite(image, self.background.frame, replace, blend, scene.floor_alpha)
+        _composite(image, skybox.sample(self.background.frame, directions), sky, floor, scene.floor_alpha)
         return image
 
 
-def _composite(image: np.ndarray, background: np.ndarray, replace: np.ndarray, blend: np.ndarray | None,
+def _composite(image: np.ndarray, background: np.ndarray, sky: np.ndarray, floor: np.ndarray,
                alpha: float) -> None:
-    """In place: the background where ``replace``, ``alpha * image + (1 - alpha) * background``
-    where ``blend`` (DCS's semi-transparent floor over the video)."""
-    if blend is not None:
-        mixed = cv2.addWeighted(image, alpha, background, 1.0 - alpha, 0.0)
-        cv2.copyTo(mixed, blend.view(np.uint8), image)
-    cv2.copyTo(background, replace.view(np.uint8), image)
+    """In place: the skybox ``background`` where ``sky``; where ``floor``, the translucent floor
+    (drawn over black) plus ``(1 - alpha)^2`` of it: what MuJoCo's blend of DCS's floor over
+    the skybox gives (measured against DCS's texture upload: 0.49 of the sky shows through a
+    floor of alpha 0.3, as if the plane were blended twice)."""
+    if floor.any():
+        through = cv2.addWeighted(background, (1.0 - alpha) ** 2, image, 1.0, 0.0)
+        cv2.copyTo(through, floor.view(np.uint8), image)
+    cv2.copyTo(background, sky.view(np.uint8), image)

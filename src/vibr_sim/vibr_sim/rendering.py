@@ -2,10 +2,10 @@
 qualities, and the pixel masks that let a background video be composited into a view.
 
 The background goes in by compositing, not by uploading a skybox texture (an upload costs
-3-15 ms per view on this CPU renderer): each view is rendered without the skybox, its depth
-buffer read with the colours, and the pixels where nothing was drawn (the sky) or where the
-depth equals that of a floor plane take the background frame, the floor blended with DCS's
-floor alpha.
+3-15 ms per view on this CPU renderer): each view is rendered without the skybox and with the
+floor translucent by DCS's floor alpha, its depth buffer read with the colours; where nothing
+opaque was drawn, the skybox as DCS textures it with the video frame (``skybox.sample`` along
+each pixel's ray) goes in, added through the floor where a floor plane lies on the ray.
 """
 
 from __future__ import annotations
@@ -15,12 +15,6 @@ import numpy as np
 from mujoco import gl_context
 
 QUALITIES = ("fast", "standard")
-
-# A pixel is on a floor plane when its raw depth is within this fraction of the plane's
-# along the pixel's ray (measured: floor pixels agree to < 3e-5; at 3e-3, pixels of reacher's
-# 2 cm arena walls next to the floor were taken for floor at grazing views).
-_FLOOR_DEPTH_TOLERANCE = 3e-4
-
 
 def check_quality(quality: str) -> str:
     """``quality`` if it is one of QUALITIES; otherwise ValueError listing them."""
@@ -58,6 +52,7 @@ class ViewRenderer:
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._skybox_original: np.ndarray | None = None
         self._rgb = np.empty((height, width, 3), np.uint8)
         self._depth = np.empty((height, width), np.float32)
         extent = float(model.stat.extent)
@@ -88,47 +83,83 @@ class ViewRenderer:
         rgb = np.ascontiguousarray(self._rgb[::-1])
         return rgb, (self._depth[::-1] if with_depth else None)
 
-    def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
-                         floor_alpha: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """Where the background goes in the last rendered view: ``(replace, blend)`` boolean
-        ``H x W`` masks, ``replace`` where it shows fully (the sky, and the floor planes
-        ``floor_geoms`` when ``floor_alpha`` is 0), ``blend`` on the floor planes when
-        0 < ``floor_alpha`` < 1 (else None)."""
-        sky = raw_depth <= 0.0
-        if floor_alpha >= 1.0 or not floor_geoms:
-            return sky, None
-        floor = self._plane_pixels(raw_depth, floor_geoms, data)
-        if floor_alpha <= 0.0:
-            return sky | floor, None
-        return sky, floor
+    def upload_skybox(self, texture: np.ndarray | None) -> None:
+        """DCS's way to show a background: write ``texture`` (``skybox.texture`` of a frame; None:
+        the model's own) into the skybox texture and upload it. Costs milliseconds per call on
+        a CPU renderer, so the observers composite instead; this is their reference."""
+        model = self._model
+        sky = next(i for i in range(model.ntex) if int(model.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX))
+        start = int(model.tex_adr[sky])
+        size = int(model.tex_width[sky]) * int(model.tex_height[sky]) * int(model.tex_nchannel[sky])
+        if self._skybox_original is None:
+            self._skybox_original = model.tex_data[start:start + size].copy()
+        model.tex_data[start:start + size] = self._skybox_original if texture is None else texture
+        self._gl.make_current()
+        mujoco.mjr_uploadTexture(model, self._context, sky)
 
-    def _plane_pixels(self, raw_depth: np.ndarray, plane_geoms: list[int], data: mujoco.MjData) -> np.ndarray:
-        """Pixels whose depth is that of one of the planes, ray by ray through the GL camera
-        the last render used (so any camera mode and pose is handled)."""
+    @property
+    def skybox_width(self) -> int:
+        """Width of the model's skybox texture (one cube face)."""
+        model = self._model
+        return next(int(model.tex_width[i]) for i in range(model.ntex)
+                    if int(model.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX))
+
+    def _camera_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+        """The GL camera of the last render: position, forward, right, up, the near distance,
+        and each pixel column's x (1 x W) and row's y (H x 1) on the near plane. A pixel's ray
+        is near*forward + x*right + y*up."""
         # Mono rendering uses the average of the two eye cameras (each is ipd/2 to the side).
         cam = mujoco.mjv_averageCamera(self._scene.camera[0], self._scene.camera[1])
-        pos = np.asarray(cam.pos, np.float64)
         forward = np.asarray(cam.forward, np.float64)
         up = np.asarray(cam.up, np.float64)
-        right = np.cross(forward, up)
         near, top, bottom = float(cam.frustum_near), float(cam.frustum_top), float(cam.frustum_bottom)
         half_width = float(cam.frustum_width) or 0.5 * self.width / self.height * (top - bottom)
         x = (float(cam.frustum_center) + half_width * self._ndc_x).astype(np.float32)     # 1 x W
         y = (0.5 * (top + bottom) + 0.5 * (top - bottom) * self._ndc_y).astype(np.float32)  # H x 1
-        n, f = self._near, self._far
-        mask = np.zeros(raw_depth.shape, bool)
+        return np.asarray(cam.pos, np.float64), forward, np.cross(forward, up), up, near, x, y
+
+    def view_directions(self) -> np.ndarray:
+        """World direction of each pixel's ray in the last render, ``H x W x 3`` float32 (not
+        normalized): what the skybox shows at that pixel."""
+        _, forward, right, up, near, x, y = self._camera_rays()
+        f, r, u = (v.astype(np.float32) for v in (forward, right, up))
+        return np.float32(near) * f + x[..., None] * r + y[..., None] * u
+
+    def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
+                         directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the skybox shows in the last render, made with the floor material translucent
+        as DCS makes it (a translucent floor writes no depth): ``(sky, floor)`` boolean ``H x W``
+        masks, ``floor`` where the skybox shows through a floor plane, ``sky`` where it shows
+        alone. With an opaque floor ``floor`` is empty. ``directions``: ``view_directions()``."""
+        empty = raw_depth <= 0.0
+        floor = np.zeros_like(empty)
+        if floor_geoms and empty.any():
+            floor[empty] = self._plane_hits(floor_geoms, data, directions[empty])
+        return empty & ~floor, floor
+
+    def _plane_hits(self, plane_geoms: list[int], data: mujoco.MjData, rays: np.ndarray) -> np.ndarray:
+        """Which ``rays [N, 3]`` from the camera of the last render meet one of the planes
+        within its extent (size 0: unbounded) from its front side; the renderer culls a plane
+        seen from behind."""
+        pos = self._camera_rays()[0]
+        hits = np.zeros(len(rays), bool)
         for geom in plane_geoms:
-            normal = data.geom_xmat[geom].reshape(3, 3)[:, 2]
-            offset = float(normal @ (data.geom_xpos[geom] - pos))
-            if abs(offset) < 1e-9:
-                continue  # the camera is in the plane: it sees the plane edge-on
-            # A pixel's ray is near*forward + x*right + y*up; the plane's axis depth d along it
-            # is near * offset / (normal . ray). Compare in raw depth: raw = (f n / d - n) / (f - n).
-            inverse_depth = (np.float32(near * float(normal @ forward)) + x * np.float32(normal @ right)
-                             + y * np.float32(normal @ up)) * np.float32(1.0 / (near * offset))
-            plane_raw = (inverse_depth * np.float32(f * n) - np.float32(n)) * np.float32(1.0 / (f - n))
-            mask |= (plane_raw > 0) & (np.abs(raw_depth - plane_raw) <= _FLOOR_DEPTH_TOLERANCE * plane_raw)
-        return mask
+            frame = data.geom_xmat[geom].reshape(3, 3)
+            origin = data.geom_xpos[geom]
+            height = float(frame[:, 2] @ (pos - origin))
+            if height <= 1e-9:
+                continue  # behind the plane, or in it (edge-on)
+            local = rays @ frame.astype(np.float32)  # ray in the plane's frame, [N, 3]
+            down = local[:, 2] < 0
+            t = height / -local[down, 2]
+            offset = (pos - origin) @ frame
+            inside = np.ones(len(t), bool)
+            for axis in (0, 1):
+                half = float(self._model.geom_size[geom][axis])
+                if half > 0:
+                    inside &= np.abs(offset[axis] + t * local[down, axis]) <= half
+            hits[np.flatnonzero(down)[inside]] = True
+        return hits
 
     def close(self) -> None:
         """Frees the GL resources (idempotent)."""

@@ -1,5 +1,6 @@
 """One dm_control task, one physics state, K observers: each agent step advances the physics
-by the task's action repeat and renders all K views of that one state (no ROS here)."""
+and the observers' distractions by the task's action repeat (control steps) and renders all K
+views of that one state once (no ROS here)."""
 
 from __future__ import annotations
 
@@ -78,8 +79,8 @@ class World:
         floors = [g for g in range(model.ngeom)
                   if model.geom_matid[g] == grid and int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
         self._renderer = ViewRenderer(model, int(height), int(width), quality)
-        self._scene = Scene(model, data, self._renderer, backgrounds, floors, self.spec.floor_alpha,
-                            self.spec.camera_upper_half)
+        self._scene = Scene(model, data, self._renderer, backgrounds, floors, grid if floors else -1,
+                            self.spec.floor_alpha, self.spec.camera_upper_half)
         try:
             self._observers = [Observer(s, self._scene) for s in specs]
         except Exception:
@@ -163,13 +164,15 @@ class World:
             ts = self._env.step(a)
             reward += float(ts.reward or 0.0)
             discount = float(ts.discount)
+            # DCS's wrappers move colours, camera and video on every control step; under an
+            # action repeat the views are rendered once, at its end.
+            for observer in self._observers:
+                observer.step()
             if ts.last():
                 last = True
                 break
         self._step_index += 1
         self._last = last
-        for observer in self._observers:
-            observer.step()
         return self._make_step(reward=reward, discount=discount if last else 1.0, first=False, last=last)
 
     def pose(self, joint_positions: Mapping[str, float]) -> WorldStep:

@@ -1,0 +1,71 @@
+"""The background video where the Distracting Control Suite puts it: on the skybox.
+
+DCS resizes each video frame to the skybox texture (width w, height 6w: six cube faces stacked
+top to bottom, +X, -X, +Y, -Y, +Z, -Z), so face i shows the i-th horizontal band of the frame,
+and uploads it every frame. MuJoCo draws the skybox around the camera with cube-map coordinates
+(s, t, r) = (x, z, -y) of the world direction of each pixel's ray. The background therefore
+moves in the image when the camera turns, and stays put when only the video is held.
+
+``sample`` reproduces that lookup along each background pixel's view ray (no texture upload,
+which costs milliseconds per view on a CPU renderer); ``texture`` builds DCS's texture from a
+frame, so the two can be compared by rendering the real skybox.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+# The frames' height: DCS reads DAVIS 2017 at 480p, 80 rows per cube face.
+FRAME_HEIGHT = 480
+
+
+def face_size(image_height: int, fovy_deg: float) -> int:
+    """Texels across a cube face that match the view's pixels at its centre (a face spans 90
+    degrees: twice the focal length in pixels); the frame width the sampler needs."""
+    focal = image_height / (2.0 * np.tan(np.radians(fovy_deg) / 2.0))
+    return max(1, int(round(2.0 * focal)))
+
+
+def _cube_faces(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """OpenGL cube-map face index and in-face coordinates (s, t) in [0, 1] of world directions
+    ``[..., 3]`` under MuJoCo's skybox mapping (s, t, r) = (x, z, -y)."""
+    r = np.stack([directions[..., 0], directions[..., 2], -directions[..., 1]], axis=-1)
+    axis = np.abs(r).argmax(axis=-1)
+    major = np.take_along_axis(r, axis[..., None], axis=-1)[..., 0]
+    face = 2 * axis + (major < 0)
+    # (sc, tc) per face from the OpenGL specification's cube-map table, as
+    # (component, sign) pairs indexed by face: +X, -X, +Y, -Y, +Z, -Z.
+    sc = np.take_along_axis(r, _SC_AXIS[face][..., None], axis=-1)[..., 0] * _SC_SIGN[face]
+    tc = np.take_along_axis(r, _TC_AXIS[face][..., None], axis=-1)[..., 0] * _TC_SIGN[face]
+    magnitude = np.abs(major)
+    return face, 0.5 * (sc / magnitude + 1.0), 0.5 * (tc / magnitude + 1.0)
+
+
+_SC_AXIS = np.array([2, 2, 0, 0, 0, 0])
+_SC_SIGN = np.array([-1.0, 1.0, 1.0, 1.0, 1.0, -1.0], np.float32)
+_TC_AXIS = np.array([1, 1, 2, 2, 1, 1])
+_TC_SIGN = np.array([-1.0, -1.0, 1.0, -1.0, -1.0, -1.0], np.float32)
+
+
+def frame_coordinates(directions: np.ndarray, frame_height: int, frame_width: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Where in a frame (pixel-centre coordinates, for cv2.remap) each direction of
+    ``directions [H, W, 3]`` looks on DCS's skybox; clamped within its face's band, as the
+    cube map clamps at face edges."""
+    face, s, t = _cube_faces(directions)
+    band = frame_height / 6.0
+    x = np.clip(s * frame_width - 0.5, 0.0, frame_width - 1.0)
+    y = np.clip(t * band - 0.5, 0.0, band - 1.0) + face * band
+    return x.astype(np.float32), y.astype(np.float32)
+
+
+def sample(frame: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """The skybox showing ``frame``, seen along ``directions [H, W, 3]``: ``H x W x 3 uint8``."""
+    map_x, map_y = frame_coordinates(directions, frame.shape[0], frame.shape[1])
+    return cv2.remap(frame, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def texture(frame: np.ndarray, width: int) -> np.ndarray:
+    """DCS's skybox texture for ``frame``: resized to ``width x 6 width`` (faces stacked), flat."""
+    return cv2.resize(frame, (width, 6 * width), interpolation=cv2.INTER_LINEAR).reshape(-1)
