@@ -119,13 +119,31 @@ def test_iqm_curve_per_point():
     assert np.all(np.diff(point) > 0)
 
 
-def test_compare_gaps_reads_the_intervals():
+def test_separation_reads_the_intervals():
     e = ev.Estimate
     summary = {"vibr": {"gap": {"C4": e(0.1, 0.05, 0.15)}}, "erm": {"gap": {"C4": e(0.3, 0.2, 0.4)}},
                "drq": {"gap": {"C4": e(0.12, 0.0, 0.3)}}, "fm": {"gap": {"C4": e(0.0, -0.1, 0.02)}}}
-    text = ev.compare_gaps(summary, "vibr", "C4")
-    assert "lower than erm's" in text and "not resolved from (overlapping intervals) drq's" in text
+    text = ev.separation(summary, "vibr", "gap", "C4")
+    assert "lower than erm's" in text and "not separated from (overlapping intervals) drq's" in text
     assert "higher than fm's" in text
+
+
+def test_the_gap_bootstrap_is_paired_over_runs():
+    """C0 and Ci come from the same runs: when every run loses the same share on Ci, every
+    paired resample has the same gap (zero width), while resampling C0 and Ci independently
+    would mix good C0 runs with bad Ci runs and give a wide interval."""
+    runs = np.array([[0.2], [0.4], [0.6], [0.8], [0.9]])  # five runs of one task, very unequal
+    shifted = runs * 0.5
+    paired = ev.gap_estimate(runs, shifted, reps=400)
+    assert (paired.point, paired.low, paired.high) == pytest.approx((0.5, 0.5, 0.5))
+    rng = np.random.default_rng(0)  # the same draws, unpaired: C0 and Ci rows drawn apart
+    independent = [ev.gap(runs[rng.integers(0, 5, 5)], shifted[rng.integers(0, 5, 5)]) for _ in range(400)]
+    assert np.percentile(independent, 97.5) - np.percentile(independent, 2.5) > 0.3
+    # the aggregate of two shifted domains pairs each domain's column with its task's runs
+    both = np.concatenate([runs * 0.5, runs * 0.5], axis=1)
+    assert ev.gap_estimate(runs, both, reps=200).high == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="paired gap"):
+        ev.gap_estimate(runs, shifted[:3])
 
 
 def test_table_json_and_plots(tmp_path):

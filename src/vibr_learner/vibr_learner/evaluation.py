@@ -90,17 +90,29 @@ def iqm_estimate(scores: np.ndarray, reps: int = DEFAULT_REPS, confidence: float
 
 def gap_estimate(reference: np.ndarray, shifted: np.ndarray, reps: int = DEFAULT_REPS,
                  confidence: float = 0.95, seed: int = 0) -> Estimate:
-    """Generalization gap with its interval; the two score matrices are resampled independently
-    (rliable's ``StratifiedIndependentBootstrap``), each within its tasks."""
+    """Generalization gap with its interval, by a **paired** stratified bootstrap: C0 and Ci
+    come from the same runs, so each replicate resamples runs within each task once and takes
+    both matrices' rows from those runs (a run that does well on C0 and on Ci stays one run).
+
+    ``reference`` is ``[runs, tasks]``; ``shifted`` is ``[runs, d * tasks]``: one or more
+    shifted domains' matrices side by side (``curriculum_summary``'s aggregate), column j on
+    task ``j % tasks``. Percentile interval, as rliable's."""
     reference, shifted = _check_scores(reference, "reference"), _check_scores(shifted, "shifted")
-
-    def gap_array(ref: np.ndarray, shf: np.ndarray) -> np.ndarray:
-        return np.array([gap(ref, shf)])
-
-    with _seeded_global_rng(seed), np.errstate(divide="ignore", invalid="ignore"):
-        points, intervals = rly.get_interval_estimates(
-            {"x": [reference, shifted]}, gap_array, reps=reps, confidence_interval_size=confidence)
-    return Estimate(float(points["x"][0]), float(intervals["x"][0, 0]), float(intervals["x"][1, 0]))
+    runs, tasks = reference.shape
+    if shifted.shape[0] != runs or shifted.shape[1] % tasks:
+        raise ValueError(f"paired gap: shifted {shifted.shape} must be [runs={runs}, a multiple of tasks={tasks}]")
+    draws = np.random.default_rng(seed).integers(0, runs, (reps, runs, tasks))  # run drawn per replicate and task
+    ref = np.take_along_axis(np.broadcast_to(reference, (reps, runs, tasks)), draws, axis=1)
+    paired = np.tile(draws, (1, 1, shifted.shape[1] // tasks))
+    shf = np.take_along_axis(np.broadcast_to(shifted, (reps, *shifted.shape)), paired, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gaps = np.array([gap(r, s) for r, s in zip(ref, shf)])
+        point = gap(reference, shifted)
+    tail = 100 * (1 - confidence) / 2
+    if np.isnan(gaps).all():
+        return Estimate(point, math.nan, math.nan)
+    low, high = np.nanpercentile(gaps, [tail, 100 - tail])
+    return Estimate(point, float(low), float(high))
 
 
 def iqm_curve(scores: np.ndarray, reps: int = DEFAULT_REPS, confidence: float = 0.95,
@@ -157,29 +169,31 @@ def _fmt(e: Estimate) -> str:
     return "n/a" if math.isnan(e.point) else f"{e.point:.3f} [{e.low:.3f}, {e.high:.3f}]"
 
 
-def compare_gaps(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]], algo: str, domain: str) -> str:
-    """One sentence per other algo: is ``algo``'s gap on ``domain`` lower, higher, or not
-    resolved (overlapping intervals)?"""
-    mine = summary[algo]["gap"][domain]
+def separation(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]], algo: str, metric: str,
+               domain: str) -> str:
+    """One sentence per other algo: is ``algo``'s ``metric`` ("iqm" or "gap") on ``domain``
+    higher than, lower than, or not separated from (overlapping intervals) the other's?"""
+    mine = summary[algo][metric][domain]
     parts = []
     for other, s in summary.items():
-        if other == algo or domain not in s["gap"]:
+        if other == algo or domain not in s[metric]:
             continue
-        theirs = s["gap"][domain]
+        theirs = s[metric][domain]
         if mine.high < theirs.low:
             verdict = "lower than"
         elif mine.low > theirs.high:
             verdict = "higher than"
         else:
-            verdict = "not resolved from (overlapping intervals)"
-        parts.append(f"{algo}'s gap on {domain} ({_fmt(mine)}) is {verdict} {other}'s ({_fmt(theirs)})")
+            verdict = "not separated from (overlapping intervals)"
+        parts.append(f"{algo}'s {metric} on {domain} ({_fmt(mine)}) is {verdict} {other}'s ({_fmt(theirs)})")
     return "; ".join(parts) + "." if parts else ""
 
 
 def summary_markdown(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]]) -> str:
     """Two markdown tables (IQM, gap): one row per algo, one column per domain, ``point [low, high]``."""
     lines: list[str] = []
-    for metric, title in (("iqm", "IQM of normalized return"), ("gap", "Generalization gap 1 - IQM(Ci)/IQM(C0)")):
+    for metric, title in (("iqm", "IQM of normalized return"),
+                          ("gap", "Generalization gap 1 - IQM(Ci)/IQM(C0), paired over runs")):
         domains = list(dict.fromkeys(d for s in summary.values() for d in s[metric]))
         lines += [f"**{title}** (95% stratified bootstrap intervals)", "",
                   "| algo | " + " | ".join(domains) + " |", "|---" * (len(domains) + 1) + "|"]

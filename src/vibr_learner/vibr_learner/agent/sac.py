@@ -157,6 +157,17 @@ class VIBRSAC:
             candidates = candidates[score.argmax()][None]
         return candidates[0].cpu().numpy()
 
+    @torch.no_grad()
+    def inspect_views(self, stacks: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """What each of V views of one state makes of it: the deterministic action of each
+        view ``[V, A]``, and each view's min-Q ``[V]`` of view 0's action (so the Q values
+        differ only by what the critic sees)."""
+        conv = self._encode(self._stacks(stacks))
+        mu, _ = self.actor.distribution(self._features(self.actor.trunk, conv))
+        actions = torch.tanh(mu)
+        q = self._q(self.critic, conv, actions[:1].expand_as(actions)).min(dim=0).values
+        return actions.cpu().numpy(), q.cpu().numpy()
+
     # ---- learning --------------------------------------------------------------------
 
     def _check_batch(self, batch: Mapping[str, torch.Tensor]) -> None:
