@@ -1,0 +1,89 @@
+"""The grid runner's settings reach ``train`` as they mean, its command lines run the runs it
+lists, and it knows which runs an earlier evaluation holds (the runs themselves are hours)."""
+
+import json
+import shlex
+
+from experiments import paper_grid
+from vibr_learner.config import load_yaml, parse_args
+
+
+def _args(*argv: str):
+    args = paper_grid.build_parser().parse_args(list(argv))
+    args.threads = args.threads or 2
+    return args
+
+
+def test_the_settings_are_the_papers_and_parse_back_into_train():
+    args = _args("--runs", "/tmp/grid-test")
+    values = paper_grid.train_values(args, "cartpole_swingup")
+    config = parse_args(["--config", "/dev/null"] + [])  # defaults
+    assert (values["lr"], values["tau"], values["hidden_dim"], values["batch_size"]) == (3e-4, 5e-3, 512, 128)
+    assert (values["updates_per_step"], values["beta"], values["critic_grad_clip"]) == (1.0, -1.0, 0.0)
+    assert values["steps"] == 100_000 // 8 and values["initial_steps"] == 1000  # 25k > 12.5k steps
+    assert paper_grid.train_values(_args("--frames", "500000"), "cartpole_swingup")["initial_steps"] == 25_000
+    # the train defaults already are table F: the grid sets the same values
+    assert (config.lr, config.tau, config.hidden_dim) == (values["lr"], values["tau"], values["hidden_dim"])
+
+
+def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):
+    args = ["--runs", str(tmp_path), "--seeds", "0", "1", "--algos", "vibr", "drq", "--print-commands"]
+    assert paper_grid.main(args) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 4
+    domains = set()
+    for line in lines:
+        words = shlex.split(line)
+        assert "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in words
+        domains.add(next(w for w in words if w.startswith("ROS_DOMAIN_ID=")))
+        config_file = words[words.index("--config") + 1]
+        config = parse_args(["--config", config_file, "--run-dir", words[words.index("--run-dir") + 1]])
+        assert (config.task, config.observers, config.steps) == ("cartpole_swingup", ["C0", "C2"], 12_500)
+        assert config.algo in ("vibr", "drq") and config.seed in (0, 1)
+        assert set(load_yaml(config_file)) >= {"lr", "tau", "batch_size", "algo", "seed"}
+    assert len(domains) == 4  # every run on a DDS domain of its own
+
+
+def test_a_finished_run_is_skipped_and_a_started_one_resumed(tmp_path, capsys):
+    args = _args("--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm")
+    done, started = paper_grid.grid(args)
+    done.path.mkdir(parents=True)
+    (done.path / "summary.json").write_text(json.dumps({"steps": 12_500}))
+    (started.path / "checkpoints").mkdir(parents=True)
+    (started.path / "checkpoints" / "step_300.pt").write_bytes(b"")
+    assert paper_grid.main(["--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm", "--print-commands"]) == 0
+    (line,) = capsys.readouterr().out.strip().splitlines()
+    assert f"--resume {started.path}" in line
+    assert paper_grid.main(["--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm", "--status"]) == 0
+    out = capsys.readouterr().out
+    assert "vibr-seed0" in out and "done" in out and "300/12500 steps" in out
+
+
+def test_the_deviations_name_what_departs_from_table_f():
+    rows = {row[0]: row for row in paper_grid.deviations(_args(), "cartpole_swingup")}
+    assert rows["random steps first"][1:3] == ("25000", "1000")
+    assert "100k frames" in rows["budget"][2]
+    assert "budget" not in {r[0] for r in paper_grid.deviations(_args("--frames", "500000"), "cartpole_swingup")}
+
+
+def test_evaluated_names_the_runs_an_earlier_evaluation_holds_at_their_final_step(tmp_path):
+    runs = [tmp_path / name for name in ("vibr-seed0", "drq-seed0")]
+    for run_dir in runs:
+        run_dir.mkdir()
+        (run_dir / "summary.json").write_text(json.dumps({"steps": 12500}))
+    episodes = tmp_path / "episodes.json"
+
+    def write(held, episodes_per_domain=10, quality="standard"):
+        episodes.write_text(json.dumps({"settings": {"episodes": episodes_per_domain, "quality": quality},
+                                        "runs": [{"source": str(run_dir), "step": step} for run_dir, step in held]}))
+
+    assert paper_grid.evaluated(episodes, runs, 10, "standard") == set()  # nothing evaluated yet
+    write([(runs[0], 12500)])  # vibr evaluated, drq trained since: only drq is left to evaluate
+    assert paper_grid.evaluated(episodes, runs, 10, "standard") == {runs[0]}
+    write([(runs[0], 12500), (runs[1], 4000)])  # drq evaluated before its last step: again
+    assert paper_grid.evaluated(episodes, runs, 10, "standard") == {runs[0]}
+    write([(runs[0], 12500), (runs[1], 12500)])
+    assert paper_grid.evaluated(episodes, runs, 10, "standard") == set(runs)
+    assert paper_grid.evaluated(episodes, runs, 5, "standard") == set()  # other settings: all again
+    write([(runs[0], 12500), (tmp_path / "other-run", 12500)])  # a run not in this grid: all again
+    assert paper_grid.evaluated(episodes, runs, 10, "standard") == set()
