@@ -65,6 +65,9 @@ class Encoder(nn.Module):
         # without a ReLU pass over each activation (the target's next_obs pass, acting).
         self.fused_inference = torch.backends.mkldnn.is_available() and hasattr(
             torch.ops.mkldnn, "_convolution_pointwise")
+        # oneDNN's bf16 convs need AVX512-BF16/AMX (or AVX-NE-CONVERT); elsewhere bf16 takes
+        # the unfused path, whose convs run on PyTorch's slow generic kernels.
+        self.fused_bf16 = self.fused_inference and torch.ops.mkldnn._is_mkldnn_bf16_supported()
         self.apply(init_weights)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -77,6 +80,9 @@ class Encoder(nn.Module):
         bias = first_bias - 0.5 * self.first.weight.sum(dim=(1, 2, 3))
         if self.fused_inference and not torch.is_grad_enabled() and x.device.type == "cpu":
             return self._forward_fused(x, weight, bias)
+        return self._forward_unfused(x, weight, bias)
+
+    def _forward_unfused(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
         h = _relu(nn.functional.conv2d(x, weight, bias, stride=2))
         for conv in self.rest:
             h = _relu(conv(h))
@@ -87,6 +93,8 @@ class Encoder(nn.Module):
     @torch.jit.unused
     def _forward_fused(self, x, weight, bias):  # Tensors; unannotated for TorchScript's stub
         dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+        if dtype == torch.bfloat16 and not self.fused_bf16:
+            return self._forward_unfused(x, weight, bias)
         conv_relu = torch.ops.mkldnn._convolution_pointwise
         h = conv_relu(x.to(dtype), weight.to(dtype), bias.to(dtype), [0, 0], [2, 2], [1, 1], 1, "relu", [], "")
         for conv in self.rest:

@@ -11,6 +11,9 @@ One update, in order:
 4. the actor works on the detached conv features of step 3 and the updated critic;
 5. temperature, then the EMA of the critic (trunk and heads, and the conv stack with
    ``target_encoder``) into the target critic.
+
+`update` calls `augment` (1), `update_critic` (2, 3), `update_actor` (4), `update_temperature`
+and `update_target` (5); each phase is named for the PyTorch profiler (``vibr::<phase>``).
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
-from typing import Any, Mapping
+from dataclasses import dataclass
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 import torch
@@ -29,8 +33,21 @@ from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, Encoder, sample_action
 from vibr_learner.agent.objectives import CriticTerms, get_objective
 
-METRICS = ("critic_loss", "critic_grad_norm", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean",
-           "entropy")
+
+@dataclass(frozen=True)
+class Views:
+    """One augmented batch on the device: obs and next_obs [B*K, C, H, W] (view-major within
+    each transition, the conv stack's dtype and memory format), action [B, A], reward and
+    discount [B], and the temperature alpha (detached) that this update uses."""
+
+    obs: torch.Tensor
+    next_obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    discount: torch.Tensor
+    batch_size: int
+    num_views: int
+    alpha: torch.Tensor
 
 
 def default_device() -> torch.device:
@@ -101,6 +118,7 @@ class VIBRSAC:
         self.generator.manual_seed(cfg.seed)
         self.update_count = 0
         self._critic_heads = [*self.critic.q1.parameters(), *self.critic.q2.parameters()]
+        self.synchronize_phases = False  # see _phase
 
     # ---- helpers ---------------------------------------------------------------------
 
@@ -109,14 +127,28 @@ class VIBRSAC:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _encode(self, images: torch.Tensor, encoder: Encoder | None = None) -> torch.Tensor:
-        """uint8 pixels -> conv features of `encoder` (the online one by default; bf16 under
-        bf16). The conversion to the conv's dtype (bf16 holds the raw pixel values exactly)
-        and memory format is one copy."""
+    @contextlib.contextmanager
+    def _phase(self, name: str) -> Iterator[None]:
+        """Names a phase of the update for the PyTorch profiler (``vibr::<name>``). With
+        ``synchronize_phases`` each phase ends by waiting for the device, so that on CUDA a
+        phase's wall time is its kernels' time (the benchmark's per-phase table)."""
+        with torch.profiler.record_function(f"vibr::{name}"):
+            yield
+            if self.synchronize_phases and self.device.type == "cuda":
+                torch.cuda.synchronize(self.device)
+
+    def _conv_input(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 pixels -> the conv stack's input dtype (bf16 holds the raw pixel values
+        exactly) and memory format, in one copy."""
         dtype = torch.bfloat16 if self.config.precision == "bf16" else torch.float32
         memory_format = torch.channels_last if self.config.channels_last else torch.contiguous_format
+        return images.to(dtype, memory_format=memory_format)
+
+    def _encode(self, images: torch.Tensor, encoder: Encoder | None = None) -> torch.Tensor:
+        """Pixels (uint8, or already `_conv_input`) -> conv features of `encoder` (the online
+        one by default; bf16 under bf16)."""
         with self._autocast():
-            return (self.encoder if encoder is None else encoder)(images.to(dtype, memory_format=memory_format))
+            return (self.encoder if encoder is None else encoder)(self._conv_input(images))
 
     def _features(self, trunk: torch.nn.Module, conv: torch.Tensor) -> torch.Tensor:
         """A trunk's fp32 features. Under bf16 only the convs and the trunk's linear (nearly
@@ -191,66 +223,122 @@ class VIBRSAC:
 
     def update(self, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
         """One gradient step of critic (and encoder), actor and temperature; then the EMA."""
-        self._check_batch(batch)
-        cfg = self.config
-        dev = self.device
-        obs = batch["obs"].to(dev, non_blocking=True)
-        next_obs = batch["next_obs"].to(dev, non_blocking=True)
-        action = batch["action"].to(dev, torch.float32, non_blocking=True)
-        reward = batch["reward"].to(dev, torch.float32, non_blocking=True)
-        discount = batch["discount"].to(dev, torch.float32, non_blocking=True)
-        b, k = obs.shape[:2]
-        obs = random_shift(obs.flatten(0, 1), cfg.aug_pad, self.generator)  # [B*K, C, H, W]
-        next_obs = random_shift(next_obs.flatten(0, 1), cfg.aug_pad, self.generator)
-        alpha = self.log_alpha.detach().exp()
-
-        target = self.soft_target(next_obs, reward, discount, alpha)
-        conv = self._encode(obs)
-        features = self._features(self.critic.trunk, conv)
-        q = self.critic.heads(features, action.repeat_interleave(k, dim=0))
-        terms = CriticTerms(
-            q=q.view(2, b, k).transpose(1, 2),  # [2, K, B]
-            target=target.t(),  # [K, B]
-            features=features.view(b, k, -1).transpose(0, 1),  # [K, B, D]
-        )
-        critic_loss = self.objective.loss(terms, cfg.beta, cfg.fm_weight)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        # The norm before clipping (logged either way): a spike of it is what precedes an
-        # encoder whose activations blow up and a critic whose ReLUs die (docs/results.md).
-        grad_norm = torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.critic_grad_clip or math.inf,
-                                                   foreach=True)
-        self.critic_opt.step()
-
-        # Actor on detached conv features, against the updated critic; the critic's trunk
-        # runs without grad and its heads are frozen, so only the action carries gradient.
-        for p in self._critic_heads:
-            p.requires_grad_(False)
-        conv = conv.detach()
-        policy_action, log_prob = self._sample(conv)
-        with torch.no_grad():
-            critic_features = self._features(self.critic.trunk, conv)
-        policy_q = self.critic.heads(critic_features, policy_action).min(dim=0).values
-        log_prob = log_prob.squeeze(-1)
-        actor_loss = (alpha * log_prob - policy_q).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_opt.step()
-        for p in self._critic_heads:
-            p.requires_grad_(True)
-
-        alpha_loss = (self.log_alpha.exp() * (-log_prob.detach() - self.target_entropy)).mean()
-        self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
-        self.alpha_opt.step()
-
-        with torch.no_grad():
-            torch._foreach_lerp_(self._ema_target, self._ema_online, cfg.tau)
+        views = self.augment(batch)
+        metrics, conv = self.update_critic(views)
+        actor_metrics, log_prob = self.update_actor(conv, views.alpha)
+        metrics |= actor_metrics
+        metrics |= self.update_temperature(log_prob)
+        self.update_target()
         self.update_count += 1
+        with self._phase("metrics"):  # one device-to-host copy for all of them
+            return dict(zip(metrics, torch.stack(list(metrics.values())).tolist()))
 
-        values = torch.stack([critic_loss.detach(), grad_norm, actor_loss.detach(), alpha_loss.detach(), alpha,
-                              terms.q.detach().mean(), target.mean(), -log_prob.detach().mean()])
-        return dict(zip(METRICS, values.tolist()))
+    def augment(self, batch: Mapping[str, torch.Tensor]) -> Views:
+        """The batch on the device, every image of obs and next_obs with its own random shift,
+        converted to the conv stack's dtype and memory format."""
+        self._check_batch(batch)
+        with self._phase("augment"):
+            dev = self.device
+            obs = batch["obs"].to(dev, non_blocking=True)
+            b, k = obs.shape[:2]
+            shifted = [random_shift(batch[key].to(dev, non_blocking=True).flatten(0, 1), self.config.aug_pad,
+                                    self.generator) for key in ("obs", "next_obs")]
+            obs, next_obs = (self._conv_input(images) for images in shifted)
+            return Views(obs=obs, next_obs=next_obs,
+                         action=batch["action"].to(dev, torch.float32, non_blocking=True),
+                         reward=batch["reward"].to(dev, torch.float32, non_blocking=True),
+                         discount=batch["discount"].to(dev, torch.float32, non_blocking=True),
+                         batch_size=b, num_views=k, alpha=self.log_alpha.detach().exp())
+
+    def update_critic(self, views: Views) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """One Adam step of the conv stack and the critic on the objective's loss (plus the
+        auxiliary loss, if any). Returns the metrics and the (detached) conv features of obs,
+        which the actor reuses.
+
+        The backward runs in two stages, critic then conv stack, through a detached copy of the
+        conv features that collects their gradient (the same gradient as one backward)."""
+        cfg = self.config
+        b, k = views.batch_size, views.num_views
+        with self._phase("target"):
+            target = self.soft_target(views.next_obs, views.reward, views.discount, views.alpha)
+        with self._phase("encoder_forward"):
+            conv = self._encode(views.obs)
+        with self._phase("critic_forward"):
+            conv_leaf = conv.detach().requires_grad_()
+            features = self._features(self.critic.trunk, conv_leaf)
+            q = self.critic.heads(features, views.action.repeat_interleave(k, dim=0))
+            terms = CriticTerms(
+                q=q.view(2, b, k).transpose(1, 2),  # [2, K, B]
+                target=target.t(),  # [K, B]
+                features=features.view(b, k, -1).transpose(0, 1),  # [K, B, D]
+            )
+            critic_loss = self.objective.loss(terms, cfg.beta, cfg.fm_weight)
+            auxiliary = self.auxiliary_loss(views, conv_leaf)
+            loss = critic_loss if auxiliary is None else critic_loss + auxiliary
+        self.critic_opt.zero_grad(set_to_none=True)
+        with self._phase("critic_backward"):
+            loss.backward()
+        with self._phase("encoder_backward"):
+            conv.backward(conv_leaf.grad)
+        with self._phase("optimizer"):
+            # The norm before clipping (logged either way): a spike of it is what precedes an
+            # encoder whose activations blow up and a critic whose ReLUs die (docs/results.md).
+            grad_norm = torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.critic_grad_clip or math.inf,
+                                                       foreach=True)
+            self.critic_opt.step()
+        metrics = {"critic_loss": critic_loss.detach(), "critic_grad_norm": grad_norm,
+                   "q_mean": terms.q.detach().mean(), "target_mean": target.mean()}
+        if auxiliary is not None:
+            metrics["auxiliary_loss"] = auxiliary.detach()
+        return metrics, conv.detach()
+
+    def auxiliary_loss(self, views: Views, conv: torch.Tensor) -> torch.Tensor | None:
+        """A representation loss added to the critic's, trained with it (None: none).
+
+        views: the augmented batch (obs and next_obs [B*K, C, H, W], view-major within each
+        transition); conv: the online conv features of views.obs [B*K, repr_dim], whose
+        gradient reaches the conv stack. A subclass returns its scalar loss here; its own
+        modules need their own optimizer, or a parameter group of ``critic_opt``."""
+        return None
+
+    def update_actor(self, conv: torch.Tensor, alpha: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """One Adam step of the actor on detached conv features, against the updated critic.
+        Returns the metrics and the policy's (detached) log-probabilities, for the temperature."""
+        # The critic's trunk runs without grad and its heads are frozen, so only the action
+        # carries gradient.
+        with self._phase("actor"):
+            for p in self._critic_heads:
+                p.requires_grad_(False)
+            policy_action, log_prob = self._sample(conv)
+            with torch.no_grad():
+                critic_features = self._features(self.critic.trunk, conv)
+            policy_q = self.critic.heads(critic_features, policy_action).min(dim=0).values
+            log_prob = log_prob.squeeze(-1)
+            actor_loss = (alpha * log_prob - policy_q).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            for p in self._critic_heads:
+                p.requires_grad_(True)
+        with self._phase("optimizer"):
+            self.actor_opt.step()
+        log_prob = log_prob.detach()
+        return {"actor_loss": actor_loss.detach(), "alpha": alpha, "entropy": -log_prob.mean()}, log_prob
+
+    def update_temperature(self, log_prob: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One Adam step of log alpha towards the target entropy."""
+        with self._phase("temperature"):
+            alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+        with self._phase("optimizer"):
+            self.alpha_opt.step()
+        return {"alpha_loss": alpha_loss.detach()}
+
+    @torch.no_grad()
+    def update_target(self) -> None:
+        """The EMA of the critic (and of the conv stack with ``target_encoder``) into its target."""
+        with self._phase("ema"):
+            torch._foreach_lerp_(self._ema_target, self._ema_online, self.config.tau)
 
     # ---- state -----------------------------------------------------------------------
 
