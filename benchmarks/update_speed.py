@@ -1,23 +1,34 @@
-"""Speed of one VIBR-SAC update at batch 128 (the paper's networks), K = 1 and K = 2 views,
-fp32 and bf16, beside the machine's fp32 matmul throughput measured in the same run.
+"""Speed of one VIBR-SAC update at batch 128 (the paper's networks: 4 convs of 32 filters,
+hidden 512, feature 50, 84x84 frame stacks of 3), K = 1 and K = 2 views, fp32 and bf16,
+beside the device's matmul and conv peaks in fp32 and bf16 measured in the same run.
 
-Prints a table, then (last line) JSON with K1_ms, K2_ms, K2_bf16_ms, matmul_gflops and
-more (medians, process CPU time per update, the load average). Times are the best of --reps updates after --warmup (the best is the least disturbed
+Each run's throughput is reported as a share of its own precision's peaks (matmul: 2048^2;
+conv: 3x3 32->32 on 41x41 maps, batch 256, channels-last, forward). A per-phase breakdown of
+one update (default: K = 2 bf16) comes from the PyTorch profiler: the agent names its phases
+``vibr::<phase>``; on CUDA each phase ends with a device synchronization, so its wall time is
+its kernels' time. Times are the best of --reps updates after --warmup (the least disturbed
 by other processes on a shared machine; medians are in the JSON too). The bf16 check runs
 --loss-updates updates in fp32 and in bf16 from the same initial weights on the same
 batches and compares the mean losses.
 
-    python benchmarks/update_speed.py                    # full run (a few minutes on 2 cores)
+Prints the tables, then (last line) JSON: K2_bf16_ms, K2_bf16_gflops, bf16_matmul_gflops,
+bf16_conv_gflops, fp32_*, each run's *_matmul_share and *_conv_share, phase_ms, and more.
+
+    python benchmarks/update_speed.py                    # full run
+    python benchmarks/update_speed.py --device cuda      # the same on a GPU
     python benchmarks/update_speed.py --loss-updates 0   # timings only
+    python benchmarks/update_speed.py --runs K1 K2 --profile-run K2 --loss-updates 0
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import statistics
 import time
+from typing import Callable
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -26,63 +37,178 @@ from vibr_learner.agent import VIBRSAC, AgentConfig
 
 OBS = (9, 84, 84)
 ACTION_DIM = 6  # walker / cheetah
+RUNS = {"K1": (1, "fp32"), "K2": (2, "fp32"), "K2_bf16": (2, "bf16")}
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+# The phases the agent names (agent.sac), in update order, and what each holds.
+PHASES = {
+    "augment": "to device, random shift, uint8 -> conv dtype and channels-last",
+    "target": "next_obs conv (no grad), actor sample, target critic",
+    "encoder_forward": "obs conv stack (with grad)",
+    "critic_forward": "critic trunk, Q heads, objective loss",
+    "critic_backward": "Q heads and trunk backward",
+    "encoder_backward": "conv stack backward (input and weight gradients)",
+    "actor": "actor forward and backward, critic heads on its action",
+    "temperature": "alpha loss and backward",
+    "optimizer": "gradient norm, fused Adam steps (critic, actor, alpha)",
+    "ema": "target critic EMA",
+    "metrics": "one device-to-host copy of the metrics",
+}
 
 
-def matmul_gflops(n: int = 2048, reps: int = 8) -> float:
-    """Best fp32 square-matmul throughput, GFLOP/s."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    best = min(_timed(lambda: a @ b) for _ in range(reps))
-    return 2 * n**3 / best / 1e9
+def synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
-def _timed(fn) -> float:
-    start = time.perf_counter()
+def best_seconds(fn: Callable[[], object], device: torch.device, reps: int, budget_s: float = 3.0) -> float:
+    """Best of `reps` timed calls after one untimed, fewer once `budget_s` is spent (a CPU
+    without native bf16 takes seconds per call)."""
     fn()
-    return time.perf_counter() - start
+    synchronize(device)
+    best, spent = float("inf"), 0.0
+    for _ in range(reps):
+        start = time.perf_counter()
+        fn()
+        synchronize(device)
+        elapsed = time.perf_counter() - start
+        best, spent = min(best, elapsed), spent + elapsed
+        if spent > budget_s:
+            break
+    return best
 
 
-def make_batch(batch_size: int, num_views: int, seed: int) -> dict[str, torch.Tensor]:
+def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:
+    """Best square-matmul throughput as nn.Linear computes it (x @ W^T), GFLOP/s. (On a CPU
+    without native bf16, a plain bf16 `a @ b` takes a generic kernel ~40x slower still.)"""
+    a, b = torch.randn(n, n, device=device).to(dtype), torch.randn(n, n, device=device).to(dtype)
+    return 2 * n**3 / best_seconds(lambda: torch.nn.functional.linear(a, b), device, reps) / 1e9
+
+
+def conv_gflops(device: torch.device, dtype: torch.dtype, reps: int = 3) -> float:
+    """Best forward throughput of the encoder's typical layer (3x3, 32->32, 41x41 maps,
+    batch 256, channels-last), GFLOP/s."""
+    x = torch.randn(256, 32, 41, 41, device=device).to(dtype, memory_format=torch.channels_last)
+    w = torch.randn(32, 32, 3, 3, device=device).to(dtype, memory_format=torch.channels_last)
+    flops = 2 * 256 * 32 * 32 * 9 * 39 * 39
+    with torch.no_grad():
+        return flops / best_seconds(lambda: torch.nn.functional.conv2d(x, w), device, reps) / 1e9
+
+
+def peaks(device: torch.device) -> dict[str, float]:
+    return {f"{p}_{kind}_gflops": fn(device, dtype) for p, dtype in DTYPES.items()
+            for kind, fn in (("matmul", matmul_gflops), ("conv", conv_gflops))}
+
+
+def describe(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"CUDA {torch.cuda.get_device_name(device)}"
+    native = torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    return (f"CPU, {torch.backends.cpu.get_cpu_capability()} kernels, oneDNN bf16 "
+            f"{'native (AVX512-BF16/AMX)' if native else 'NOT native: bf16 runs on generic kernels'}")
+
+
+def make_batch(batch_size: int, num_views: int, seed: int, device: torch.device) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    return {
+    batch = {
         "obs": torch.randint(0, 256, (batch_size, num_views, *OBS), dtype=torch.uint8, generator=g),
         "next_obs": torch.randint(0, 256, (batch_size, num_views, *OBS), dtype=torch.uint8, generator=g),
         "action": torch.rand(batch_size, ACTION_DIM, generator=g) * 2 - 1,
         "reward": torch.rand(batch_size, generator=g),
         "discount": torch.ones(batch_size),
     }
+    return {k: v.to(device) for k, v in batch.items()}
 
 
-def update_flops(num_views: int, batch_size: int) -> float:
+def make_agent(num_views: int, precision: str, device: torch.device) -> VIBRSAC:
+    return VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(precision=precision), device)
+
+
+def update_flops(num_views: int, batch_size: int, device: torch.device) -> float:
     """FLOPs of one update (convs and matmuls, forward and backward), counted by torch."""
-    agent = VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(), "cpu")
+    agent = make_agent(num_views, "fp32", device)
     agent.encoder.fused_inference = False  # the counter does not see oneDNN's fused conv
-    batch = make_batch(batch_size, num_views, 0)
+    batch = make_batch(batch_size, num_views, 0, device)
     with FlopCounterMode(display=False) as counter:
         agent.update(batch)
     return float(counter.get_total_flops())
 
 
-def time_updates(num_views: int, precision: str, batch_size: int, warmup: int, reps: int) -> dict[str, float]:
-    agent = VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(precision=precision), "cpu")
-    batch = make_batch(batch_size, num_views, 0)
+def time_updates(num_views: int, precision: str, batch_size: int, warmup: int, reps: int,
+                 device: torch.device) -> dict[str, float]:
+    agent = make_agent(num_views, precision, device)
+    batch = make_batch(batch_size, num_views, 0, device)
     for _ in range(warmup):
         agent.update(batch)
     wall, cpu = [], []
     for _ in range(reps):
+        synchronize(device)
         c0, w0 = time.process_time(), time.perf_counter()
-        agent.update(batch)
+        agent.update(batch)  # ends with the metrics' copy to the host: synchronized
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
     return {"best_s": min(wall), "median_s": statistics.median(wall), "cpu_s": statistics.median(cpu)}
 
 
-def loss_agreement(num_views: int, batch_size: int, updates: int) -> dict[str, float]:
+def _phase_of(event) -> str | None:
+    """The ``vibr::`` phase an op ran in (its nearest labelled ancestor)."""
+    parent = event.cpu_parent
+    while parent is not None:
+        if parent.name.startswith("vibr::"):
+            return parent.name[len("vibr::"):]
+        parent = parent.cpu_parent
+    return None
+
+
+def phase_breakdown(num_views: int, precision: str, batch_size: int, warmup: int, updates: int,
+                    device: torch.device) -> dict[str, dict]:
+    """Per-phase wall ms of one update (mean over `updates` profiled updates), and each
+    phase's costliest op by self time."""
+    agent = make_agent(num_views, precision, device)
+    agent.synchronize_phases = True
+    batch = make_batch(batch_size, num_views, 0, device)
+    for _ in range(warmup):
+        agent.update(batch)
+    activities = [torch.profiler.ProfilerActivity.CPU]
+    if device.type == "cuda":
+        activities.append(torch.profiler.ProfilerActivity.CUDA)
+    synchronize(device)
+    start = time.perf_counter()
+    with torch.profiler.profile(activities=activities) as prof:
+        for _ in range(updates):
+            with torch.profiler.record_function("vibr_update"):
+                agent.update(batch)
+    wall = (time.perf_counter() - start) / updates
+    events = prof.events()
+    phase_us: dict[str, float] = collections.defaultdict(float)
+    op_us: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    update_us = 0.0
+    for event in events:
+        if event.name.startswith("vibr::"):
+            phase_us[event.name[len("vibr::"):]] += event.cpu_time_total
+        elif event.name == "vibr_update":
+            update_us += event.cpu_time_total
+        elif event.name.startswith("aten::") or "::" in event.name:
+            phase = _phase_of(event)
+            if phase is not None:
+                op_us[phase][event.name] += event.self_cpu_time_total
+    rows = {}
+    for phase in [*PHASES, *(p for p in phase_us if p not in PHASES)]:
+        if phase not in phase_us:
+            continue
+        top = op_us[phase].most_common(1)
+        rows[phase] = {"ms": phase_us[phase] / updates / 1e3,
+                       "top_op": f"{top[0][0]} {top[0][1] / updates / 1e3:.0f} ms" if top else ""}
+    tagged = sum(r["ms"] for r in rows.values())
+    rows["untagged"] = {"ms": max(update_us / updates / 1e3 - tagged, 0.0), "top_op": "Python, checks"}
+    return {"rows": rows, "update_ms": update_us / updates / 1e3, "wall_ms": wall * 1e3}
+
+
+def loss_agreement(num_views: int, batch_size: int, updates: int, device: torch.device) -> dict[str, float]:
     """Mean losses over `updates` updates, fp32 vs bf16, same initial weights and batches."""
     means = {}
     for precision in ("fp32", "bf16"):
-        agent = VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(precision=precision), "cpu")
-        history = [agent.update(make_batch(batch_size, num_views, 1000 + i)) for i in range(updates)]
+        agent = make_agent(num_views, precision, device)
+        history = [agent.update(make_batch(batch_size, num_views, 1000 + i, device)) for i in range(updates)]
         means[precision] = {k: statistics.fmean(h[k] for h in history) for k in ("critic_loss", "actor_loss")}
     return {
         f"{k}_rel_diff": abs(means["bf16"][k] - means["fp32"][k]) / abs(means["fp32"][k])
@@ -92,52 +218,74 @@ def loss_agreement(num_views: int, batch_size: int, updates: int) -> dict[str, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=list(RUNS))
+    parser.add_argument("--profile-run", default="K2_bf16", choices=[*RUNS, "none"],
+                        help="the run whose update is broken down by phase")
+    parser.add_argument("--profile-updates", type=int, default=2)
     parser.add_argument("--loss-updates", type=int, default=100)
     args = parser.parse_args()
+    device = torch.device(args.device)
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()[0]
 
-    peak = matmul_gflops()
-    flops = {k: update_flops(k, args.batch) for k in (1, 2)}
-    runs = {
-        "K1": (1, "fp32"),
-        "K2": (2, "fp32"),
-        "K2_bf16": (2, "bf16"),
-    }
-    results = {name: time_updates(k, p, args.batch, args.warmup, args.reps) for name, (k, p) in runs.items()}
-    peak_after = matmul_gflops()  # the machine is shared: bracket the timings
-
+    peak = peaks(device)
+    views = {RUNS[name][0] for name in [*args.runs, args.profile_run] if name in RUNS}
+    flops = {k: update_flops(k, args.batch, device) for k in sorted(views)}
+    results = {name: time_updates(*RUNS[name], args.batch, args.warmup, args.reps, device) for name in args.runs}
+    breakdown = None
+    if args.profile_run != "none":
+        breakdown = phase_breakdown(*RUNS[args.profile_run], args.batch, 1, args.profile_updates, device)
+    peak_after = peaks(device)  # the machine may be shared: bracket the timings
     load_after = os.getloadavg()[0]
-    print(f"threads={args.threads} batch={args.batch} best of {args.reps} after {args.warmup} warm-up updates; "
-          f"load average {load_before:.1f} before, {load_after:.1f} after (other processes share the CPUs)")
-    print(f"fp32 matmul: {peak:.0f} GFLOP/s before, {peak_after:.0f} after")
-    print(f"{'run':8} {'GFLOP':>7} {'best ms':>9} {'median ms':>10} {'cpu s':>7} {'GFLOP/s':>8} {'% peak':>7}")
-    summary: dict[str, float] = {}
-    for name, (k, _) in runs.items():
+
+    print(f"{describe(device)}; threads={args.threads} batch={args.batch} best of {args.reps} after "
+          f"{args.warmup} warm-up updates; load average {load_before:.1f} before, {load_after:.1f} after")
+    print("peaks (GFLOP/s, before / after):  " + ",  ".join(
+        f"{name[:-7].replace('_', ' ')} {peak[name]:.0f} / {peak_after[name]:.0f}" for name in peak))
+    print(f"{'run':8} {'GFLOP':>7} {'best ms':>9} {'median ms':>10} {'cpu s':>7} {'GFLOP/s':>8} "
+          f"{'% matmul':>9} {'% conv':>7}   (shares of the same precision's peaks, before)")
+    summary: dict[str, object] = {}
+    for name in args.runs:
+        k, precision = RUNS[name]
         r = results[name]
         achieved = flops[k] / r["best_s"] / 1e9
+        matmul_share = achieved / peak[f"{precision}_matmul_gflops"]
+        conv_share = achieved / peak[f"{precision}_conv_gflops"]
         print(f"{name:8} {flops[k] / 1e9:7.1f} {r['best_s'] * 1e3:9.0f} {r['median_s'] * 1e3:10.0f} "
-              f"{r['cpu_s']:7.2f} {achieved:8.0f} {100 * achieved / peak:6.0f}%")
-        summary[f"{name}_ms"] = round(r["best_s"] * 1e3, 1)
-        summary[f"{name}_median_ms"] = round(r["median_s"] * 1e3, 1)
-        summary[f"{name}_cpu_ms"] = round(r["cpu_s"] * 1e3, 1)
-        summary[f"{name}_gflops"] = round(achieved, 1)
-        summary[f"{name}_gflop_per_update"] = round(flops[k] / 1e9, 2)
+              f"{r['cpu_s']:7.2f} {achieved:8.0f} {100 * matmul_share:8.0f}% {100 * conv_share:6.0f}%")
+        summary |= {f"{name}_ms": round(r["best_s"] * 1e3, 1), f"{name}_median_ms": round(r["median_s"] * 1e3, 1),
+                    f"{name}_cpu_ms": round(r["cpu_s"] * 1e3, 1), f"{name}_gflops": round(achieved, 1),
+                    f"{name}_gflop_per_update": round(flops[k] / 1e9, 2),
+                    f"{name}_matmul_share": round(matmul_share, 3), f"{name}_conv_share": round(conv_share, 3)}
+    if breakdown is not None:
+        k, _ = RUNS[args.profile_run]
+        total = breakdown["update_ms"]
+        print(f"\nphases of one {args.profile_run} update (PyTorch profiler, mean of {args.profile_updates}; "
+              f"{total:.0f} ms profiled, {breakdown['wall_ms']:.0f} ms wall, "
+              f"{flops[k] / 1e9 / (total / 1e3):.0f} GFLOP/s)")
+        print(f"| {'phase':16} | {'ms':>7} | {'%':>5} | costliest op | what |")
+        print(f"|{'-' * 18}|{'-' * 9}|{'-' * 7}|---|---|")
+        for phase, row in breakdown["rows"].items():
+            print(f"| {phase:16} | {row['ms']:7.1f} | {100 * row['ms'] / total:5.1f} | {row['top_op']} | "
+                  f"{PHASES.get(phase, '')} |")
+        summary["phase_run"] = args.profile_run
+        summary["phase_ms"] = {p: round(r["ms"], 1) for p, r in breakdown["rows"].items()}
     if args.loss_updates > 0:
-        agreement = loss_agreement(2, args.batch, args.loss_updates)
-        print(f"bf16 vs fp32 over {args.loss_updates} updates (same init, same batches): "
+        agreement = loss_agreement(2, args.batch, args.loss_updates, device)
+        print(f"\nbf16 vs fp32 over {args.loss_updates} updates (same init, same batches): "
               f"critic loss {agreement['fp32_critic_loss']:.4f} vs {agreement['bf16_critic_loss']:.4f} "
               f"({100 * agreement['critic_loss_rel_diff']:.2f}%), actor loss {agreement['fp32_actor_loss']:.4f} vs "
               f"{agreement['bf16_actor_loss']:.4f} ({100 * agreement['actor_loss_rel_diff']:.2f}%)")
         summary |= {f"bf16_{k}": round(v, 5) for k, v in agreement.items()}
-    summary["matmul_gflops"] = round(peak, 1)
-    summary["matmul_gflops_after"] = round(peak_after, 1)
-    summary["threads"] = args.threads
-    summary["load_average"] = round(load_before, 2)
+    summary |= {name: round(v, 1) for name, v in peak.items()}
+    summary |= {f"{name[:-7]}_after_gflops": round(v, 1) for name, v in peak_after.items()}
+    summary |= {"device": describe(device), "threads": args.threads, "batch": args.batch,
+                "load_average": round(load_before, 2), "load_average_after": round(load_after, 2)}
     print(json.dumps(summary))
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any, Iterator, Mapping
 
@@ -79,6 +80,11 @@ class VIBRSAC:
         self.device = torch.device(device) if device is not None else default_device()
         if self.device.type == "cpu":
             keep_freed_memory()
+            if self.config.precision == "bf16" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+                warnings.warn(f"precision bf16 on a CPU without native bf16 ({torch.backends.cpu.get_cpu_capability()}, "
+                              "no AVX512-BF16/AMX): its convs run on generic kernels, an update ~15x slower than "
+                              "in fp32 (benchmarks/update_speed.py); use precision fp32 here", RuntimeWarning,
+                              stacklevel=2)
         cfg = self.config
 
         with torch.random.fork_rng(devices=[]):  # seeded init, global RNG untouched
