@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from vibr_learner.agent import VIBRSAC, AgentConfig, task_defaults
+from vibr_learner.agent.objectives import CriticTerms
 from vibr_learner.agent.sac import default_device
 
 OBS = (9, 32, 32)
@@ -90,6 +91,63 @@ def test_a_target_encoder_lags_the_online_one_by_tau_and_feeds_the_target():
                                                  agent.encoder_target.state_dict().values()))
     with pytest.raises(ValueError, match="encoder_target"):
         agent.load_state_dict(shared.state_dict())
+
+
+def test_the_critic_step_takes_the_gradient_of_one_backward_through_critic_and_conv_stack():
+    # The update backpropagates in two stages (critic, then the conv stack through the conv
+    # features' gradient); the gradient must be that of the loss through both at once.
+    agent = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    views = agent.augment(make_batch(8, 2))
+    noise_state = agent.generator.get_state()
+    params = [*agent.encoder.parameters(), *agent.critic.parameters()]
+    target = agent.soft_target(views.next_obs, views.reward, views.discount, views.alpha)
+    features = agent.critic.trunk(agent.encoder(views.obs))
+    q = agent.critic.heads(features, views.action.repeat_interleave(2, dim=0))
+    terms = CriticTerms(q.view(2, 8, 2).transpose(1, 2), target.t(), features.view(8, 2, -1).transpose(0, 1))
+    loss = agent.objective.loss(terms, agent.config.beta, agent.config.fm_weight)
+    expected = torch.autograd.grad(loss, params)
+    agent.generator.set_state(noise_state)  # the same action noise in the target
+    metrics, conv = agent.update_critic(views)
+    assert metrics["critic_loss"].item() == pytest.approx(loss.item(), rel=1e-6)
+    assert not conv.requires_grad and conv.shape == (16, agent.encoder.repr_dim)
+    for p, g in zip(params, expected):
+        assert p.grad is not None and torch.allclose(p.grad, g, rtol=1e-4, atol=1e-7)
+
+
+class WithAuxiliary(VIBRSAC):
+    """An agent whose auxiliary loss is half the mean square of the conv features."""
+
+    def auxiliary_loss(self, views, conv):
+        self.seen = (views, conv)
+        return 0.5 * conv.pow(2).mean()
+
+
+def test_an_auxiliary_loss_trains_the_conv_stack_beside_the_critic_loss():
+    batch = make_batch(8, 2)
+    plain, auxiliary = VIBRSAC(OBS, 2, 2, small_config(), "cpu"), WithAuxiliary(OBS, 2, 2, small_config(), "cpu")
+    encoder = copy.deepcopy(auxiliary.encoder)  # the weights the hook's loss saw
+    plain.update(batch)
+    metrics = auxiliary.update(batch)
+    views, conv = auxiliary.seen
+    assert views.obs.shape == (16, *OBS) and views.next_obs.shape == (16, *OBS)
+    assert conv.shape == (16, encoder.repr_dim) and conv.requires_grad
+    extra = torch.autograd.grad(0.5 * encoder(views.obs).pow(2).mean(), list(encoder.parameters()))
+    assert metrics["auxiliary_loss"] == pytest.approx(0.5 * conv.detach().pow(2).mean().item(), rel=1e-6)
+    for mine, theirs, g in zip(auxiliary.encoder.parameters(), plain.encoder.parameters(), extra):
+        assert torch.allclose(mine.grad - theirs.grad, g, rtol=1e-3, atol=1e-6)
+    for mine, theirs in zip(auxiliary.critic.parameters(), plain.critic.parameters()):
+        assert torch.allclose(mine.grad, theirs.grad)  # the critic's own gradient is untouched
+    assert "auxiliary_loss" not in plain.update(batch)
+
+
+def test_an_update_names_its_phases_for_the_profiler():
+    agent = VIBRSAC(OBS, 2, 2, small_config(), "cpu")
+    with torch.profiler.profile() as profile:
+        agent.update(make_batch(4, 2))
+    phases = ("augment", "target", "encoder_forward", "critic_forward", "critic_backward", "encoder_backward",
+              "actor", "temperature", "optimizer", "ema", "metrics")
+    names = {event.name for event in profile.events()}
+    assert {f"vibr::{phase}" for phase in phases} <= names
 
 
 def test_critic_gradient_clipping_bounds_the_step_and_logs_the_norm_before_it():
