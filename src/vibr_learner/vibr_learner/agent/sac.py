@@ -245,8 +245,7 @@ class VIBRSAC:
         self._check_batch(batch)
         with self._phase("augment"):
             dev = self.device
-            obs = batch["obs"].to(dev, non_blocking=True)
-            b, k = obs.shape[:2]
+            b, k = batch["obs"].shape[:2]
             shifted = [random_shift(batch[key].to(dev, non_blocking=True).flatten(0, 1), self.config.aug_pad,
                                     self.generator) for key in ("obs", "next_obs")]
             obs, next_obs = (self._conv_input(images) for images in shifted)
