@@ -69,6 +69,16 @@ print(policy.act(np.zeros((2, 9, 32, 32), np.uint8)).tolist())
     assert len(json.loads(out.stdout.strip().splitlines()[-1])) == 2
 
 
+def test_the_control_period_travels_with_the_policy(tmp_path, agent):
+    export_policy(agent, tmp_path / "policy.pt", {**META, "control_period_s": 0.05})
+    assert load_policy(tmp_path / "policy.pt", "cpu").control_period_s == 0.05
+    export_policy(agent, tmp_path / "old.pt", META)  # as policies exported before it was recorded
+    assert load_policy(tmp_path / "old.pt", "cpu").control_period_s is None
+    for bad in (0.0, -0.08, "0.08", float("nan")):
+        with pytest.raises(ValueError, match="control_period_s must be a positive number of seconds"):
+            export_policy(agent, tmp_path / "bad.pt", {**META, "control_period_s": bad})
+
+
 def test_bad_metadata_input_and_files_are_clear_errors(tmp_path, agent):
     with pytest.raises(ValueError, match="lacks"):
         export_policy(agent, tmp_path / "policy.pt", {"task": "walker_walk"})

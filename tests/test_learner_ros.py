@@ -79,6 +79,10 @@ def test_a_run_killed_with_kill_9_resumes_from_its_last_checkpoint(processes, ro
         assert (run / name).stat().st_size > 0
     assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]  # no temp file left
     assert "done: 220 steps" in out
+    # Exported with the period it was trained at (cartpole: action repeat 8 x 10 ms), which the policy node acts at.
+    from vibr_learner.export import load_policy
+
+    assert load_policy(run / "policy.pt", "cpu").control_period_s == pytest.approx(0.08)
 
 
 def _alive(pid: int) -> bool:

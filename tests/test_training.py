@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vibr_learner.export import load_policy
 from vibr_learner.config import PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
 from vibr_learner.run_dir import CsvLog, RunDir
 from vibr_learner.training import StepTimeout, Trainer, TrainingError
@@ -256,6 +257,8 @@ def test_the_time_limit_ends_training_with_its_results(world, tmp_path):
     assert summary["time_limited"] and not summary["stopped"] and 0 < summary["steps"] < 100_000
     assert run.checkpoint_steps()[0] == summary["steps"] and run.policy_path.exists()
     assert int(run.eval_log.rows()[-1]["step"]) == summary["steps"]
+    # The policy records the period it was trained at: cartpole's action repeat 8 x its 10 ms control timestep.
+    assert load_policy(run.policy_path, "cpu").control_period_s == pytest.approx(0.08)
 
 
 def test_recorded_episodes_fill_the_replay_and_count_as_initial_collection(world, tmp_path):

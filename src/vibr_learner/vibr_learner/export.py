@@ -29,6 +29,9 @@ METADATA_FILE = "metadata.json"
 # model's Python code; keep its FutureWarnings out of users' logs.
 _JIT_WARNING = r"`torch\.jit\.\w+` is deprecated"
 REQUIRED_METADATA = ("task", "action_low", "action_high", "observer", "step")
+# Seconds between two of the policy's observations in training (action repeat x the task's control
+# timestep): its frame stack encodes velocities at this spacing, so it must act at this period.
+CONTROL_PERIOD = "control_period_s"
 
 
 class PolicyModule(nn.Module):
@@ -54,13 +57,17 @@ class PolicyModule(nn.Module):
 def export_policy(agent: Any, path: str | os.PathLike, metadata: dict[str, Any]) -> dict[str, Any]:
     """Writes the agent's policy and `metadata` to one TorchScript file (atomically).
 
-    `metadata` needs task, action_low, action_high, observer and step; image_size,
+    `metadata` needs task, action_low, action_high, observer and step, and should hold
+    `control_period_s` (a policy without it is served on every camera frame); image_size,
     frame_stack and algo are taken from the agent (and must agree when given).
     Returns the metadata as written.
     """
     missing = [k for k in REQUIRED_METADATA if k not in metadata]
     if missing:
         raise ValueError(f"export metadata lacks {missing}")
+    period = metadata.get(CONTROL_PERIOD)
+    if period is not None and not (isinstance(period, (int, float)) and 0 < period < float("inf")):
+        raise ValueError(f"metadata {CONTROL_PERIOD} must be a positive number of seconds, got {period!r}")
     channels, height, width = agent.obs_shape
     derived = {"image_size": height, "frame_stack": channels // 3, "algo": agent.config.algo,
                "obs_shape": [channels, height, width], "action_dim": agent.action_dim}
@@ -94,6 +101,9 @@ class ExportedPolicy:
         self.obs_shape = tuple(metadata["obs_shape"])
         self.action_low = np.asarray(metadata["action_low"], np.float32)
         self.action_high = np.asarray(metadata["action_high"], np.float32)
+        period = metadata.get(CONTROL_PERIOD)
+        # None for policies exported before the period was recorded.
+        self.control_period_s: float | None = float(period) if period is not None else None
 
     @torch.no_grad()
     def act(self, stacks: np.ndarray) -> np.ndarray:

@@ -387,12 +387,15 @@ class Trainer:
         raise TrainingError(f"no usable checkpoint in {self.run.checkpoints}: " + "; ".join(errors))
 
     def export(self) -> None:
-        """The single-view policy of view 0, as the policy node loads it."""
+        """The single-view policy of view 0, as the policy node loads it, with the control period
+        it was trained at when the environment knows it (the policy node acts at that period)."""
+        period = getattr(self.envs[0], "control_period_s", None)
         export_policy(self.agent, self.run.policy_path, {
             "task": self.config.task, "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(), "image_size": self.config.image_size,
             "frame_stack": self.config.frame_stack, "observer": self.config.observers[0],
             "algo": self.config.algo, "step": self.state.step,
+            **({"control_period_s": float(period)} if period else {}),
         })
 
 

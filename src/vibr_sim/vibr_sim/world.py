@@ -90,6 +90,8 @@ class World:
         self.action_high = np.asarray(spec.maximum, np.float64).copy()
         self.action_dim = int(spec.shape[0])
         self.action_repeat = self.spec.action_repeat
+        # Simulated seconds per agent step: what a policy trained here expects between its frames.
+        self.control_period_s = self.action_repeat * float(self._env.control_timestep())
         self.image_size = (int(height), int(width))
         joints = [j for j in range(model.njnt)
                   if int(model.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]

@@ -87,7 +87,7 @@ class RosEnvironment:
         self.task = task
         self.timeout_s = timeout_s
         self._timeout_error = timeout_error
-        self.action_low, self.action_high = action_bounds(task)
+        self.action_low, self.action_high, self._control_timestep_s = task_constants(task)
         self.action_dim = len(self.action_low)
         self.action_repeat = 1
         self.observer_names: list[str] = []
@@ -137,6 +137,11 @@ class RosEnvironment:
         self._deliver(step)
 
     # --- the World shape -----------------------------------------------------------------
+    @property
+    def control_period_s(self) -> float:
+        """Simulated seconds per agent step (the action repeat comes with the step info)."""
+        return self.action_repeat * self._control_timestep_s
+
     def wait_ready(self, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> None:
         """Waits until the reset service is up and every topic is matched both ways."""
         deadline = time.monotonic() + timeout_s
@@ -255,8 +260,9 @@ def _header(ns: int):
     return Header(stamp=to_stamp(ns))
 
 
-def action_bounds(task: str) -> tuple[np.ndarray, np.ndarray]:
-    """The task's action bounds, read from its dm_control action spec (no rendering)."""
+def task_constants(task: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """The task's action bounds and control timestep (s), read from its dm_control environment
+    (no rendering)."""
     from dm_control import suite
 
     from vibr_sim.tasks import get_task
@@ -264,9 +270,10 @@ def action_bounds(task: str) -> tuple[np.ndarray, np.ndarray]:
     spec = get_task(task)
     env = suite.load(spec.domain, spec.task)
     action_spec = env.action_spec()
+    control_timestep = float(env.control_timestep())
     env.close()
     return (np.asarray(action_spec.minimum, dtype=np.float64).copy(),
-            np.asarray(action_spec.maximum, dtype=np.float64).copy())
+            np.asarray(action_spec.maximum, dtype=np.float64).copy(), control_timestep)
 
 
 # --- parameters ---------------------------------------------------------------------------
