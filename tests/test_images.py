@@ -1,14 +1,16 @@
 """vibr_learner.images: every accepted encoding and row padding decode to the same RGB pixels,
-bad messages fail clearly, and fit_to crops to the aspect ratio before resizing."""
+compressed images (JPEG, PNG, as image_transport sends them) decode in the colour order their
+format names, bad messages fail clearly, and fit_to crops to the aspect ratio before resizing."""
 
 from __future__ import annotations
 
 import array
 
+import cv2
 import numpy as np
 import pytest
 
-from vibr_learner.images import SUPPORTED_ENCODINGS, decode_image, fit_to
+from vibr_learner.images import SUPPORTED_ENCODINGS, decode_compressed, decode_image, encode_compressed, fit_to
 
 
 def _rgb(height: int = 30, width: int = 40, seed: int = 0) -> np.ndarray:
@@ -34,6 +36,19 @@ def encode(rgb: np.ndarray, encoding: str, padding: int = 0, alpha_seed: int = 1
     padded = np.full((h, rows.shape[1] + padding), 0xAB, dtype=np.uint8)
     padded[:, : rows.shape[1]] = rows
     return padded.shape[1], padded.tobytes()
+
+
+def photo(height: int = 480, width: int = 640) -> np.ndarray:
+    """A natural picture at a camera's resolution (scikit-image's astronaut, resized): what
+    JPEG's error is judged on, unlike noise, which no codec compresses well."""
+    from skimage import data
+
+    return np.ascontiguousarray(cv2.resize(data.astronaut(), (width, height), interpolation=cv2.INTER_AREA))
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
 
 
 def grey(rgb: np.ndarray) -> np.ndarray:
@@ -122,3 +137,51 @@ def test_fit_to_rejects_what_is_not_an_rgb_image() -> None:
         fit_to(np.zeros((10, 10, 3), np.float32), 84)
     with pytest.raises(ValueError, match="positive"):
         fit_to(_rgb(), 0)
+
+
+def test_jpeg_at_quality_90_decodes_within_its_error_in_the_right_colour_order() -> None:
+    rgb = photo()
+    format, data = encode_compressed(rgb, "jpeg", jpeg_quality=90)
+    assert format == "rgb8; jpeg compressed bgr8" and len(data) < rgb.nbytes / 5
+    decoded = decode_compressed(format, data)
+    assert decoded.shape == (480, 640, 3) and decoded.dtype == np.uint8
+    assert psnr(decoded, rgb) >= 30.0
+    # Red and blue swapped would be far off: the order named by the format is what was applied.
+    assert psnr(decoded[..., ::-1], rgb) < 25.0
+    assert psnr(decode_compressed("rgb8; jpeg compressed rgb8", data)[..., ::-1], rgb) >= 30.0
+
+
+@pytest.mark.parametrize("format, pixels", [
+    ("rgb8; png compressed bgr8", lambda rgb: rgb[..., ::-1]),   # image_transport (colour)
+    ("bgr8; png compressed bgr8", lambda rgb: rgb[..., ::-1]),
+    ("rgb8; png compressed rgb8", lambda rgb: rgb),              # a codec given RGB order
+    ("png", lambda rgb: rgb[..., ::-1]),                         # older plugins: the codec only
+    ("bgra8; png compressed bgra8", lambda rgb: np.dstack([rgb[..., ::-1], np.full(rgb.shape[:2], 7, np.uint8)])),
+    ("rgba8; png compressed rgba8", lambda rgb: np.dstack([rgb, np.full(rgb.shape[:2], 7, np.uint8)])),
+], ids=["rgb8-bgr", "bgr8-bgr", "rgb8-rgb", "legacy", "bgra8", "rgba8"])
+def test_png_decodes_to_the_exact_pixels_in_the_order_its_format_names(format, pixels) -> None:
+    rgb = _rgb(48, 64)
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(pixels(rgb)))
+    np.testing.assert_array_equal(decode_compressed(format, data.tobytes()), rgb)
+
+
+def test_grey_compressed_images_become_three_equal_channels() -> None:
+    rgb = _rgb(48, 64)
+    ok, data = cv2.imencode(".png", rgb[..., 0])
+    np.testing.assert_array_equal(decode_compressed("mono8; png compressed ", data.tobytes()), grey(rgb))
+    format, data = encode_compressed(rgb, "png")
+    np.testing.assert_array_equal(decode_compressed(format, data), rgb)  # PNG is lossless
+
+
+def test_bad_compressed_images_fail_clearly() -> None:
+    with pytest.raises(ValueError, match="unsupported compressed image format 'qoi'"):
+        decode_compressed("qoi", b"qoif")
+    with pytest.raises(ValueError, match="unsupported compressed image format"):
+        decode_compressed("16UC1; compressedDepth png", b"")
+    with pytest.raises(ValueError, match="100 bytes of 'rgb8; jpeg compressed bgr8' data do not decode"):
+        decode_compressed("rgb8; jpeg compressed bgr8", bytes(100))
+    ok, depth = cv2.imencode(".png", np.zeros((4, 4), np.uint16))
+    with pytest.raises(ValueError, match="uint16; only 8-bit"):
+        decode_compressed("16UC1; png compressed ", depth.tobytes())
+    with pytest.raises(ValueError, match="jpeg_quality"):
+        encode_compressed(_rgb(), "jpeg", jpeg_quality=0)

@@ -25,23 +25,25 @@ from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.export import export_policy, load_policy
 from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import Observation, ObservationJoiner, PolicyServer, StepMark
+from vibr_learner.serving import ControlPacer, Observation, ObservationJoiner, PolicyServer, StepMark
 
 IMAGE_SIZE = 32
 ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
 
 
 def make_policy(path: Path, nan: bool = False, task: str = "test_task", action_low=ACTION_LOW,
-                action_high=ACTION_HIGH) -> Path:
+                action_high=ACTION_HIGH, control_period_s: float | None = None) -> Path:
     """A freshly initialised, small VIBR-SAC agent exported as a deployable policy; with
-    ``nan`` its actor's output bias is NaN, so every action it computes is NaN."""
+    ``nan`` its actor's output bias is NaN, so every action it computes is NaN. Without
+    ``control_period_s`` it is like a policy exported before the period was recorded."""
     config = AgentConfig(hidden_dim=32, feature_dim=16, num_filters=8)
     agent = VIBRSAC((9, IMAGE_SIZE, IMAGE_SIZE), action_dim=len(action_low), num_views=2, config=config,
                     device="cpu")
     if nan:
         agent.actor.policy[-1].bias.data[0] = math.nan
     export_policy(agent, path, {"task": task, "action_low": action_low, "action_high": action_high,
-                                "observer": "C0-train-cam0-seed0", "step": 0})
+                                "observer": "C0-train-cam0-seed0", "step": 0,
+                                **({"control_period_s": control_period_s} if control_period_s else {})})
     return path
 
 
@@ -186,6 +188,87 @@ def test_a_frame_waits_for_its_step_mark_when_a_simulator_publishes_one():
     for stamp in (10, 11, 12):
         joiner.add_step(stamp, StepMark(3, stamp, False))
     assert joiner.dropped == 1
+
+
+def camera_stamps(rate_hz: float, seconds: float, start_ns: int = 1_700_000_000_000_000_000) -> list[int]:
+    """A camera's stamps: exposures at its rate, to the nanosecond."""
+    return [start_ns + round(i * 1e9 / rate_hz) for i in range(int(seconds * rate_hz))]
+
+
+def spacings_ms(stamps: list[int]) -> np.ndarray:
+    return np.diff(np.asarray(stamps, dtype=np.int64)) / 1e6
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 100.0, 12.5, 24.0])
+def test_a_camera_at_or_above_the_control_rate_is_acted_on_once_per_period(rate_hz):
+    pacer = ControlPacer(0.08)
+    stamps = camera_stamps(rate_hz, 20.0)
+    taken = [s for s in stamps if pacer.take(s)]
+    rate = (len(taken) - 1) / ((taken[-1] - taken[0]) / 1e9)
+    assert rate == pytest.approx(12.5, abs=0.2)
+    # Frames are the two whole numbers of frame intervals around the period apart, 80 ms on
+    # average: at 30 Hz 67 and 100 ms, at 100 Hz exactly 80 ms.
+    gaps = spacings_ms(taken)
+    interval = 1000.0 / rate_hz
+    bracket = {math.floor(80.0 / interval + 1e-9), math.ceil(80.0 / interval - 1e-9)}
+    assert set(np.round(gaps / interval).astype(int)) <= bracket, sorted(set(np.round(gaps, 1)))
+    assert np.all(np.abs(gaps / interval - np.round(gaps / interval)) < 1e-3)
+    assert np.mean(gaps) == pytest.approx(80.0, abs=0.5)
+    if rate_hz in (30.0, 100.0):
+        assert np.all(np.abs(gaps - 80.0) <= 20.0 + 1e-3)
+    assert not pacer.camera_slower and pacer.skipped == len(stamps) - len(taken)
+
+
+def test_a_camera_slower_than_the_control_period_has_every_frame_acted_on():
+    pacer = ControlPacer(0.08)
+    stamps = camera_stamps(10.0, 5.0)
+    assert all(pacer.take(s) for s in stamps)
+    assert pacer.camera_slower and pacer.frame_interval_s == pytest.approx(0.1)
+
+
+def test_the_pacer_starts_again_after_a_gap_and_when_stamps_go_back():
+    pacer = ControlPacer(0.08)
+    stamps = camera_stamps(30.0, 1.0)
+    taken = [s for s in stamps if pacer.take(s)]
+    later = [s + 2_000_000_000 for s in stamps]  # two seconds without frames
+    after = [s for s in later if pacer.take(s)]
+    assert after[0] == later[0]  # the first frame after the gap is acted on
+    assert np.all(np.abs(spacings_ms(after) - 80.0) <= 20.0 + 1e-3)
+    assert pacer.take(stamps[0])  # the clock went back (a replayed recording): a new grid
+    assert len(taken) > 10
+
+
+def test_paced_frame_stacks_hold_the_frames_one_period_apart(policy_file):
+    """The stack the policy sees holds the frames acted on (not every frame the camera sent),
+    so its velocities are those of training; a simulator's steps are never skipped."""
+    policy = load_policy(policy_file, device="cpu")
+    paced = PolicyServer(policy, control_period_s=0.08)
+    frames = [paced.frame("rgb8", 48, 64, 64 * 3, f.tobytes())[None] for f in camera_frames(12)]
+    stamps = camera_stamps(30.0, 0.4)
+    decisions = [paced.offer(Observation(s, frames[i]), now_s=(s - stamps[0]) / 1e9) for i, s in enumerate(stamps)]
+    acted = [i for i, d in enumerate(decisions) if d is not None]
+    assert acted == [0, 2, 5, 7, 10]  # 0, 67, 167, 233, 333 ms: nearest the 80 ms grid
+    reference = PolicyServer(policy)  # acts on everything it is given: only the acted frames
+    for i in acted:
+        expected = reference.act(Observation(stamps[i], frames[i]), now_s=(stamps[i] - stamps[0]) / 1e9)
+        np.testing.assert_array_equal(decisions[i].action, expected.action)
+        assert not decisions[i].restarted or i == 0
+    marked = [paced.offer(Observation(stamps[-1] + k, frames[k], StepMark(0, k, k == 0)), 1.0 + k * 1e-3)
+              for k in range(5)]  # steps of a simulator 1 ns apart: each is one control period of its time
+    assert all(d is not None for d in marked)
+    with pytest.raises(ValueError, match="must exceed the control period"):
+        PolicyServer(policy, gap_timeout_s=0.05, control_period_s=0.08)
+
+
+def test_a_repeated_step_is_answered_again_with_the_same_action(policy_file):
+    server = PolicyServer(load_policy(policy_file, device="cpu"))
+    frame = server.frame("rgb8", 48, 64, 64 * 3, camera_frames(1)[0].tobytes())[None]
+    first = server.act(Observation(100, frame, StepMark(2, 5, False)), now_s=10.0)
+    assert server.answer_again(100, now_s=10.05) is None  # a copy on its way with the answer: no echo
+    assert server.answer_again(99, now_s=10.5) is None    # not the step answered last
+    again = server.answer_again(100, now_s=10.5)
+    assert again is first and (again.episode_index, again.step_index) == (2, 5)
+    assert server.answer_again(100, now_s=10.55) is None and server.answer_again(100, now_s=10.7) is first
 
 
 def test_latency_stats_report_percentiles_of_the_window():

@@ -1,8 +1,9 @@
-"""``sensor_msgs/Image`` payloads -> the RGB input a policy was trained on.
+"""``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` payloads -> the RGB input a
+policy was trained on (and RGB -> compressed payloads, for the recorder).
 
 ROS-free on purpose: the policy node, the learner's synchronizer and the MCAP reader all
 turn image messages into ``H x W x 3 uint8`` RGB arrays, and only this module knows the
-encodings. Real cameras publish whatever their driver does (BGR, with alpha, grey, rows
+encodings and the compressed formats. Real cameras publish whatever their driver does (BGR, with alpha, grey, rows
 padded to an alignment), so everything here checks sizes and fails with a clear
 ``ValueError`` instead of producing a silently wrong picture.
 """
@@ -61,6 +62,69 @@ def decode_image(encoding: str, height: int, width: int, step: int, data) -> np.
     if conversion is None:
         return pixels
     return cv2.cvtColor(pixels, conversion)
+
+
+# Codecs of image_transport's ``compressed`` transport, by the name its format string uses.
+COMPRESSED_CODECS: dict[str, str] = {"jpeg": ".jpg", "jpg": ".jpg", "png": ".png"}
+_COMPRESSED_TO_RGB = {(3, "bgr"): cv2.COLOR_BGR2RGB, (3, "rgb"): None,
+                      (4, "bgr"): cv2.COLOR_BGRA2RGB, (4, "rgb"): cv2.COLOR_RGBA2RGB}
+
+
+def _parse_format(format: str) -> tuple[str, str]:
+    """``"rgb8; jpeg compressed bgr8"`` -> ("jpeg", "bgr"); the older ``"jpeg"`` -> ("jpeg", "bgr").
+
+    The part after ``compressed`` names the channel order the codec was given (image_transport
+    converts colour images to bgr8, OpenCV's order, before encoding); without it the data is in
+    OpenCV's order, as the older plugins that wrote only the codec name did.
+    """
+    text = format.strip().lower()
+    if ";" in text:
+        _, text = (part.strip() for part in text.split(";", 1))
+    words = text.split()
+    if not words or words[0] not in COMPRESSED_CODECS:
+        raise ValueError(f"unsupported compressed image format {format!r}; supported: JPEG and PNG as "
+                         f"image_transport's compressed transport writes them (e.g. 'rgb8; jpeg compressed bgr8')")
+    order = words[2] if len(words) >= 3 and words[1] == "compressed" else "bgr"
+    return words[0], "rgb" if order.startswith("rgb") else "bgr"
+
+
+def decode_compressed(format: str, data) -> np.ndarray:
+    """A ``sensor_msgs/CompressedImage`` (``format``, ``data``) as ``H x W x 3`` uint8 RGB.
+
+    JPEG and PNG are decoded with OpenCV; the colour order comes from the format string
+    (``<encoding>; <codec> compressed <order>``). Grey images are replicated to three channels,
+    alpha is dropped; 16-bit PNGs (depth images) and anything that does not decode raise
+    ``ValueError`` naming the problem.
+    """
+    codec, order = _parse_format(format)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED) if buffer.size else None
+    if image is None:
+        raise ValueError(f"{buffer.size} bytes of {format!r} data do not decode as an image")
+    if image.dtype != np.uint8:
+        raise ValueError(f"{format!r} image is {image.dtype}; only 8-bit images are supported")
+    if image.ndim == 2 or image.shape[2] == 1:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    conversion = _COMPRESSED_TO_RGB.get((image.shape[2], order), -1)
+    if conversion == -1:
+        raise ValueError(f"{format!r} image has {image.shape[2]} channels; supported: 1, 3 or 4")
+    return image if conversion is None else cv2.cvtColor(image, conversion)
+
+
+def encode_compressed(rgb: np.ndarray, codec: str = "jpeg", jpeg_quality: int = 90) -> tuple[str, bytes]:
+    """An ``H x W x 3`` uint8 RGB image as image_transport's compressed transport sends it:
+    (``format``, ``data``), e.g. ``("rgb8; jpeg compressed bgr8", b"...")``."""
+    if codec not in ("jpeg", "png"):
+        raise ValueError(f"codec must be 'jpeg' or 'png', got {codec!r}")
+    if not 1 <= int(jpeg_quality) <= 100:
+        raise ValueError(f"jpeg_quality must be within 1..100, got {jpeg_quality!r}")
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"expected an H x W x 3 uint8 image, got shape {rgb.shape} {rgb.dtype}")
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if codec == "jpeg" else []
+    ok, data = cv2.imencode(COMPRESSED_CODECS[codec], cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {rgb.shape} image as {codec}")
+    return f"rgb8; {codec} compressed bgr8", data.tobytes()
 
 
 def _target_hw(size: ImageSize) -> tuple[int, int]:

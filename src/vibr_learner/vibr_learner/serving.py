@@ -1,14 +1,17 @@
 """What the policy node does with each observation, without ROS: camera image -> policy input,
-views of one stamp joined, frame stack kept (and restarted), action computed and guarded.
+views of one stamp joined, frames picked at the trained control period, frame stack kept (and
+restarted), action computed and guarded, a simulator's repeated step answered again.
 
 The node (``vibr_learner.nodes.policy``) only maps topics and parameters onto this, so the
 behaviour a robot sees is tested here directly: every accepted encoding gives the action of
-the equivalent rgb8 image, a non-finite policy output never leaves as an action, and the
-frame stack restarts on a new episode or after a gap.
+the equivalent rgb8 image, a non-finite policy output never leaves as an action, the frame
+stack restarts on a new episode or after a gap, and a camera faster than the control period
+is acted on once per period.
 """
 
 from __future__ import annotations
 
+import statistics
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -17,7 +20,7 @@ import numpy as np
 import torch
 
 from vibr_learner.frames import FrameStack
-from vibr_learner.images import decode_image, fit_to
+from vibr_learner.images import decode_compressed, decode_image, fit_to
 
 if TYPE_CHECKING:
     from vibr_learner.export import ExportedPolicy
@@ -123,6 +126,67 @@ class ObservationJoiner:
         return Observation(stamp_ns, np.stack(pending.frames), pending.step)
 
 
+class ControlPacer:
+    """Picks the camera frames a policy acts on, so that it acts once per control period (the
+    spacing of its frames in training) on the newest frame, whatever the camera's rate.
+
+    The choice goes by the frames' stamps on a grid one period apart: a frame is taken when
+    it is the first one closer to the next grid point than the frame after it will be (at
+    most half a frame interval early), so a 30 Hz camera beside an 80 ms policy gives frames
+    67 and 100 ms apart, 80 ms on average, and each is acted on as it arrives (no waiting for
+    a timer tick, and no dependence on when the frames happen to be delivered). A camera
+    slower than the period has every frame taken (``camera_slower``); after a gap the grid
+    starts again at the next frame. A stamp that does not increase starts the grid again.
+    """
+
+    SLOWER_MARGIN = 1.1  # frame intervals up to 10% above the period still count as keeping up
+
+    def __init__(self, period_s: float, window: int = 8) -> None:
+        if not period_s > 0:
+            raise ValueError(f"the control period must be positive, got {period_s!r} s")
+        self.period_ns = round(period_s * 1e9)
+        self.skipped = 0  # frames not acted on
+        self._intervals: deque[int] = deque(maxlen=window)
+        self._last_stamp: int | None = None
+        self._due: int | None = None
+
+    @property
+    def period_s(self) -> float:
+        return self.period_ns / 1e9
+
+    @property
+    def frame_interval_s(self) -> float | None:
+        """The camera's frame interval (median of the recent stamp differences)."""
+        return statistics.median(self._intervals) / 1e9 if self._intervals else None
+
+    @property
+    def camera_slower(self) -> bool:
+        """True while the camera's frames come further apart than the control period."""
+        interval = self.frame_interval_s
+        return interval is not None and interval > self.SLOWER_MARGIN * self.period_s
+
+    def take(self, stamp_ns: int) -> bool:
+        """Whether to act on the frame stamped ``stamp_ns`` (called for every frame, in order)."""
+        if self._last_stamp is not None and stamp_ns <= self._last_stamp:
+            self._intervals.clear()
+            self._due = None
+        elif self._last_stamp is not None:
+            self._intervals.append(stamp_ns - self._last_stamp)
+        self._last_stamp = stamp_ns
+        if self._due is None:
+            self._due = stamp_ns + self.period_ns
+            return True
+        early = min(statistics.median(self._intervals), self.period_ns) // 2
+        if stamp_ns < self._due - early:
+            self.skipped += 1
+            return False
+        due = self._due + self.period_ns
+        if stamp_ns >= due - early:  # behind the grid (a gap, or a slow camera): restart it here
+            due = stamp_ns + self.period_ns
+        self._due = due
+        return True
+
+
 @dataclass(frozen=True)
 class Decision:
     """The action to publish for one observation and what led to it.
@@ -144,17 +208,27 @@ class Decision:
 class PolicyServer:
     """Serves one exported policy: prepares frames, keeps the frame stack, guards the output.
 
-    The frame stack restarts on a step mark flagged ``first`` (or of another episode), and when
+    The frame stack restarts on a step mark flagged ``first`` (or of another episode), when
     more than ``gap_timeout_s`` passed since the previous observation, since frames from before
-    a gap would mislead the policy about velocities.
+    a gap would mislead the policy about velocities, and when a stamp goes backwards.
+
+    ``offer`` paces observations from a camera at ``control_period_s`` (``ControlPacer``);
+    ``None`` acts on every one. A simulator's steps (observations with a step mark) are each
+    one control period of simulated time, so every one is acted on.
     """
 
+    REANSWER_AFTER_S = 0.1  # a repeated step is answered again at most this often
+
     def __init__(self, policy: ExportedPolicy, gap_timeout_s: float = 0.5,
-                 safe_action: Sequence[float] | None = None) -> None:
+                 safe_action: Sequence[float] | None = None, control_period_s: float | None = None) -> None:
         if gap_timeout_s <= 0:
             raise ValueError(f"gap_timeout_s must be positive, got {gap_timeout_s}")
+        if control_period_s is not None and not gap_timeout_s > control_period_s:
+            raise ValueError(f"gap_timeout_s ({gap_timeout_s} s) must exceed the control period "
+                             f"({control_period_s} s), or every observation would restart the frame stack")
         self.policy = policy
         self.gap_timeout_s = float(gap_timeout_s)
+        self.pacer = ControlPacer(control_period_s) if control_period_s is not None else None
         self.action_low = np.asarray(policy.metadata["action_low"], dtype=np.float64)
         self.action_high = np.asarray(policy.metadata["action_high"], dtype=np.float64)
         self.safe_action = self._checked_safe_action(safe_action)
@@ -163,6 +237,9 @@ class PolicyServer:
         self.failures = 0  # observations answered with the safe action (non-finite output or an error)
         self._stack = FrameStack(policy.frame_stack)
         self._last_time_s: float | None = None
+        self._last_stamp_ns: int | None = None
+        self._answered: tuple[int, Decision] | None = None  # the last observation's stamp and answer
+        self._answered_s = 0.0
         self._episode = -1
         self._step = 0
         self._warm_up()
@@ -198,12 +275,37 @@ class PolicyServer:
         ``vibr_learner.images``); ``ValueError`` for an encoding or size that does not fit."""
         return fit_to(decode_image(encoding, height, width, step, data), self.policy.image_size)
 
+    def compressed_frame(self, format: str, data) -> np.ndarray:
+        """A ``sensor_msgs/CompressedImage`` payload as the policy's input (see ``frame``)."""
+        return fit_to(decode_compressed(format, data), self.policy.image_size)
+
+    def offer(self, observation: Observation, now_s: float) -> Decision | None:
+        """The guarded action for ``observation`` if it is one to act on (see the class), else None."""
+        if observation.step is None and self.pacer is not None and not self.pacer.take(observation.stamp_ns):
+            return None
+        return self.act(observation, now_s)
+
+    def answer_again(self, stamp_ns: int, now_s: float) -> Decision | None:
+        """The answer to the last observation when ``stamp_ns`` is its stamp (a simulator that
+        publishes its step again did not get the answer), at most every ``REANSWER_AFTER_S``."""
+        if self._answered is None or self._answered[0] != stamp_ns or now_s - self._answered_s < self.REANSWER_AFTER_S:
+            return None
+        self._answered_s = now_s
+        return self._answered[1]
+
     def act(self, observation: Observation, now_s: float) -> Decision:
         """The guarded action for ``observation``, received at ``now_s`` (monotonic seconds)."""
+        decision = self._decide(observation, now_s)
+        self._answered, self._answered_s = (observation.stamp_ns, decision), now_s
+        return decision
+
+    def _decide(self, observation: Observation, now_s: float) -> Decision:
         mark = observation.step
         restart = (self._last_time_s is None or now_s - self._last_time_s > self.gap_timeout_s
+                   or (self._last_stamp_ns is not None and observation.stamp_ns < self._last_stamp_ns)
                    or (mark is not None and (mark.first or mark.episode_index != self._episode)))
         self._last_time_s = now_s
+        self._last_stamp_ns = observation.stamp_ns
         if restart:
             stacks = self._stack.reset(observation.frames)
             self.restarts += 1
