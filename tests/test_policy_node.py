@@ -287,9 +287,12 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from sensor_msgs.msg import Image  # noqa: E402
+from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
-from vibr_msgs.msg import ActionCommand  # noqa: E402
+from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
+
+from tests.test_images import photo, psnr  # noqa: E402
+from vibr_learner.images import decode_compressed, encode_compressed  # noqa: E402
 
 
 def wait_for(predicate, timeout: float, what: str) -> None:
@@ -315,16 +318,26 @@ class Rig:
                                       self.commands.append, 50)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
         self.camera = self.node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
+        self.compressed = self.node.create_publisher(CompressedImage, "camera_0/image_raw/compressed",
+                                                     qos_profile_sensor_data)
+        self.step_info = None  # a simulator's step info, made by simulate_steps()
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
         self.spinner.start()
 
-    def wait_for_node(self, proc) -> None:
+    def simulate_steps(self) -> None:
+        """Publishes step info as a simulator does, so the node joins each image to its step."""
+        self.step_info = self.node.create_publisher(StepInfo, "step_info", 10)
+
+    def wait_for_node(self, proc, camera=None) -> None:
+        camera = camera or self.camera
+
         def matched() -> bool:
             assert proc.poll() is None, f"the policy node exited: {proc.stdout.read()}"
-            return (self.camera.get_subscription_count() > 0 and self.node.count_publishers("action") > 0
-                    and self.node.count_publishers("forward_command_controller/commands") > 0)
+            return (camera.get_subscription_count() > 0 and self.node.count_publishers("action") > 0
+                    and self.node.count_publishers("forward_command_controller/commands") > 0
+                    and (self.step_info is None or self.step_info.get_subscription_count() > 0))
 
         wait_for(matched, 30, "the policy node's topics to match")
         time.sleep(0.3)  # the node's publishers have matched our subscriptions too
@@ -441,6 +454,141 @@ def test_watchdog_publishes_the_safe_action_when_the_camera_stops(policy_file, r
     processes.stop(proc)
     log = proc.stdout.read()
     assert "publishing the safe action [0.5, 0.25]" in log, log
+
+
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def stream(publish, stamps: list[int], frames: list) -> None:
+    """Publishes ``frames[i]`` stamped ``stamps[i]`` at the times the stamps say, as a camera does."""
+    start = time.monotonic()
+    for stamp, frame in zip(stamps, frames):
+        delay = start + (stamp - stamps[0]) / 1e9 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        publish(frame, stamp)
+
+
+def core_actions(policy_file: Path, frames: list[np.ndarray], stamps: list[int]) -> np.ndarray:
+    """What a fresh core acting on exactly these frames (one stack, no restarts) answers."""
+    server = PolicyServer(load_policy(policy_file, device="cpu"), gap_timeout_s=1e6)
+    return np.stack([server.act(Observation(s, server.frame("rgb8", *f.shape[:2], f.shape[1] * 3, f.tobytes())[None]),
+                                (s - stamps[0]) / 1e9).action for f, s in zip(frames, stamps)])
+
+
+@pytest.fixture(scope="module")
+def paced_policy_file(tmp_path_factory) -> Path:
+    return make_policy(tmp_path_factory.mktemp("policy") / "paced.pt", control_period_s=0.08)
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 100.0, 10.0])
+def test_node_acts_at_the_trained_control_period_whatever_the_camera_rate(rate_hz, paced_policy_file, rig,
+                                                                           processes, ros_env):
+    """A policy trained at 80 ms beside cameras at 30 and 100 Hz acts at 12.5 Hz on frames 80 +- 20 ms
+    apart (what each action's frame stack holds, checked against the core on exactly those frames);
+    beside a 10 Hz camera it says so and acts on every frame."""
+    proc = start_policy_node(processes, ros_env, paced_policy_file, "image_timeout_s:=30.0",
+                             "gap_timeout_s:=30.0", "diagnostics_period_s:=0.5")
+    rig.wait_for_node(proc)
+    seconds = 4.0
+    stamps = camera_stamps(rate_hz, seconds, start_ns=time.time_ns())
+    frames = camera_frames(len(stamps), 48, 64)
+    by_stamp = dict(zip(stamps, frames))
+    stream(lambda f, s: rig.send("rgb8", 48, 64, 64 * 3, f.tobytes(), s), stamps, frames)
+    time.sleep(0.5)
+    acted = sorted(stamp_of(a) for a in list(rig.actions))
+    assert acted and acted[0] == stamps[0] and set(acted) <= set(stamps)
+    rate = (len(acted) - 1) / ((acted[-1] - acted[0]) / 1e9)
+    gaps = spacings_ms(acted)
+    if rate_hz < 12.5:
+        assert rate == pytest.approx(rate_hz, abs=0.5) and len(acted) >= 0.9 * len(stamps)
+    else:
+        assert rate == pytest.approx(12.5, abs=1.0), (rate, gaps)
+        # A frame lost on the way (best effort) moves one choice to the next frame, no further.
+        assert np.mean(np.abs(gaps - 80.0) <= 20.0 + 1e-3) >= 0.95, sorted(np.round(gaps, 1))
+    # Each action is the policy on a stack of the acted frames only, one period apart.
+    answers = {stamp_of(a): np.asarray(a.data) for a in list(rig.actions)}
+    np.testing.assert_allclose(np.stack([answers[s] for s in acted]),
+                               core_actions(paced_policy_file, [by_stamp[s] for s in acted], acted),
+                               rtol=1e-5, atol=1e-6)
+    processes.stop(proc)
+    log = proc.stdout.read()
+    assert "acting every 80 ms on the newest frame" in log, log
+    assert ("slower than the control period 80 ms" in log) == (rate_hz < 12.5), log
+
+
+def test_node_decodes_jpeg_compressed_images_and_answers_at_the_trained_period(paced_policy_file, rig,
+                                                                                processes, ros_env):
+    proc = start_policy_node(processes, ros_env, paced_policy_file, "image_transport:=compressed",
+                             "image_timeout_s:=30.0", "gap_timeout_s:=30.0")
+    rig.wait_for_node(proc, camera=rig.compressed)
+    assert rig.camera.get_subscription_count() == 0  # the raw topic is not what it listens to
+    picture = photo(480, 640)
+    stamps = camera_stamps(30.0, 3.0, start_ns=time.time_ns())
+    frames = [np.ascontiguousarray(np.roll(picture, 4 * i, axis=1)) for i in range(len(stamps))]  # a moving scene
+    compressed = [encode_compressed(f, "jpeg", jpeg_quality=90) for f in frames]
+    for (format, data), raw in zip(compressed[:5], frames):
+        assert psnr(decode_compressed(format, data), raw) >= 30.0  # within JPEG's error at quality 90
+
+    def publish(item, stamp):
+        msg = CompressedImage(format=item[0], data=item[1])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        rig.compressed.publish(msg)
+
+    stream(publish, stamps, compressed)
+    time.sleep(0.5)
+    acted = sorted(stamp_of(a) for a in list(rig.actions))
+    rate = (len(acted) - 1) / ((acted[-1] - acted[0]) / 1e9)
+    assert rate == pytest.approx(12.5, abs=1.0), (rate, spacings_ms(acted))
+    # The node acted on the decoded JPEG frames, as the core does.
+    decoded = {s: decode_compressed(*c) for s, c in zip(stamps, compressed)}
+    answers = {stamp_of(a): np.asarray(a.data) for a in list(rig.actions)}
+    np.testing.assert_allclose(np.stack([answers[s] for s in acted]),
+                               core_actions(paced_policy_file, [decoded[s] for s in acted], acted),
+                               rtol=1e-5, atol=1e-6)
+    processes.stop(proc)
+    assert "(compressed)" in proc.stdout.read()
+
+
+def test_beside_a_simulator_a_repeated_step_is_answered_again_and_the_watchdog_answers_none(
+        paced_policy_file, rig, processes, ros_env):
+    """A lockstep simulator that publishes its step again (its action subscription matched after
+    the answer went out) gets the same answer again; the watchdog's safe action goes to the
+    command topic only, so it never advances a lockstep simulator by itself."""
+    rig.simulate_steps()
+    proc = start_policy_node(processes, ros_env, paced_policy_file, "safe_action:=[0.5, 0.25]",
+                             "image_timeout_s:=0.5", "watchdog_period_s:=0.05")
+    rig.wait_for_node(proc)
+    frame = camera_frames(1, 48, 64)[0]
+    stamp = time.time_ns()
+
+    def publish_step() -> None:
+        rig.send("rgb8", 48, 64, 64 * 3, frame.tobytes(), stamp)
+        info = StepInfo(episode_index=3, step_index=0, first=True, task="test_task", action_repeat=8)
+        info.header.stamp.sec, info.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        rig.step_info.publish(info)
+
+    deadline = time.monotonic() + 15
+    while not rig.actions:  # images are best effort: publish the step until it is answered
+        assert time.monotonic() < deadline, "no answer to the step"
+        publish_step()
+        time.sleep(0.2)
+    time.sleep(0.3)
+    answered = len(rig.actions)
+    publish_step()  # the simulator publishes its step again: it did not get the answer
+    wait_for(lambda: len(rig.actions) > answered, 5, "the answer again")
+    first, again = rig.actions[0], rig.actions[-1]
+    assert (again.episode_index, again.step_index) == (first.episode_index, first.step_index) == (3, 0)
+    assert again.data.tolist() == first.data.tolist() and stamp_of(again) == stamp_of(first) == stamp
+    # The camera stops: the safe action goes out on the command topic, never as an ActionCommand.
+    count, commands = len(rig.actions), len(rig.commands)
+    wait_for(lambda: [0.5, 0.25] in [c.data.tolist() for c in list(rig.commands)[commands:]], 10, "the safe action")
+    time.sleep(0.5)
+    assert len(rig.actions) == count and all(a.data.tolist() != [0.5, 0.25] for a in rig.actions)
+    processes.stop(proc)
+    log = proc.stdout.read()
+    assert "on the command topic only" in log, log
 
 
 def test_node_never_publishes_a_nan_action(nan_policy_file, rig, processes, ros_env):

@@ -141,6 +141,20 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     assert client.steps[-1].joint_state.position[0] - last.joint_state.position[0] > 0.5
 
 
+def test_realtime_mode_defaults_to_the_task_control_rate(processes, ros_env, client_factory) -> None:
+    """cartpole_swingup steps 8 x 10 ms of physics per step: realtime defaults to 12.5 steps/s,
+    the rate a policy trained on it acts at."""
+    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime")
+    client = client_factory(num_views=1)
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    start = client.produced()
+    time.sleep(2.0)
+    got = client.produced() - start
+    assert 18 <= got <= 32, got
+    processes.stop(proc)
+    assert "realtime at 12.5 Hz" in proc.stdout.read()
+
+
 def test_bad_start_parameters_stop_the_node_with_the_choices(processes, ros_env, tmp_path) -> None:
     cases = {
         "task:=cartpole_balance": "valid tasks: cartpole_swingup",

@@ -7,6 +7,8 @@
   ros__parameters:
     policy: ""                              # exported policy file (required)
     image_topics: ["camera_0/image_raw"]    # one topic; several are joined by stamp and ensembled
+    image_transport: "raw"                  # raw (sensor_msgs/Image) | compressed (<topic>/compressed, JPEG/PNG)
+    control_period_s: 0.0                   # s between actions on camera frames; 0 = the period the policy was trained at
     step_info_topic: "step_info"            # vibr_msgs/StepInfo of a simulator, used while it has a publisher; "" ignores it
     action_topic: "action"                  # vibr_msgs/ActionCommand out
     command_topic: "forward_command_controller/commands"  # std_msgs/Float64MultiArray out; "" disables

@@ -11,7 +11,7 @@
     image_size: 84                  # square images, pixels
     quality: fast                   # fast | standard
     mode: lockstep                  # lockstep | realtime
-    rate_hz: 30.0                   # realtime step rate; 0 = as fast as the simulator goes
+    rate_hz: -1.0                   # realtime step rate; -1 = the task's control rate (cartpole 12.5); 0 = as fast as it goes
     background_dir: ""              # DAVIS-style <dir>/<video>/<frame>.jpg; empty = built-in set
     wait_warning_period_s: 10.0     # lockstep: warn every this many seconds while no action comes
     frame_id_prefix: camera_        # header.frame_id of view k is <prefix><k>

@@ -48,7 +48,8 @@ PARAMETERS: dict[str, str] = {
     "image_size": "width and height of every image, pixels",
     "quality": "render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard (DMC look)",
     "mode": "lockstep (wait for the action of each step) or realtime (fixed rate, hold the last action)",
-    "rate_hz": "realtime mode: steps per second; 0 runs as fast as the simulator can",
+    "rate_hz": "realtime mode: steps per second; negative: the task's control rate (1 / (action repeat x control "
+               "timestep), what a policy trained on it acts at); 0 runs as fast as the simulator can",
     "background_dir": "DAVIS-style folder <dir>/<video>/<frame>.jpg; empty uses the built-in offline set",
     "wait_warning_period_s": "lockstep: log a warning every this many seconds while waiting for an action",
     "frame_id_prefix": "header.frame_id of camera k is <prefix><k>",
@@ -133,6 +134,8 @@ class SimNode(Node):
         self._publish_pending.trigger()
         if self.mode == "realtime":
             rate = float(p["rate_hz"])
+            if rate < 0:
+                rate = p["rate_hz"] = 1.0 / self.world.control_period_s
             if rate > 0:
                 self.create_timer(1.0 / rate, self._realtime_step)
             else:
@@ -144,7 +147,7 @@ class SimNode(Node):
         self.get_logger().info(
             f"{p['task']} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
             f"{p['image_size']} px, quality {p['quality']}, {self.mode}"
-            + (f" at {p['rate_hz']} Hz" if self.mode == "realtime" else ""))
+            + (f" at {p['rate_hz']:g} Hz" if self.mode == "realtime" else ""))
 
     # --- publishing ------------------------------------------------------------------------
     def _publish_current(self) -> None:
