@@ -126,13 +126,18 @@ def test_two_instances_side_by_side_under_namespaces(processes, ros_env, client_
         assert c.wait_step(firsts[ns].info.episode_index, 1).info.task == firsts[ns].info.task
 
 
-def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env, client_factory) -> None:
-    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime", "rate_hz:=20.0")
+def _realtime_steps(processes, ros_env, client_factory, *params: str):
+    """A realtime sim node and a client; the steps it received in two seconds."""
+    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime", *params)
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
     time.sleep(2.0)
-    got = client.produced() - start
+    return proc, client, client.produced() - start
+
+
+def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env, client_factory) -> None:
+    proc, client, got = _realtime_steps(processes, ros_env, client_factory, "rate_hz:=20.0")
     assert 20 <= got <= 45, got
     last = client.steps[-1]
     client.act(last, [1.0])
@@ -144,12 +149,7 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
 def test_realtime_mode_defaults_to_the_task_control_rate(processes, ros_env, client_factory) -> None:
     """cartpole_swingup steps 8 x 10 ms of physics per step: realtime defaults to 12.5 steps/s,
     the rate a policy trained on it acts at."""
-    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "mode:=realtime")
-    client = client_factory(num_views=1)
-    client.wait_ready(alive=lambda: proc.poll() is None)
-    start = client.produced()
-    time.sleep(2.0)
-    got = client.produced() - start
+    proc, _, got = _realtime_steps(processes, ros_env, client_factory)
     assert 18 <= got <= 32, got
     processes.stop(proc)
     assert "realtime at 12.5 Hz" in proc.stdout.read()
