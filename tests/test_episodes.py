@@ -1,5 +1,6 @@
-"""MCAP episodes: write and read back, truncated and corrupt files, rosbag2-style files,
-missing topics, unknown encodings, the per-episode recorder core, and replay filling."""
+"""MCAP episodes: write and read back (camera topics raw or compressed), truncated and corrupt
+files, rosbag2-style files, missing topics, unknown encodings, the per-episode recorder core
+(raw or recording JPEG), and replay filling."""
 
 from __future__ import annotations
 
@@ -14,9 +15,10 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 
+from tests.test_images import psnr
 from vibr_learner.episodes import (
-    ACTION_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, STEP_INFO_TYPE, EpisodeRecorder, EpisodeWriter, McapError,
-    encode_action, encode_image, encode_joint_state, encode_step_info, episode_metadata, fill_replay,
+    ACTION_TYPE, COMPRESSED_IMAGE_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, STEP_INFO_TYPE, EpisodeRecorder, EpisodeWriter, McapError,
+    encode_action, encode_compressed_image, encode_image, encode_joint_state, encode_step_info, episode_metadata, fill_replay,
     message_definition, offered_qos_yaml, read_episodes)
 from vibr_learner.replay import MultiViewReplay
 from vibr_learner.sync import SyncedStep
@@ -51,12 +53,13 @@ def cartpole():
     return record_cartpole(24)
 
 
-def write_episode(path, steps, actions, namespace="", chunk_size=16 * 1024, **kwargs):
+def write_episode(path, steps, actions, namespace="", chunk_size=16 * 1024, image_codec=None, **kwargs):
     meta = episode_metadata(task="cartpole_swingup", observers=steps[0].observer_names, seed=7, num_views=2,
                             namespace=namespace, episode_index=steps[0].episode_index, action_repeat=8)
     with EpisodeWriter(path, meta, chunk_size=chunk_size, **kwargs) as writer:
         for t, step in enumerate(steps):
-            writer.write_step(step, step.stamp_ns, namespace=namespace, task="cartpole_swingup", action_repeat=8)
+            writer.write_step(step, step.stamp_ns, namespace=namespace, task="cartpole_swingup", action_repeat=8,
+                              image_codec=image_codec)
             if t < len(actions):
                 writer.write_action(step.stamp_ns, step.episode_index, step.step_index, actions[t],
                                     namespace=namespace, log_time_ns=step.stamp_ns + 1000)
@@ -112,6 +115,43 @@ def test_written_episode_reads_back_identically(tmp_path, cartpole):
     assert len(decoded) == summary.statistics.message_count
     rewards = [m.reward for _, c, _, m in decoded if c.topic == "/step_info"]
     assert rewards == [s.reward for s in steps]
+
+
+def channel_types(path) -> dict[str, str]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+
+
+def test_compressed_camera_topics_read_back_within_the_codec_error(tmp_path, cartpole):
+    """Recordings from real robots often hold only image_transport's compressed streams."""
+    steps, actions = cartpole
+    png = write_episode(tmp_path / "png", steps, actions, image_codec="png")
+    assert channel_types(png)["/camera_1/image_raw/compressed"] == COMPRESSED_IMAGE_TYPE
+    assert "/camera_1/image_raw" not in channel_types(png)
+    [episode] = read_episodes(png)
+    assert_same_steps(episode.steps, steps)  # PNG is lossless
+    assert sorted(episode.actions) == list(range(len(actions)))
+    [jpeg] = read_episodes(write_episode(tmp_path / "jpeg", steps, actions, image_codec="jpeg"))
+    assert [s.step_index for s in jpeg.steps] == [s.step_index for s in steps]
+    for read, written in zip(jpeg.steps, steps):
+        for a, b in zip(read.images, written.images):
+            assert a.shape == b.shape and psnr(a, b) >= 30.0 and not np.array_equal(a, b)
+
+
+def test_a_raw_stream_is_read_instead_of_its_compressed_copy(tmp_path, cartpole):
+    steps, actions = cartpole
+    meta = episode_metadata(task="cartpole_swingup", observers=steps[0].observer_names, seed=7, num_views=2)
+    with EpisodeWriter(tmp_path / "both", meta) as writer:
+        for t, step in enumerate(steps):
+            writer.write_step(step, step.stamp_ns, task="cartpole_swingup", action_repeat=8)
+            for k, rgb in enumerate(step.images):  # what `ros2 bag record -a` keeps of an image_transport camera
+                writer.write(f"/camera_{k}/image_raw/compressed", COMPRESSED_IMAGE_TYPE,
+                             encode_compressed_image(step.stamp_ns, rgb, "jpeg", 20), step.stamp_ns)
+            if t < len(actions):
+                writer.write_action(step.stamp_ns, step.episode_index, step.step_index, actions[t])
+    [episode] = read_episodes(writer.path)
+    assert_same_steps(episode.steps, steps)  # exact: the raw pixels, not the JPEG ones
 
 
 def test_file_cut_in_half_gives_clear_error_and_salvaged_prefix(tmp_path, cartpole):
@@ -312,6 +352,23 @@ def test_recorder_core_writes_one_file_per_episode(tmp_path, cartpole):
     assert first.missing == {"camera_1": 1}
     assert_same_steps(last.steps, second)
     assert last.complete and len(last.actions) == len(second_actions)
+
+
+def test_recorder_core_can_record_camera_images_as_jpeg(tmp_path, cartpole):
+    steps, actions = cartpole
+    recorder = EpisodeRecorder(tmp_path, num_views=2, prefix="j-", image_codec="jpeg", jpeg_quality=90)
+    for topic, data, stamp in raw_messages(steps, actions):
+        recorder.add(topic, data, log_time_ns=stamp + 1)
+    [path] = recorder.close()
+    assert recorder.stats.missing == {} and recorder.stats.steps == len(steps)
+    types = channel_types(path)
+    assert types["/camera_0/image_raw/compressed"] == COMPRESSED_IMAGE_TYPE and "/camera_0/image_raw" not in types
+    [episode] = read_episodes(path)
+    assert [s.step_index for s in episode.steps] == list(range(len(steps)))
+    for read, written in zip(episode.steps, steps):
+        assert all(psnr(a, b) >= 30.0 for a, b in zip(read.images, written.images))
+    with pytest.raises(ValueError, match="image codec must be one of jpeg, png"):
+        EpisodeRecorder(tmp_path, num_views=2, image_codec="webp")
 
 
 def test_fill_replay_adds_transitions_and_restarts_after_a_gap(tmp_path, cartpole):

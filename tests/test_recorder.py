@@ -1,7 +1,8 @@
 """The recorder node over real DDS, beside a real vibr_sim node and a client that acts:
 episodes recorded raw to MCAP read back with the pixels, actions and rewards that went over
 the wire; SIGTERM finishes the open episode's file; at the simulator's full speed (K = 2)
-whatever the recorder misses is counted."""
+whatever the recorder misses is counted; episodes recorded as JPEG train with
+``train --dataset``."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import pytest
 pytest.importorskip("rclpy")
 from vibr_sim.client import SimClient  # noqa: E402
 
+from tests.test_images import psnr  # noqa: E402
 from vibr_learner.episodes import read_episodes  # noqa: E402
 
 NS = ["-r", "__ns:=/sim0"]
@@ -38,14 +40,15 @@ def rig(ros_env, processes, tmp_path):
     """A sim node, a recorder and a client, all under /sim0; yields a starter."""
     made = []
 
-    def start(*sim_params: str):
+    def start(*sim_params: str, recorder_params: tuple[str, ...] = ()):
         out = tmp_path / "episodes"
         sim = processes.executable("vibr_sim", "sim", [
             "--ros-args", *NS, "-p", "observers:=[C0, C2]", "-p", "seed:=3",
             *[a for p in sim_params for a in ("-p", p)]], env=ros_env)
         recorder = processes.executable("vibr_learner", "record", [
             "--ros-args", *NS, "-p", f"output:={out}", "-p", "cameras:=2", "-p", "seed:=3", "-p", "prefix:=test-",
-            "-p", "chunk_size:=65536", "-p", "linger_s:=0.5"], env=ros_env)
+            "-p", "chunk_size:=65536", "-p", "linger_s:=0.5", *[a for p in recorder_params for a in ("-p", p)]],
+            env=ros_env)
         client = SimClient("sim0", num_views=2, name="recorder_test_client")
         made.append(client)
         client.wait_ready(alive=lambda: sim.poll() is None)
@@ -67,13 +70,13 @@ def final_stats(log: str, files: int) -> dict:
     return ast.literal_eval(summary[1])
 
 
-def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(rig, processes):
-    sim, recorder, client, out = rig()
+def drive(client, lengths: tuple[int, ...]):
+    """Drives episodes of ``lengths`` steps with random actions; (steps received, actions sent),
+    keyed by (episode, step)."""
     rng = np.random.default_rng(0)
     sent: dict[tuple[int, int], np.ndarray] = {}
     received = {}
-    lengths = (12, 8)
-    for length in lengths:  # the second reset ends the first episode; SIGTERM ends the second
+    for length in lengths:  # each reset ends the episode before
         response, step = client.reset(seed=int(rng.integers(1000)))
         assert response.success
         for t in range(length):
@@ -85,6 +88,13 @@ def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(r
             sent[(step.info.episode_index, t)] = action
             step = client.wait_step(step.info.episode_index, t + 1)
     time.sleep(0.5)  # the last messages reach the recorder
+    return received, sent
+
+
+def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(rig, processes):
+    sim, recorder, client, out = rig()
+    lengths = (12, 8)
+    received, sent = drive(client, lengths)  # SIGTERM ends the second episode
     assert processes.stop(recorder, signal.SIGTERM) == 0
     log = recorder.stdout.read()
     assert not list(out.glob("*.part"))
@@ -138,3 +148,34 @@ def test_bad_parameter_is_a_clear_error(ros_env, processes, tmp_path):
         "--ros-args", "-p", f"output:={tmp_path}", "-p", "cameras:=0"], env=ros_env)
     assert proc.wait(timeout=60) == 2
     assert "parameter 'cameras' must be at least 1" in proc.stdout.read()
+
+
+def test_episodes_recorded_as_jpeg_train_with_train_dataset(rig, processes, ros_env, tmp_path):
+    """Real robots' recordings often hold only compressed camera streams: recorded so, they train."""
+    sim, recorder, client, out = rig(recorder_params=("compression:=jpeg", "jpeg_quality:=90"))
+    received, sent = drive(client, (30, 30))
+    assert processes.stop(recorder, signal.SIGINT) == 0
+    log = recorder.stdout.read()
+    assert "camera images saved as JPEG (quality 90) on /sim0/camera_0/image_raw/compressed" in log, log
+    files = sorted(out.glob("*.mcap"))
+    episodes = read_episodes(files)
+    assert sum(len(e.steps) for e in episodes) >= 55
+    checked = 0
+    for episode in episodes:  # JPEG pixels, within its error of what went over the wire
+        for step in episode.steps:
+            wire = received.get((episode.episode_index, step.step_index))
+            if wire is not None:
+                assert all(psnr(step.images[k], wire.rgb(k)) >= 30.0 for k in range(2))
+                checked += 1
+    assert checked >= 55
+    processes.stop(sim)
+    run = tmp_path / "run"
+    train = processes.executable("vibr_learner", "train", [
+        "--dataset", *map(str, files), "--run-dir", str(run), "--steps", "5", "--initial-steps", "5",
+        "--image-size", "48", "--batch-size", "16", "--eval-every", "0", "--eval-domains", "C0",
+        "--eval-episodes", "1", "--checkpoint-every", "0", "--no-progress", "--device", "cpu"], env=ros_env)
+    out_text, _ = train.communicate(timeout=240)
+    assert train.returncode == 0, out_text[-3000:]
+    transitions = int(re.search(r"replay filled with (\d+) transitions", out_text)[1])
+    assert transitions >= 50, out_text[-3000:]
+    assert "done: 5 steps" in out_text and (run / "policy.pt").exists()

@@ -6,6 +6,8 @@
   ros__parameters:
     output: "episodes"          # folder the MCAP files go to (one file per episode)
     cameras: 2                  # K: camera_0/image_raw .. camera_<K-1>/image_raw
+    compression: "none"         # camera images: none (raw Image) | jpeg | png (CompressedImage on camera_<k>/image_raw/compressed)
+    jpeg_quality: 90            # JPEG quality 1..100 when compression is jpeg
     record_action: true         # also record the action topic (needed to train from the files)
     seed: -1                    # simulator seed, written to the metadata record; -1 = unknown
     prefix: ""                  # file name prefix; "" = rec-<UTC time>-

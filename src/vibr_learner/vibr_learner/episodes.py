@@ -5,10 +5,11 @@ Writing: :class:`EpisodeWriter` writes one MCAP file (profile ``ros2``, schema e
 record, a ``vibr`` metadata record) to ``<name>.mcap.part`` and renames it when closed, so a
 file without ``.part`` is always complete. :class:`EpisodeRecorder` routes the raw CDR
 messages of one simulator (as the recorder node receives them) into one such file per
-episode.
+episode, camera images as they came or compressed (JPEG, PNG) as image_transport sends them.
 
 Reading: :func:`iter_episodes` / :func:`read_episodes` turn our files and files recorded by
-``ros2 bag record -s mcap`` (same topics, any namespace, several namespaces per file) into
+``ros2 bag record -s mcap`` (same topics, any namespace, several namespaces per file; camera
+topics as ``sensor_msgs/Image`` or as ``<camera>/compressed`` ``sensor_msgs/CompressedImage``) into
 :class:`Episode` objects (steps joined by :class:`~vibr_learner.sync.StepSynchronizer`), and
 :func:`fill_replay` turns those into ``MultiViewReplay`` transitions. A truncated or corrupt
 file raises :class:`McapError` naming the file and the byte offset where it broke;
@@ -44,12 +45,14 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
-from .images import decode_image, fit_to
+from .images import decode_compressed, decode_image, encode_compressed, fit_to
 from .sync import StepSynchronizer, SyncedStep
 
 log = logging.getLogger(__name__)
 
 IMAGE_TYPE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+IMAGE_CODECS = ("jpeg", "png")  # what camera images can be recorded as, besides raw
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 STEP_INFO_TYPE = "vibr_msgs/msg/StepInfo"
 ACTION_TYPE = "vibr_msgs/msg/ActionCommand"
@@ -67,12 +70,14 @@ _SEPARATOR = "=" * 80
 _PRIMITIVES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
     "uint32", "int64", "uint64", "string", "wstring"})
-_CAMERA_RE = re.compile(r"^(?P<ns>.*?)/camera_(?P<view>\d+)/image_raw$")
+# A camera topic, raw or as image_transport's compressed transport names it.
+_CAMERA_RE = re.compile(r"^(?P<ns>.*?)/camera_(?P<view>\d+)/image_raw(?P<compressed>/compressed)?$")
 
 
-def camera_topic(view: int) -> str:
-    """Topic of view ``view``, relative to the simulator's namespace."""
-    return f"camera_{view}/image_raw"
+def camera_topic(view: int, compressed: bool = False) -> str:
+    """Topic of view ``view``, relative to the simulator's namespace (``.../compressed``: the
+    ``sensor_msgs/CompressedImage`` stream of image_transport's compressed transport)."""
+    return f"camera_{view}/image_raw" + ("/compressed" if compressed else "")
 
 
 def full_topic(namespace: str, relative: str) -> str:
@@ -83,12 +88,13 @@ def full_topic(namespace: str, relative: str) -> str:
 
 def topic_type(relative: str) -> str:
     """The message type of one of the simulator's topics (relative name)."""
-    if _CAMERA_RE.match("/" + relative):
-        return IMAGE_TYPE
+    camera = _CAMERA_RE.match("/" + relative)
+    if camera:
+        return COMPRESSED_IMAGE_TYPE if camera["compressed"] else IMAGE_TYPE
     types = {JOINT_STATES_TOPIC: JOINT_STATE_TYPE, STEP_INFO_TOPIC: STEP_INFO_TYPE, ACTION_TOPIC: ACTION_TYPE}
     if relative not in types:
         raise ValueError(f"{relative!r} is not one of the simulator's topics "
-                         f"(camera_<k>/image_raw, joint_states, step_info, action)")
+                         f"(camera_<k>/image_raw[/compressed], joint_states, step_info, action)")
     return types[relative]
 
 
@@ -201,6 +207,14 @@ def encode_image(stamp_ns: int, rgb: np.ndarray, frame_id: str = "") -> bytes:
         "encoding": "rgb8", "is_bigendian": 0, "step": 3 * width, "data": rgb.tobytes()})
 
 
+def encode_compressed_image(stamp_ns: int, rgb: np.ndarray, codec: str = "jpeg", jpeg_quality: int = 90,
+                            frame_id: str = "") -> bytes:
+    """A ``sensor_msgs/CompressedImage`` (JPEG or PNG, as image_transport sends it) in CDR."""
+    format, data = encode_compressed(rgb, codec, jpeg_quality)
+    return _encoder(COMPRESSED_IMAGE_TYPE)({
+        "header": {"stamp": _stamp(stamp_ns), "frame_id": frame_id}, "format": format, "data": data})
+
+
 def encode_joint_state(stamp_ns: int, names: Sequence[str], positions: Sequence[float],
                        velocities: Sequence[float]) -> bytes:
     """A ``sensor_msgs/JointState`` in CDR."""
@@ -311,7 +325,8 @@ class EpisodeWriter:
             schema_id = self._writer.register_schema(type_name, "ros2msg",
                                                      message_definition(type_name).encode())
             self._schemas[type_name] = schema_id
-        qos = offered_qos_yaml(best_effort=type_name == IMAGE_TYPE, depth=5 if type_name == IMAGE_TYPE else 10)
+        image = type_name in (IMAGE_TYPE, COMPRESSED_IMAGE_TYPE)
+        qos = offered_qos_yaml(best_effort=image, depth=5 if image else 10)
         channel_id = self._writer.register_channel(topic, "cdr", schema_id, {"offered_qos_profiles": qos})
         self._channels[topic] = channel_id
         return channel_id
@@ -327,11 +342,17 @@ class EpisodeWriter:
         self.message_count += 1
 
     def write_step(self, step: Any, stamp_ns: int, namespace: str = "", task: str = "",
-                   action_repeat: int = 1, log_time_ns: int | None = None) -> None:
-        """Writes the K images, the joint state and the step info of one ``WorldStep``."""
+                   action_repeat: int = 1, log_time_ns: int | None = None, image_codec: str | None = None,
+                   jpeg_quality: int = 90) -> None:
+        """Writes the K images (raw, or compressed with ``image_codec`` jpeg or png), the joint
+        state and the step info of one ``WorldStep``."""
         log_time = stamp_ns if log_time_ns is None else log_time_ns
         for view, rgb in enumerate(step.images):
-            self.write(full_topic(namespace, camera_topic(view)), IMAGE_TYPE, encode_image(stamp_ns, rgb), log_time)
+            if image_codec is None:
+                self.write(full_topic(namespace, camera_topic(view)), IMAGE_TYPE, encode_image(stamp_ns, rgb), log_time)
+            else:
+                self.write(full_topic(namespace, camera_topic(view, compressed=True)), COMPRESSED_IMAGE_TYPE,
+                           encode_compressed_image(stamp_ns, rgb, image_codec, jpeg_quality), log_time)
         self.write(full_topic(namespace, JOINT_STATES_TOPIC), JOINT_STATE_TYPE,
                    encode_joint_state(stamp_ns, step.joint_names, step.joint_positions, step.joint_velocities),
                    log_time)
@@ -418,12 +439,21 @@ class EpisodeRecorder:
     last step's ``step_info`` (messages of other topics may still be on their way: the action
     answering the step before it), when the next episode starts, or by ``close()``; the node
     calls ``poll()`` periodically so that happens without further traffic. Files are named
-    ``<prefix>[<namespace>-]episode_<index>.mcap`` in ``output_dir``.
+    ``<prefix>[<namespace>-]episode_<index>.mcap`` in ``output_dir``. With ``image_codec``
+    (jpeg or png) camera images are stored as ``sensor_msgs/CompressedImage`` on
+    ``camera_<k>/image_raw/compressed``, as image_transport's compressed transport sends them.
     """
 
     def __init__(self, output_dir: str | os.PathLike, num_views: int, namespace: str = "",
                  seed: int | None = None, prefix: str | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 max_buffered_stamps: int = 64, linger_s: float = 1.0, record_action: bool = True) -> None:
+                 max_buffered_stamps: int = 64, linger_s: float = 1.0, record_action: bool = True,
+                 image_codec: str | None = None, jpeg_quality: int = 90) -> None:
+        if image_codec is not None and image_codec not in IMAGE_CODECS:
+            raise ValueError(f"image codec must be one of {', '.join(IMAGE_CODECS)} (or none), got {image_codec!r}")
+        if not 1 <= int(jpeg_quality) <= 100:
+            raise ValueError(f"jpeg_quality must be within 1..100, got {jpeg_quality!r}")
+        self.image_codec = image_codec
+        self.jpeg_quality = int(jpeg_quality)
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.num_views = num_views
@@ -441,13 +471,17 @@ class EpisodeRecorder:
         self._decode_step_info = DecoderFactory().decoder_for(
             "cdr", Schema(id=0, name=STEP_INFO_TYPE, encoding="ros2msg",
                           data=message_definition(STEP_INFO_TYPE).encode()))
-        self._expected = [camera_topic(k) for k in range(num_views)] + [JOINT_STATES_TOPIC]
+        self._decode_image = DecoderFactory().decoder_for(
+            "cdr", Schema(id=0, name=IMAGE_TYPE, encoding="ros2msg", data=message_definition(IMAGE_TYPE).encode()))
+        self._expected = [camera_topic(k, compressed=image_codec is not None) for k in range(num_views)]
+        self._expected.append(JOINT_STATES_TOPIC)
         if record_action:
             self._expected.append(ACTION_TOPIC)
 
     def add(self, relative_topic: str, cdr: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Takes one message of ``relative_topic`` (e.g. ``camera_0/image_raw``) as CDR bytes."""
-        topic_type(relative_topic)  # refuses topics that are not the simulator's
+        if topic_type(relative_topic) == IMAGE_TYPE and self.image_codec is not None:
+            relative_topic, cdr = relative_topic + "/compressed", self._compress(cdr)
         self.poll(log_time_ns)
         stamp = cdr_stamp_ns(cdr)
         item = (relative_topic, bytes(cdr), log_time_ns, log_time_ns if publish_time_ns is None else publish_time_ns)
@@ -464,6 +498,13 @@ class EpisodeRecorder:
             while len(self._buffer) > self.max_buffered_stamps:
                 oldest = min(self._buffer)
                 self._flush_orphans(oldest)
+
+    def _compress(self, cdr: bytes) -> bytes:
+        """A raw ``sensor_msgs/Image`` (CDR) as the CompressedImage (CDR) that is recorded instead."""
+        msg = self._decode_image(bytes(cdr))
+        rgb = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        return encode_compressed_image(stamp, rgb, self.image_codec, self.jpeg_quality, msg.header.frame_id)
 
     def poll(self, now_ns: int) -> None:
         """Closes the open episode once ``linger_s`` passed since its last step arrived."""
@@ -667,7 +708,7 @@ def _split_topic(topic: str) -> tuple[str, str] | None:
         topic = "/" + topic
     match = _CAMERA_RE.match(topic)
     if match:
-        return match["ns"].strip("/"), camera_topic(int(match["view"]))
+        return match["ns"].strip("/"), camera_topic(int(match["view"]), compressed=bool(match["compressed"]))
     for relative in (JOINT_STATES_TOPIC, STEP_INFO_TOPIC, ACTION_TOPIC):
         if topic == "/" + relative or topic.endswith("/" + relative):
             return topic[: -len(relative) - 1].strip("/"), relative
@@ -702,11 +743,11 @@ def _assemble(path: Path, raw: _RawFile, num_views: int | None) -> list[Episode]
         raise McapError(path, f"no step_info topic; topics present: {', '.join(topics) or 'none'}")
     for ns in sorted(namespaces):
         chans = by_namespace[ns]
+        cameras = {int(m["view"]) for m in (_CAMERA_RE.match("/" + r) for r in chans) if m}
         views = num_views if num_views is not None else (
-            int(meta["num_views"]) if meta.get("num_views") else
-            len([r for r in chans if r.startswith("camera_")]))
-        needed = [camera_topic(k) for k in range(views)] + [JOINT_STATES_TOPIC, STEP_INFO_TOPIC, ACTION_TOPIC]
-        absent = [full_topic(ns, r) for r in needed if r not in chans]
+            int(meta["num_views"]) if meta.get("num_views") else len(cameras))
+        absent = [full_topic(ns, camera_topic(k)) for k in range(views) if k not in cameras]
+        absent += [full_topic(ns, r) for r in (JOINT_STATES_TOPIC, STEP_INFO_TOPIC, ACTION_TOPIC) if r not in chans]
         if views == 0 or absent:
             raise McapError(path, f"missing topics {', '.join(absent) or 'camera_<k>/image_raw'}; "
                                   f"topics present: {', '.join(topics)}")
@@ -721,8 +762,8 @@ def _assemble_namespace(path: Path, raw: _RawFile, ns: str, chans: dict[str, Cha
     for relative, channel in chans.items():
         match = _CAMERA_RE.match("/" + relative)
         view = int(match["view"]) if match else None
-        if view is not None and view >= views:
-            continue
+        if view is not None and (view >= views or (match["compressed"] and camera_topic(view) in chans)):
+            continue  # a view beyond those used, or a compressed copy of a raw stream that is read instead
         role[channel.id] = (relative, view, factory.decoder_for("cdr", raw.schemas[channel.schema_id]))
     sync = StepSynchronizer(views, timeout_s=3600.0, max_pending=1 << 20)
     actions: dict[tuple[int, int], np.ndarray] = {}
@@ -737,7 +778,10 @@ def _assemble_namespace(path: Path, raw: _RawFile, ns: str, chans: dict[str, Cha
         done = None
         if view is not None:
             try:
-                rgb = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data)
+                if hasattr(msg, "format"):  # sensor_msgs/CompressedImage
+                    rgb = decode_compressed(msg.format, msg.data)
+                else:
+                    rgb = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data)
             except ValueError as err:
                 if relative not in rejected:
                     rejected.add(relative)

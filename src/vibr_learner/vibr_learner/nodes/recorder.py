@@ -26,13 +26,17 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 
-from vibr_learner.episodes import ACTION_TOPIC, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder, camera_topic
+from vibr_learner.episodes import (ACTION_TOPIC, IMAGE_CODECS, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder,
+                                   camera_topic)
 from vibr_sim.node_defaults import load_node_defaults
 
 # Every parameter's description; the defaults live in config/record.yaml.
 PARAMETERS: dict[str, str] = {
     "output": "folder the MCAP files are written to, one file per episode (created if missing)",
     "cameras": "number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw",
+    "compression": "camera images as recorded: none (sensor_msgs/Image as sent), jpeg or png "
+                   "(sensor_msgs/CompressedImage on camera_<k>/image_raw/compressed, as image_transport sends them)",
+    "jpeg_quality": "JPEG quality 1..100 when compression is jpeg",
     "record_action": "also record the action topic (vibr_msgs/ActionCommand); needed to train from the files",
     "seed": "seed of the simulator, written to each file's metadata record; -1 when unknown",
     "prefix": "file name prefix; empty for rec-<UTC start time>-",
@@ -64,11 +68,16 @@ class RecorderNode(Node):
         if cameras < 1:
             raise ValueError(f"parameter 'cameras' must be at least 1, got {cameras}")
         seed = int(value("seed"))
+        compression = value("compression")
+        if compression not in ("none", *IMAGE_CODECS):
+            raise ValueError(f"parameter 'compression' must be one of none, {', '.join(IMAGE_CODECS)}, "
+                             f"got {compression!r}")
         self.recorder = EpisodeRecorder(
             Path(value("output")).expanduser(), num_views=cameras, namespace=self.get_namespace(),
             seed=None if seed < 0 else seed, prefix=value("prefix") or None, chunk_size=int(value("chunk_size")),
             max_buffered_stamps=int(value("max_buffered_stamps")), linger_s=float(value("linger_s")),
-            record_action=bool(value("record_action")))
+            record_action=bool(value("record_action")),
+            image_codec=None if compression == "none" else compression, jpeg_quality=int(value("jpeg_quality")))
         self.rejected = 0
         self._files_reported = 0
         depth = int(value("queue_depth"))
@@ -87,9 +96,12 @@ class RecorderNode(Node):
         period = float(value("stats_period_s"))
         if period > 0:
             self.create_timer(period, self._log_stats)
+        saved = {"none": "raw", "jpeg": f"as JPEG (quality {self.recorder.jpeg_quality})", "png": "as PNG"}
         self.get_logger().info(
             f"recording {', '.join(self.resolve_topic_name(t) for t, _, _ in topics)} "
-            f"to {self.recorder.output_dir}")
+            f"to {self.recorder.output_dir}; camera images saved {saved[compression]}"
+            + (f" on {', '.join(self.resolve_topic_name(camera_topic(k, True)) for k in range(cameras))}"
+               if compression != "none" else ""))
 
     def _on_message(self, relative: str, data: bytes, info: dict[str, int]) -> None:
         received = info.get("received_timestamp") or time.time_ns()
