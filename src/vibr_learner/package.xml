@@ -16,6 +16,8 @@
   <!-- Python dependencies (torch, mcap, mcap-ros2-support, rliable, matplotlib, tensorboard, tqdm)
        come pinned from ros_ws/requirements.txt. -->
 
+  <exec_depend>ros2launch</exec_depend>  <!-- launch/*.launch.yaml -->
+
   <test_depend>python3-pytest</test_depend>
 
   <export>

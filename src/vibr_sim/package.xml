@@ -14,6 +14,8 @@
   <!-- Python dependencies (dm_control, mujoco, numpy, opencv, scikit-video, scikit-image)
        come pinned from ros_ws/requirements.txt. -->
 
+  <exec_depend>ros2launch</exec_depend>  <!-- launch/*.launch.yaml -->
+
   <test_depend>python3-pytest</test_depend>
 
   <export>

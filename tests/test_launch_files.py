@@ -1,0 +1,118 @@
+"""The packages' ``.launch.yaml`` files, checked here where ``ros2 launch`` is not installed: each
+parses, is installed to share/<pkg>/launch, starts only installed executables, and sets only
+parameters its node declares, with values of the declared types once the launch arguments'
+defaults are substituted (rclpy refuses a parameter of another type at start-up)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+INSTALL = REPO / "ros_ws" / "install"
+LAUNCH_FILES = sorted(REPO.glob("src/*/launch/*.launch.yaml"))
+EXPECTED = {"vibr_learner": {"train", "sim_policy", "rig_policy", "record"}, "vibr_sim": {"sim"}}
+NODE_KEYS = {"pkg", "exec", "name", "namespace", "output", "param", "remap", "args"}
+_SUBSTITUTION = re.compile(r"\$\((?P<kind>[\w-]+) (?P<arg>[^)]*)\)")
+REQUIRED_ARG = "/path/to/value"  # stands in for an argument without a default
+
+
+def declared_parameters(pkg: str, exe: str) -> dict[str, type]:
+    """The parameters a node declares, with their types (from the node's own tables)."""
+    if (pkg, exe) == ("vibr_sim", "sim"):
+        from vibr_sim.node import default_parameters
+
+        return {name: type(value) for name, value in default_parameters().items()}
+    if (pkg, exe) == ("vibr_learner", "policy"):
+        from vibr_learner.nodes.policy import yaml_defaults
+
+        return {**{name: type(value) for name, value in yaml_defaults().items()}, "safe_action": list}
+    if (pkg, exe) == ("vibr_learner", "record"):
+        from vibr_learner.nodes.recorder import record_defaults
+
+        return {name: type(value) for name, value in record_defaults().items()}
+    if (pkg, exe) == ("vibr_learner", "train"):
+        from vibr_learner.config import FIELD_NAMES, field_kind
+
+        return {name: field_kind(name) for name in FIELD_NAMES}
+    raise AssertionError(f"no table of the parameters of {pkg} {exe}: add it to this test")
+
+
+def substitute(text: Any, args: dict[str, str]) -> Any:
+    """``$(var name)`` with the argument's default and ``$(find-pkg-share pkg)`` with the
+    install's share folder, then the value typed as launch types it (YAML)."""
+    if not isinstance(text, str):
+        return text
+
+    def one(match: re.Match) -> str:
+        kind, arg = match["kind"], match["arg"].strip()
+        if kind == "var":
+            assert arg in args, f"$(var {arg}) names no declared launch argument"
+            return args[arg]
+        if kind == "find-pkg-share":
+            share = INSTALL / arg / "share" / arg
+            assert share.is_dir(), f"$(find-pkg-share {arg}): {share} is not installed"
+            return str(share)
+        raise AssertionError(f"substitution $({kind} ...) is not checked by this test")
+
+    value = _SUBSTITUTION.sub(one, text)
+    return yaml.safe_load(value) if value else value
+
+
+def fits(value: Any, declared: type) -> bool:
+    if declared is float:  # rclpy takes no integer for a double parameter
+        return isinstance(value, float)
+    if declared is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if declared is list:
+        return isinstance(value, list)
+    return isinstance(value, declared)
+
+
+def test_each_package_has_its_launch_files_installed():
+    assert {(p.parts[-3], p.name.removesuffix(".launch.yaml")) for p in LAUNCH_FILES} == {
+        (pkg, name) for pkg, names in EXPECTED.items() for name in names}
+    for path in LAUNCH_FILES:
+        pkg = path.parts[-3]
+        installed = INSTALL / pkg / "share" / pkg / "launch" / path.name
+        assert installed.is_file(), f"{path.name} is not installed to {installed.parent} (setup.py data_files)"
+
+
+@pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: f"{p.parts[-3]}/{p.name}")
+def test_launch_file_starts_installed_nodes_with_declared_parameters(path: Path):
+    document = yaml.safe_load(path.read_text())
+    assert list(document) == ["launch"], f"{path.name}: a launch file has one top-level key, launch"
+    actions = document["launch"]
+    args = {}
+    nodes = []
+    for action in actions:
+        ((kind, body),) = action.items()
+        if kind == "arg":
+            assert body.get("description"), f"{path.name}: argument {body['name']} has no description"
+            args[body["name"]] = str(body.get("default", REQUIRED_ARG))
+        elif kind == "node":
+            nodes.append(body)
+        else:
+            raise AssertionError(f"{path.name}: action {kind!r} is not checked by this test")
+    assert nodes, f"{path.name} starts no node"
+    for node in nodes:
+        assert set(node) <= NODE_KEYS, f"{path.name}: unknown node keys {set(node) - NODE_KEYS}"
+        pkg, exe = node["pkg"], node["exec"]
+        executable = INSTALL / pkg / "lib" / pkg / exe
+        assert executable.is_file(), f"{path.name}: {pkg} {exe} is not installed ({executable})"
+        declared = declared_parameters(pkg, exe)
+        for entry in node.get("param", []):
+            assert set(entry) == {"name", "value"}, f"{path.name}: parameter entry {entry} is not name/value"
+            name, value = entry["name"], substitute(entry["value"], args)
+            assert name in declared, f"{path.name}: {pkg} {exe} declares no parameter {name!r}"
+            assert fits(value, declared[name]), (
+                f"{path.name}: {pkg} {exe} parameter {name} = {value!r} ({type(value).__name__}) is not a "
+                f"{declared[name].__name__}")
+        for remap in node.get("remap", []):
+            assert set(remap) == {"from", "to"}
+        substitute(node.get("namespace", ""), args)
+        substitute(node.get("args", ""), args)
