@@ -7,9 +7,13 @@ time (the next after the answer to the previous one), so the figure is latency, 
 The policy is a freshly initialised VIBR-SAC agent of the paper's network size, exported as a
 deployed policy would be (untrained weights cost the same to run), unless ``--policy`` names one.
 
+With ``--camera-hz R`` the images stream at R Hz instead (stamped at their exposure times, as a
+camera does) to a policy exported with an 80 ms control period, which acts on the newest frame
+once per period: the figures are those of the frames acted on, and ``acted`` counts them.
+
 Prints a table and, last, one JSON line with p50_ms_84, p99_ms_84, p50_ms_640, p99_ms_640.
 
-    source ros_ws/env.bash && python benchmarks/policy_latency.py [--images 500] [--policy FILE]
+    source ros_ws/env.bash && python benchmarks/policy_latency.py [--images 500] [--policy FILE] [--camera-hz 30]
 """
 
 from __future__ import annotations
@@ -36,15 +40,17 @@ SIZES = {"84": (84, 84), "640": (480, 640)}  # key -> (height, width)
 LARGE_IMAGES_PROFILE = REPO / "src" / "vibr_learner" / "config" / "fastdds_large_images.xml"
 
 
-def export_fresh_policy(path: Path, task: str = "cartpole_swingup") -> None:
-    """An untrained VIBR-SAC policy of the paper's size (84x84, frame stack 3), exported."""
+def export_fresh_policy(path: Path, task: str = "cartpole_swingup", control_period_s: float | None = None) -> None:
+    """An untrained VIBR-SAC policy of the paper's size (84x84, frame stack 3), exported (without a
+    control period it is served on every frame)."""
     from vibr_learner.agent.config import AgentConfig
     from vibr_learner.agent.sac import VIBRSAC
     from vibr_learner.export import export_policy
 
     agent = VIBRSAC(obs_shape=(9, 84, 84), action_dim=1, num_views=2, config=AgentConfig(), device="cpu")
     export_policy(agent, path, {"task": task, "action_low": [-1.0], "action_high": [1.0], "image_size": 84,
-                                "frame_stack": 3, "observer": "C0-train-cam0-seed0", "algo": "vibr", "step": 0})
+                                "frame_stack": 3, "observer": "C0-train-cam0-seed0", "algo": "vibr", "step": 0,
+                                **({"control_period_s": control_period_s} if control_period_s else {})})
 
 
 def measure(publisher, received: dict[int, float], executor, height: int, width: int,
@@ -74,6 +80,33 @@ def measure(publisher, received: dict[int, float], executor, height: int, width:
     return np.asarray(latencies), lost
 
 
+def measure_stream(publisher, received: dict[int, float], executor, height: int, width: int, count: int,
+                   rate_hz: float) -> tuple[np.ndarray, int]:
+    """Latencies (s) of the images of a ``rate_hz`` stream of ``count`` images that the node acted
+    on, and how many it did not (paced: the frames between two control periods)."""
+    from sensor_msgs.msg import Image
+
+    rng = np.random.default_rng(height * width)
+    messages = [Image(height=height, width=width, encoding="rgb8", step=width * 3,
+                      data=rng.integers(0, 256, (height, width, 3), dtype=np.uint8).tobytes()) for _ in range(4)]
+    sent: dict[int, float] = {}
+    start, start_ns = time.perf_counter(), time.time_ns()
+    for i in range(count):
+        while time.perf_counter() < start + i / rate_hz:
+            executor.spin_once(timeout_sec=max(0.0, start + i / rate_hz - time.perf_counter()))
+        msg = messages[i % 4]
+        stamp = start_ns + round(i * 1e9 / rate_hz)  # exposure times, regular as a camera's
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        sent[stamp] = time.perf_counter()
+        publisher.publish(msg)
+    until = time.perf_counter() + 1.0
+    while time.perf_counter() < until:
+        executor.spin_once(timeout_sec=0.01)
+    latencies = [received[s] - t for s, t in sent.items() if s in received]
+    received.clear()
+    return np.asarray(latencies), count - len(latencies)
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of process ``pid`` so far (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -97,13 +130,15 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=30, help="untimed images per size first")
     parser.add_argument("--policy", type=Path, default=None, help="exported policy (default: a fresh one)")
     parser.add_argument("--num-threads", type=int, default=1, help="torch threads of the policy node")
+    parser.add_argument("--camera-hz", type=float, default=0.0,
+                        help="stream at this rate to a policy trained at 80 ms (0: one image at a time, every one acted on)")
     args = parser.parse_args()
     if not EXECUTABLE.exists():
         print(f"{EXECUTABLE} is not built; run ros_ws/setup", file=sys.stderr)
         return 1
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=str(random.randint(101, 200)))
+               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID") or str(random.randint(101, 200)))
     env.pop("ROS_STATIC_PEERS", None)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(LARGE_IMAGES_PROFILE))
     os.environ.update(env)
@@ -119,7 +154,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         policy = args.policy or Path(tmp) / "policy.pt"
         if args.policy is None:
-            export_fresh_policy(policy)
+            export_fresh_policy(policy, control_period_s=0.08 if args.camera_hz else None)
         log = open(Path(tmp) / "policy_node.log", "w+")  # a file: a full pipe would stall the node
         proc = subprocess.Popen(
             [str(EXECUTABLE), "--ros-args", "-p", f"policy:={policy}", "-p", "step_info_topic:=''",
@@ -153,7 +188,13 @@ def main() -> int:
             time.sleep(0.5)  # both directions matched
             for key, (height, width) in SIZES.items():
                 cpu_before = cpu_seconds(proc.pid)
-                latencies, lost = measure(publisher, received, executor, height, width, args.images, args.warmup)
+                if args.camera_hz:
+                    measure_stream(publisher, received, executor, height, width, args.warmup, args.camera_hz)
+                    latencies, lost = measure_stream(publisher, received, executor, height, width, args.images,
+                                                     args.camera_hz)
+                else:
+                    latencies, lost = measure(publisher, received, executor, height, width, args.images,
+                                              args.warmup)
                 cpu_ms = (cpu_seconds(proc.pid) - cpu_before) * 1e3 / (args.images + args.warmup)
                 results[key] = (latencies, lost, node_latency(diagnostics, executor, time.monotonic()), cpu_ms)
         finally:
@@ -169,10 +210,12 @@ def main() -> int:
             node.destroy_node()
             rclpy.try_shutdown()  # a signal may have shut the context down already
 
-    print(f"policy node latency, image published -> action received, {args.images} images per size, "
+    stream = f"streamed at {args.camera_hz:g} Hz to a policy paced at 80 ms, " if args.camera_hz else ""
+    print(f"policy node latency, image published -> action received, {stream}{args.images} images per size, "
           f"torch threads {args.num_threads}, {os.cpu_count()} CPUs, "
           f"Fast DDS profile {env['FASTRTPS_DEFAULT_PROFILES_FILE']}")
-    print(f"{'input':>10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'mean ms':>8} {'lost':>5} "
+    print(f"{'input':>10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'mean ms':>8} "
+          f"{'unacted' if args.camera_hz else 'lost':>7} "
           f"{'node p50':>9} {'node p99':>9} {'node CPU ms/image':>18}")
     summary: dict[str, float] = {}
     for key, (height, width) in SIZES.items():
@@ -182,11 +225,13 @@ def main() -> int:
             stats.add(seconds)
         s = stats.summary()
         print(f"{f'{width}x{height}':>10} {s.p50_ms:8.3f} {s.p99_ms:8.3f} {s.max_ms:8.3f} "
-              f"{latencies.mean() * 1e3:8.3f} {lost:5d} {inside.get('latency_p50_ms', '?'):>9} "
+              f"{latencies.mean() * 1e3:8.3f} {lost:7d} {inside.get('latency_p50_ms', '?'):>9} "
               f"{inside.get('latency_p99_ms', '?'):>9} {cpu_ms:18.3f}")
         summary[f"p50_ms_{key}"] = round(s.p50_ms, 3)
         summary[f"p99_ms_{key}"] = round(s.p99_ms, 3)
-        summary[f"lost_{key}"] = lost
+        summary[f"unacted_{key}" if args.camera_hz else f"lost_{key}"] = lost
+    if args.camera_hz:
+        summary["camera_hz"] = args.camera_hz
     print("(node p50/p99: inside the policy node, from the image callback to the publication of the action;\n"
           " node CPU: the policy node's CPU time per image, less sensitive than wall time to other processes)")
     print(json.dumps(summary))
