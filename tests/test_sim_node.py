@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import re
+import select
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 from vibr_sim.client import SimClient  # noqa: E402
+
+PEERS = Path(__file__).resolve().parent / "ros_peers"
 
 
 def _start(processes, ros_env, *params: str, namespace: str = ""):
@@ -33,11 +38,15 @@ def client_factory(ros_env):
 
 
 def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env, client_factory) -> None:
-    proc = _start(processes, ros_env, "observers:=[C0, C2]", "image_size:=32", "wait_warning_period_s:=1.0")
+    proc = _start(processes, ros_env, "observers:=[C0, C2]", "image_size:=32", "wait_warning_period_s:=1.0",
+                  "republish_period_s:=0.0")  # every step below is counted: no periodic copies
     client = client_factory()
     client.wait_ready(alive=lambda: proc.poll() is None)
     response, first = client.reset(seed=7)
     assert response.success and list(response.observer_names) == ["C0-train-cam0-seed1", "C2-train-cam0-seed2"]
+    # The response describes the simulator: what a learner needs without its task registry.
+    assert (response.task, response.action_repeat, response.control_timestep) == ("cartpole_swingup", 8, 0.01)
+    assert (list(response.action_low), list(response.action_high)) == ([-1.0], [1.0])
     assert first.info.first and first.info.step_index == 0 and first.info.episode_index == response.episode_index
     assert first.info.task == "cartpole_swingup" and first.info.action_repeat == 8
     assert list(first.info.observer_names) == list(response.observer_names)
@@ -94,7 +103,58 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     log = proc.stdout.read()
     assert log.count("refused an action") == 2, log  # once per kind: length, nonfinite
     assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
-    assert "1 steps re-published; refused actions 1 wrong length, 2 NaN/inf" in log  # reported at shutdown
+    assert re.search(r"\d+ steps re-published \(1 for a repeated action, [01] for a new subscriber, 0 while "
+                     r"waiting\); refused actions 1 wrong length, 2 NaN/inf", log), log  # reported at shutdown
+
+
+def _wait_line(proc, pattern: str, timeout: float) -> tuple[re.Match, float]:
+    """The first line of ``proc``'s output that matches ``pattern``, and when it came."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not select.select([proc.stdout], [], [], max(deadline - time.monotonic(), 0))[0]:
+            break
+        line = proc.stdout.readline()
+        if not line:
+            break
+        match = re.search(pattern, line)
+        if match:
+            return match, time.monotonic()
+    pytest.fail(f"no line matching {pattern!r} within {timeout} s")
+
+
+@pytest.mark.parametrize("period", ["0.0", "1.0"], ids=["on-match-only", "default"])
+def test_a_client_that_joins_a_waiting_lockstep_simulator_late_moves_it(processes, ros_env, period) -> None:
+    sim = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", f"republish_period_s:={period}",
+                 namespace="sim0")
+    _wait_line(sim, r"cartpole_swingup with 1 views", 60)  # up: its first step went out to nobody
+    time.sleep(2.0)  # the first step has waited a while when the client joins
+    started = time.monotonic()
+    client = processes.python([str(PEERS / "late_answerer.py"), "/sim0", "1"], env=ros_env)
+    first, _ = _wait_line(client, r"answered (\d+) (\d+)", 20)
+    assert first.groups() == ("0", "0")  # the step published before the client existed
+    _, moved_at = _wait_line(client, r"answered 0 5", 20)  # the episode advances
+    assert moved_at - started < 5.0, f"the episode advanced {moved_at - started:.1f} s after the client started"
+
+
+def test_a_waiting_step_goes_out_again_under_its_stamp_at_the_set_period(processes, ros_env, client_factory) -> None:
+    proc = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", "republish_period_s:=0.4")
+    client = client_factory(num_views=1)
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    response, first = client.reset(seed=4)
+    def copies():
+        return [s for s in client.steps if s.info.episode_index == response.episode_index]
+    deadline = time.monotonic() + 20
+    while len(copies()) < 4 and time.monotonic() < deadline:  # the first and three copies
+        time.sleep(0.05)
+    copies = copies()
+    assert len(copies) >= 4, len(copies)
+    assert {(s.stamp_ns, s.info.step_index) for s in copies} == {(first.stamp_ns, 0)}  # nothing moved
+    assert all(c.rgb(0).tobytes() == first.rgb(0).tobytes() for c in copies)
+    client.act(first, [0.0])
+    assert client.wait_step(response.episode_index, 1).stamp_ns != first.stamp_ns
+    assert processes.stop(proc) == 0
+    waiting = int(re.search(r"(\d+) while waiting", proc.stdout.read()).group(1))
+    assert waiting >= 3
 
 
 def test_episode_end_starts_the_next_episode_by_itself(processes, ros_env, client_factory) -> None:

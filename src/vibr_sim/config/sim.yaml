@@ -14,4 +14,5 @@
     rate_hz: 30.0                   # realtime step rate; 0 = as fast as the simulator goes
     background_dir: ""              # DAVIS-style <dir>/<video>/<frame>.jpg; empty = built-in set
     wait_warning_period_s: 10.0     # lockstep: warn every this many seconds while no action comes
+    republish_period_s: 1.0         # lockstep: the waiting step goes out again this often (0: on new subscribers only)
     frame_id_prefix: camera_        # header.frame_id of view k is <prefix><k>

@@ -1,13 +1,16 @@
-"""The ``sim`` node: a World on ROS 2 topics (SPEC section 4).
+"""The ``sim`` node: a World on ROS 2 topics.
 
 Per step it publishes ``camera_<k>/image_raw`` (rgb8, sensor-data QoS), then ``joint_states``,
 then ``step_info`` (reliable), all with one ``header.stamp``. ``lockstep`` mode steps when the
-ActionCommand answering the current (episode_index, step_index) arrives, and an action that
-answers the step before (its sender lacks the current step: a lost best-effort image) makes it
-publish that step again, under the stamp it first went out with; ``realtime`` mode steps on a timer with the last
-valid action. The ``reset`` service starts a new episode and
-publishes its first step after the response; after a last step the next episode starts by
-itself. Parameters: config/sim.yaml (defaults) and PARAMETERS (descriptions).
+ActionCommand answering the current (episode_index, step_index) arrives. The step waiting for
+its action goes out again, under the stamp it first went out with, whenever someone may lack
+it: an action that answers the step before (its sender lost a best-effort image), a new
+subscriber of the images or step_info (it joined after the step went out), and every
+``republish_period_s`` while it waits. ``realtime`` mode steps on a timer with the last valid
+action. The ``reset`` service starts a new episode, describes the simulator in its response
+(task, action bounds, action repeat, control timestep) and publishes the episode's first step
+after it; after a last step the next episode starts by itself. Parameters: config/sim.yaml
+(defaults) and PARAMETERS (descriptions).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -38,6 +42,9 @@ from .world import ActionError, World, WorldStep
 
 MODES = ("lockstep", "realtime")
 _FREE_RUN_BATCH_S = 0.01
+# A publisher learns of a new subscriber a moment before the subscriber learns of the publisher,
+# and a subscriber drops what comes from a publisher it does not know yet: wait this long.
+_MATCH_SETTLE_S = 0.2
 
 PARAMETERS: dict[str, str] = {
     "task": "DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, reacher_easy, ball_in_cup_catch",
@@ -51,6 +58,9 @@ PARAMETERS: dict[str, str] = {
     "rate_hz": "realtime mode: steps per second; 0 runs as fast as the simulator can",
     "background_dir": "DAVIS-style folder <dir>/<video>/<frame>.jpg; empty uses the built-in offline set",
     "wait_warning_period_s": "lockstep: log a warning every this many seconds while waiting for an action",
+    "republish_period_s": "lockstep: publish the step that waits for its action again (same stamp) every this "
+                          "many seconds while it waits, so that a subscriber that joined late gets it; 0: only "
+                          "when a new subscriber matches",
     "frame_id_prefix": "header.frame_id of camera k is <prefix><k>",
 }
 
@@ -97,6 +107,8 @@ class SimNode(Node):
             raise ValueError(f"unknown mode {p['mode']!r}; valid modes: {', '.join(MODES)}")
         if not p["wait_warning_period_s"] > 0:
             raise ValueError(f"wait_warning_period_s must be > 0, got {p['wait_warning_period_s']}")
+        if not p["republish_period_s"] >= 0:
+            raise ValueError(f"republish_period_s must be >= 0, got {p['republish_period_s']}")
         specs = observer_specs(list(p["observers"]), p["split"], [int(c) for c in p["cameras"]])
         self.mode = p["mode"]
         self.world = World(p["task"], specs, image_size=int(p["image_size"]), quality=p["quality"],
@@ -107,16 +119,20 @@ class SimNode(Node):
                                   encoding="rgb8", is_bigendian=0, step=3 * width)
                             for k in range(self.world.num_views)]
         self._info_msg = StepInfo(task=self.world.task, action_repeat=self.world.action_repeat)
-        self._image_pubs = [self.create_publisher(Image, f"camera_{k}/image_raw", qos_profile_sensor_data)
+        matched = PublisherEventCallbacks(matched=self._on_matched)
+        self._image_pubs = [self.create_publisher(Image, f"camera_{k}/image_raw", qos_profile_sensor_data,
+                                                  event_callbacks=matched)
                             for k in range(self.world.num_views)]
         reliable = QoSProfile(depth=10)
         self._joint_pub = self.create_publisher(JointState, "joint_states", reliable)
-        self._info_pub = self.create_publisher(StepInfo, "step_info", reliable)
+        self._info_pub = self.create_publisher(StepInfo, "step_info", reliable, event_callbacks=matched)
         self.create_subscription(ActionCommand, "action", self._on_action, reliable)
         self.create_service(ResetEpisode, "reset", self._on_reset)
         self.refused: dict[str, int] = {"length": 0, "nonfinite": 0}
         self.steps_published = 0
-        self.republished = 0
+        # Re-publications of the waiting step, by cause.
+        self.republished: dict[str, int] = {"repeated action": 0, "new subscriber": 0, "waiting": 0}
+        self._republish_timer = None  # the one-shot timer of a new subscriber's re-publication
         # What a repeated action can ask for again, with the stamps it went out with: the current
         # step and, while it is an episode's first, the previous episode's last step (lockstep
         # follows a last step at once with the next episode's first).
@@ -126,7 +142,7 @@ class SimNode(Node):
         self._world_s = self._publish_s = self._world_cpu_s = self._publish_cpu_s = 0.0
         self._first_published: float | None = None
         self._current: WorldStep | None = None
-        self._published_at = time.monotonic()
+        self._published_at = self._sent_at = time.monotonic()
         self._held_action = np.clip(np.zeros(self.world.action_dim), self.world.action_low, self.world.action_high)
         self._publish_pending = self.create_guard_condition(self._publish_current)
         self._current = self.world.reset()
@@ -141,6 +157,9 @@ class SimNode(Node):
         else:
             self._wait_warning_period = float(p["wait_warning_period_s"])
             self.create_timer(self._wait_warning_period / 4, self._warn_if_waiting)
+            self._republish_period = float(p["republish_period_s"])
+            if self._republish_period > 0:
+                self.create_timer(self._republish_period / 4, self._republish_if_waiting)
         self.get_logger().info(
             f"{p['task']} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
             f"{p['image_size']} px, quality {p['quality']}, {self.mode}"
@@ -157,7 +176,7 @@ class SimNode(Node):
             self._recent.clear()
         self._recent.append((step, stamp))
         self.steps_published += 1
-        self._published_at = time.monotonic()
+        self._published_at = self._sent_at = time.monotonic()
         if self._first_published is None:
             self._first_published = self._published_at
         if step.last and self.mode == "lockstep":
@@ -222,9 +241,32 @@ class SimNode(Node):
         for sent, stamp in self._recent:  # an action repeated: the step that answered it again
             if (sent.episode_index, sent.step_index - 1) == answered:
                 self._publish(sent, stamp)
-                self.republished += 1
+                self.republished["repeated action"] += 1
                 return
         # Otherwise it answers an older step (or one of an earlier episode): stale, ignored.
+
+    def _republish_waiting(self, cause: str) -> None:
+        """The step that waits for its action, again under its own stamp (lockstep only)."""
+        if self.mode != "lockstep" or not self._recent:
+            return
+        step, stamp = self._recent[-1]
+        self._publish(step, stamp)
+        self._sent_at = time.monotonic()
+        self.republished[cause] += 1
+
+    def _on_matched(self, info: QoSPublisherMatchedInfo) -> None:
+        """A new subscriber of the images or step_info: it missed the waiting step."""
+        if info.current_count_change > 0 and self.mode == "lockstep" and self._republish_timer is None:
+            self._republish_timer = self.create_timer(_MATCH_SETTLE_S, self._republish_for_subscriber)
+
+    def _republish_for_subscriber(self) -> None:
+        self.destroy_timer(self._republish_timer)
+        self._republish_timer = None
+        self._republish_waiting("new subscriber")
+
+    def _republish_if_waiting(self) -> None:
+        if time.monotonic() - self._sent_at >= self._republish_period:
+            self._republish_waiting("waiting")
 
     def _realtime_step(self) -> None:
         self._advance(self._held_action)
@@ -240,18 +282,22 @@ class SimNode(Node):
                 break
 
     def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
+        world = self.world
+        response.task, response.action_repeat = world.task, world.action_repeat
+        response.action_low, response.action_high = world.action_low.tolist(), world.action_high.tolist()
+        response.control_timestep = world.control_timestep
         try:
-            self._current = self.world.reset(seed=None if request.seed < 0 else int(request.seed),
-                                             domains=list(request.domains) or None, split=request.split or None)
+            self._current = world.reset(seed=None if request.seed < 0 else int(request.seed),
+                                        domains=list(request.domains) or None, split=request.split or None)
         except ValueError as error:
             response.success, response.message = False, str(error)
-            response.episode_index = max(self.world.episode_index, 0)
-            response.observer_names = self.world.observer_names
+            response.episode_index = max(world.episode_index, 0)
+            response.observer_names = world.observer_names
             return response
         response.success = True
         response.message = f"episode {self._current.episode_index} started"
         response.episode_index = self._current.episode_index
-        response.observer_names = self.world.observer_names
+        response.observer_names = world.observer_names
         self._publish_pending.trigger()  # the first step goes out after this response
         return response
 
@@ -272,7 +318,10 @@ class SimNode(Node):
         return (f"stats: {self.steps_published} steps published; world {1e3 * self._world_s / n:.3f} ms/step, "
                 f"publishing {1e3 * self._publish_s / n:.3f} ms/step, wall {1e3 * wall:.3f} ms/step; CPU time: "
                 f"world {1e3 * self._world_cpu_s / n:.3f} ms/step, publishing {1e3 * self._publish_cpu_s / n:.3f} "
-                f"ms/step; {self.republished} steps re-published; refused actions "
+                f"ms/step; {sum(self.republished.values())} steps re-published ("
+                + ", ".join(f"{n} for a {cause}" if cause != "waiting" else f"{n} while waiting"
+                            for cause, n in self.republished.items())
+                + "); refused actions "
                 f"{self.refused['length']} wrong length, {self.refused['nonfinite']} NaN/inf")
 
     def destroy_node(self) -> None:

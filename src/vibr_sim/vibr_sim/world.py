@@ -90,6 +90,7 @@ class World:
         self.action_high = np.asarray(spec.maximum, np.float64).copy()
         self.action_dim = int(spec.shape[0])
         self.action_repeat = self.spec.action_repeat
+        self.control_timestep = float(self._env.control_timestep())  # seconds per physics control step
         self.image_size = (int(height), int(width))
         joints = [j for j in range(model.njnt)
                   if int(model.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
