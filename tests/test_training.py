@@ -51,40 +51,98 @@ def test_run_episode_feeds_chosen_views_and_reports_every_step(world):
 
 
 class SplitStepWorld:
-    """A World stepped in two halves, as the learner node's simulator is (``step_async`` sends,
+    """A World stepped in two halves, as the learner node's simulators are (``step_async`` sends,
     ``step_wait`` receives); records the order of calls."""
 
-    def __init__(self, world, calls: list[str]) -> None:
-        self.world, self.calls, self._action = world, calls, None
+    def __init__(self, world, calls: list[str], name: str) -> None:
+        self.world, self.calls, self.name, self._action = world, calls, name, None
 
-    def reset(self, **kwargs):
-        return self.world.reset(**kwargs)
+    def __getattr__(self, name):
+        return getattr(self.world, name)
+
+    @property
+    def control_period_s(self) -> float:
+        return self.world.action_repeat * self.world.control_timestep
 
     def step(self, action):
         raise AssertionError("an environment with step_async is stepped in two halves")
 
     def step_async(self, action) -> None:
-        self.calls.append("send")
+        self.calls.append(f"send {self.name}")
         self._action = action
 
     def step_wait(self):
-        self.calls.append("receive")
+        self.calls.append(f"receive {self.name}")
         return self.world.step(self._action)
 
 
-def test_run_episode_runs_the_work_between_sending_an_action_and_receiving_its_step(world):
-    from vibr_learner.rollout import run_episode
+def test_the_loop_acts_for_every_environment_then_updates_while_they_step(world, tmp_path):
+    from vibr_sim.world import World
 
     calls: list[str] = []
-    result = run_episode(SplitStepWorld(world, calls), lambda s: np.zeros(1), 3, reset_kwargs={"seed": 1},
-                         while_stepping=lambda: calls.append("work"))
-    assert calls == ["send", "work", "receive"] * result.length and result.length == 1000 // world.action_repeat
+    with World("cartpole_swingup", ["C0", "C2"], image_size=IMAGE, seed=4) as other:
+        envs = [SplitStepWorld(world, calls, "a"), SplitStepWorld(other, calls, "b")]
+        trainer = Trainer(tiny(steps=40, initial_steps=20, updates_per_step=0.5, hidden_dim=64, checkpoint_every=0,
+                               eval_domains=[]), envs, RunDir(tmp_path / "run"))
+        update = trainer.agent.update
+        trainer.agent.update = lambda batch: calls.append("update") or update(batch)
+        summary = trainer.train()
+    rounds = [calls[i:i + 4] for i in range(0, len(calls), 4) if calls[i] != "update"]
+    learning = [c for c in (calls[i:i + 5] for i in range(0, len(calls), 5)) if "update" in c]
+    assert calls[:4] == ["send a", "send b", "receive a", "receive b"]  # random steps: no update
+    assert len(rounds) >= 10 and learning  # 10 random rounds, then 10 rounds of one update each
+    assert calls[-5:] == ["send a", "send b", "update", "receive a", "receive b"]  # act, update, step
+    assert summary["steps"] == 40 and summary["updates"] == 10  # 0.5 per step of either environment
+    assert [e["steps"] for e in summary["environments"]] == [20, 20]
 
-    plain: list[str] = []
-    stepped = run_episode(world, lambda s: plain.append("act") or np.zeros(1), 3, reset_kwargs={"seed": 1},
-                          on_step=lambda step, a: plain.append("step") and False,
-                          while_stepping=lambda: plain.append("work"))
-    assert plain == ["step"] + ["act", "work", "step"] * stepped.length  # the same order without step_async
+
+def test_replay_feed_keeps_each_of_interleaved_episodes_in_one_piece():
+    from vibr_learner.collection import ReplayFeed
+    from vibr_learner.replay import MultiViewReplay
+
+    replay = MultiViewReplay(capacity=500, num_views=1, frame_shape=(4, 4, 3), action_dim=1, frame_stack=3)
+    feed = ReplayFeed(replay, streams=3)
+    lengths = {0: [7, 5], 1: [4, 9, 3], 2: [12]}  # episodes of each stream, of different lengths
+    plan = {s: [t for n in episodes for t in range(n + 1)] for s, episodes in lengths.items()}
+    tick = 0
+    while any(plan.values()):
+        for stream in (0, 1, 2):
+            if not plan[stream] or (stream == 2 and tick % 2):  # stream 2 is slower
+                continue
+            t = plan[stream].pop(0)
+            frame = np.full((1, 4, 4, 3), 10 * stream + 1, np.uint8)
+            frame[0, 0, 0, 1] = t  # which stream and step this frame is
+            feed.add(stream, frame, None if t == 0 else np.array([stream + t / 100], np.float32), float(t), 1.0,
+                     first=t == 0)
+            if plan[stream] and plan[stream][0] == 0 or not plan[stream]:
+                feed.end(stream)
+        tick += 1
+    feed.flush()
+    index = replay.transitions()
+    assert len(index) == sum(sum(e) for e in lengths.values())  # every transition, none twice
+    batch = replay.batch(index)
+    obs, nxt = batch["obs"].numpy()[:, 0], batch["next_obs"].numpy()[:, 0]  # [N, 3 * 3, 4, 4]
+    stream, step = (nxt[:, 6, 0, 0].astype(int) - 1) // 10, nxt[:, 7, 0, 0].astype(int)
+    assert np.array_equal(batch["reward"].numpy(), step) and step.min() >= 1
+    assert np.allclose(batch["action"].numpy()[:, 0], stream + step / 100)  # the action that led there
+    for k in range(3):  # obs stacks end one step earlier, in the same stream, clipped at the start
+        assert np.array_equal((obs[:, 3 * k, 0, 0].astype(int) - 1) // 10, stream)
+        assert np.array_equal(obs[:, 3 * k + 1, 0, 0], np.maximum(step - 3 + k, 0))
+
+
+def test_batched_acting_is_the_agents_acting_rule_per_observation(world, tmp_path):
+    from vibr_learner.collection import act_batch
+
+    agent = Trainer(tiny(hidden_dim=64), [world], RunDir(tmp_path / "run")).agent
+    stacks = np.random.default_rng(0).integers(0, 255, size=(3, 2, 9, IMAGE, IMAGE), dtype=np.uint8)
+    deterministic = act_batch(agent, stacks, explore=False)
+    assert deterministic.shape == (3, 1)
+    for n in range(3):
+        assert np.allclose(deterministic[n], agent.act(stacks[n], explore=False), atol=1e-6)
+    state = agent.generator.get_state()
+    one = act_batch(agent, stacks[:1], explore=True)
+    agent.generator.set_state(state)
+    assert np.allclose(one[0], agent.act(stacks[0], explore=True), atol=1e-6)
 
 
 # --- training, run directory, resume -----------------------------------------------------

@@ -37,8 +37,9 @@
     run_dir: ''  # run directory; empty: runs/<task>-<algo>-seed<seed>-<time>
     resume: ''  # run directory to continue from its last checkpoint (its config is used)
     # attach: []  # namespaces of running simulator nodes to train from ("/" for none); empty: start an own simulator node
-    sim_mode: lockstep  # simulator mode of the own simulator node
-    quality: fast  # render quality of the own simulator node
+    sims: 1  # own simulator nodes to start when not attaching; each runs its own episodes and all are stepped at once (one batched forward pass for their actions)
+    sim_mode: lockstep  # simulator mode of the own simulator nodes
+    quality: fast  # render quality of the own simulator nodes
     step_timeout_s: 5.0  # seconds to wait for the next synced step before giving the episode up
     max_failures: 5  # consecutive failed episodes (timeouts) before training stops with an error
     # dataset: []  # MCAP episode files that fill the replay before training

@@ -102,8 +102,10 @@ class TrainConfig:
     resume: str = param("", "run directory to continue from its last checkpoint (its config is used)")
     attach: list[str] = param([], "namespaces of running simulator nodes to train from (\"/\" for none); "
                               "empty: start an own simulator node")
-    sim_mode: str = param("lockstep", "simulator mode of the own simulator node", choices=("lockstep",))
-    quality: str = param("fast", "render quality of the own simulator node", choices=("fast", "standard"))
+    sims: int = param(1, "own simulator nodes to start when not attaching; each runs its own episodes and all "
+                      "are stepped at once (one batched forward pass for their actions)")
+    sim_mode: str = param("lockstep", "simulator mode of the own simulator nodes", choices=("lockstep",))
+    quality: str = param("fast", "render quality of the own simulator nodes", choices=("fast", "standard"))
     step_timeout_s: float = param(5.0, "seconds to wait for the next synced step before giving the episode up")
     max_failures: int = param(5, "consecutive failed episodes (timeouts) before training stops with an error")
     dataset: list[str] = param([], "MCAP episode files that fill the replay before training")
@@ -131,7 +133,7 @@ class TrainConfig:
         if not self.observers:
             raise ValueError("observers: at least one observer is needed")
         for name in ("steps", "batch_size", "replay_capacity", "eval_episodes", "frame_stack", "image_size",
-                     "max_failures", "n_step", "hidden_dim"):
+                     "max_failures", "n_step", "hidden_dim", "sims"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name}={value}: must be at least 1")

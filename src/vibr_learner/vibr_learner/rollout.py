@@ -1,5 +1,6 @@
 """One episode on any environment with the World shape (in-process ``World`` or the ROS-backed
-environment of the learner node), so training, evaluation and benchmarks step episodes the same way.
+environment of the learner node), so evaluation, the evaluate command and benchmarks step
+episodes the same way.
 """
 
 from __future__ import annotations
@@ -13,11 +14,7 @@ from vibr_learner.frames import FrameStack
 
 
 class Environment(Protocol):
-    """What the rollout needs of an environment (``vibr_sim.world.World`` has it).
-
-    An environment that steps elsewhere (the learner node's simulator over DDS) also has
-    ``step_async(action)`` and ``step_wait()`` (gym's VectorEnv names), so the learner's own
-    work runs while the step is computed; ``step`` is the two in a row."""
+    """What the rollout needs of an environment (``vibr_sim.world.World`` has it)."""
 
     def reset(self, **kwargs: Any) -> Any: ...
 
@@ -28,8 +25,6 @@ class Environment(Protocol):
 Policy = Callable[[np.ndarray], np.ndarray]
 # on_step(world_step, action or None on the first step) -> True to end the episode early.
 StepHook = Callable[[Any, "np.ndarray | None"], "bool | None"]
-# while_stepping() runs after each action is chosen, while the environment steps.
-Work = Callable[[], None]
 
 
 @dataclass(frozen=True)
@@ -48,16 +43,12 @@ def select_views(images: Sequence[np.ndarray], views: Sequence[int] | None) -> n
 
 
 def run_episode(env: Environment, act: Policy, frame_stack: int, views: Sequence[int] | None = None,
-                reset_kwargs: Mapping[str, Any] | None = None,
-                on_step: StepHook | None = None, while_stepping: Work | None = None) -> EpisodeResult:
+                reset_kwargs: Mapping[str, Any] | None = None, on_step: StepHook | None = None) -> EpisodeResult:
     """Resets ``env`` and steps it with ``act`` until the episode's last step.
 
     ``act`` sees the frame stacks of ``views`` only (all views by default; ``[0]`` for a
     single-view policy). ``on_step`` sees every ``WorldStep`` (all views) with the action that
-    led to it, which is how the training loop fills its replay; it may end the episode early.
-    ``while_stepping`` runs between choosing an action and receiving its step (DrQ's order:
-    act, update, step): concurrently with the step on an environment with ``step_async``,
-    before it on one without, so the loop computes the same thing either way.
+    led to it; it may end the episode early.
     """
     stack = FrameStack(frame_stack)
     step = env.reset(**dict(reset_kwargs or {}))
@@ -67,7 +58,7 @@ def run_episode(env: Environment, act: Policy, frame_stack: int, views: Sequence
     total, length = 0.0, 0
     while not step.last:
         action = np.asarray(act(stacks), dtype=np.float64)
-        step = _step(env, action, while_stepping)
+        step = env.step(action)
         total += float(step.reward)
         length += 1
         if on_step is not None and on_step(step, action):
@@ -75,14 +66,3 @@ def run_episode(env: Environment, act: Policy, frame_stack: int, views: Sequence
         if not step.last:
             stacks = stack.push(select_views(step.images, views))
     return EpisodeResult(total, length)
-
-
-def _step(env: Environment, action: np.ndarray, while_stepping: Work | None) -> Any:
-    if while_stepping is None:
-        return env.step(action)
-    if hasattr(env, "step_async"):
-        env.step_async(action)
-        while_stepping()
-        return env.step_wait()
-    while_stepping()
-    return env.step(action)

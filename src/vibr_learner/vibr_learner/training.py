@@ -1,10 +1,13 @@
 """The training loop of VIBR-SAC, without ROS: a Trainer over environments with the World shape.
 
-The learner node hands it ROS-backed environments, tests and benchmarks hand it in-process
-``World`` objects; the loop is the same. Several environments feed one replay, an episode on
-each in turn. Random actions for the initial collection, then ensembled acting and updates at
-``updates_per_step``; deterministic single-view evaluation on the eval split; checkpoints
-(agent, loop state, replay snapshot) that a run killed with ``kill -9`` resumes from.
+The learner node hands it ROS-backed environments (one per simulator), tests and benchmarks hand
+it in-process ``World`` objects; the loop is the same. Every environment runs its own episodes and
+all are stepped at once, in DrQ-v2's order: act (one forward pass for all their actions), update
+(the gradient steps owed, while the simulators compute), step (each environment's step into the
+one replay). Random actions for the initial collection, then ensembled acting and
+``updates_per_step`` updates per step of any environment; deterministic single-view evaluation on
+the eval split; checkpoints (agent, loop state, replay snapshot) that a run killed with
+``kill -9`` resumes from.
 """
 
 from __future__ import annotations
@@ -22,8 +25,10 @@ from tqdm import tqdm
 from vibr_learner.agent.config import task_defaults
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from vibr_learner.collection import ReplayFeed, Stream, act_batch, split_step
 from vibr_learner.config import TrainConfig
 from vibr_learner.export import export_policy
+from vibr_learner.frames import FrameStack
 from vibr_learner.replay import MultiViewReplay
 from vibr_learner.rollout import Environment, EpisodeResult, run_episode
 from vibr_learner.run_dir import RunDir
@@ -51,15 +56,17 @@ def resolve_device(name: str) -> torch.device:
 class LoopState:
     """Counters of the loop, saved in every checkpoint."""
 
-    step: int = 0  # agent steps taken in training episodes
+    step: int = 0  # agent steps taken in training episodes, over all environments
     episode: int = 0  # training episodes started
     updates: int = 0
     update_debt: float = 0.0  # fractional updates owed at updates_per_step (< 0 after a lost step had its updates)
-    failures: int = 0  # consecutive episodes given up
     failed_episodes: int = 0  # episodes given up in total
     next_eval: int = 0
     next_checkpoint: int = 0
     prefilled: int = 0  # transitions loaded from MCAP episodes; they count towards the initial collection
+
+
+LOOP_FIELDS = frozenset(f.name for f in dataclasses.fields(LoopState))
 
 
 class Trainer:
@@ -70,21 +77,27 @@ class Trainer:
         if not envs:
             raise ValueError("at least one environment is needed")
         self.config = config
-        self.envs = list(envs)
+        self.envs = [split_step(env) for env in envs]
         self.run = run
         self.log = log
         first = self.envs[0]
         for i, env in enumerate(self.envs[1:], 1):
-            if env.num_views != first.num_views or env.action_dim != first.action_dim:
-                raise ValueError(f"environment {i} has {env.num_views} views and {env.action_dim} actions; "
-                                 f"environment 0 has {first.num_views} and {first.action_dim}")
+            if (env.num_views, env.action_dim, env.action_repeat) != (first.num_views, first.action_dim,
+                                                                       first.action_repeat):
+                raise ValueError(f"environment {i} has {env.num_views} views, {env.action_dim} actions and action "
+                                 f"repeat {env.action_repeat}; environment 0 has {first.num_views}, "
+                                 f"{first.action_dim} and {first.action_repeat}")
         if first.num_views != len(config.observers):
             raise ValueError(f"the environment renders {first.num_views} views but {len(config.observers)} "
                              f"observers are configured ({' '.join(config.observers)})")
         self.num_views = first.num_views
+        self.action_dim = int(first.action_dim)
         self.action_low = np.asarray(first.action_low, dtype=np.float64)
         self.action_high = np.asarray(first.action_high, dtype=np.float64)
         self.action_repeat = int(first.action_repeat)
+        self.control_period_s = float(first.control_period_s)
+        self.streams = [Stream(i, env, str(getattr(env, "name", f"environment {i}")), FrameStack(config.frame_stack))
+                        for i, env in enumerate(self.envs)]
         self.device = resolve_device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)  # process-wide: the loop owns the process's compute
@@ -95,17 +108,16 @@ class Trainer:
                                           target_encoder=config.target_encoder, tau=config.tau,
                                           **({"beta": config.beta} if config.beta >= 0 else {}))
         obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
-        self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=first.action_dim, num_views=self.num_views,
+        self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=self.action_dim, num_views=self.num_views,
                              config=self.agent_config, device=self.device)
         self.replay = MultiViewReplay(capacity=config.replay_capacity, num_views=self.num_views,
                                       frame_shape=(config.image_size, config.image_size, 3),
-                                      action_dim=first.action_dim, frame_stack=config.frame_stack)
+                                      action_dim=self.action_dim, frame_stack=config.frame_stack)
         self.state = LoopState(next_eval=config.eval_every or config.steps, next_checkpoint=config.checkpoint_every)
         self.rng = np.random.default_rng(config.seed)
         self._stop = False
         self._time_up = False
-        self._last_unit_action = np.zeros(first.action_dim, dtype=np.float32)
-        self._step_owes_updates = False  # _learn charged the step in flight, which has not arrived yet
+        self._eval_due = False  # the episode evaluations wait for (the first live environment's) ended
         self._update_sums: dict[str, float] = {}
         self._update_count = 0
         self._bar: tqdm | None = None
@@ -133,78 +145,10 @@ class Trainer:
             self.log(f"time limit of {limit:.0f} s reached at step {self.state.step}: finishing")
         return self._time_up
 
-    # --- actions -------------------------------------------------------------------------
-    def to_task_units(self, unit_action: np.ndarray) -> np.ndarray:
-        """[-1, 1] -> the task's action bounds."""
-        return self.action_low + (np.asarray(unit_action, dtype=np.float64) + 1.0) * 0.5 * (
-            self.action_high - self.action_low)
-
-    def _learning(self) -> bool:
-        """Past the initial collection (random steps plus transitions loaded from a dataset)."""
-        return self.state.step + self.state.prefilled >= self.config.initial_steps
-
-    def _explore(self, stacks: np.ndarray) -> np.ndarray:
-        if not self._learning():
-            unit = self.rng.uniform(-1.0, 1.0, size=self._last_unit_action.shape)
-        else:
-            unit = self.agent.act(stacks, explore=True)
-        self._last_unit_action = np.asarray(unit, dtype=np.float32)
-        return self.to_task_units(unit)
-
-    def _deterministic(self, stacks: np.ndarray) -> np.ndarray:
-        return self.to_task_units(self.agent.act(stacks, explore=False))
+    def _live(self) -> list[Stream]:
+        return [s for s in self.streams if s.live]
 
     # --- the loop ------------------------------------------------------------------------
-    def _on_train_step(self, step: Any, action: np.ndarray | None) -> bool:
-        views = np.stack(step.images)
-        self.replay.add(views, self._last_unit_action, float(step.reward), float(step.discount), bool(step.first))
-        if action is None:
-            return self._finished()
-        self._step_owes_updates = False
-        self.state.step += 1
-        if self._bar is not None:
-            self._bar.update(1)
-        if self.config.checkpoint_every and self.state.step >= self.state.next_checkpoint:
-            self.checkpoint()
-        return self._finished()
-
-    def _learn(self) -> None:
-        """The updates owed for the step being taken, run while the simulator computes it."""
-        if self._learning():  # a learned action is on its way
-            self.state.update_debt += self.config.updates_per_step
-            self._step_owes_updates = True
-            while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
-                self._update()
-                self.state.update_debt -= 1.0
-
-    def _uncharge_lost_step(self) -> None:
-        """A step that never arrived (a timeout, or a stop request while it was computed) is
-        taken again, and charged again: take back its first charge. Updates already run for it
-        count against the next steps, so a run stopped mid-step and resumed does exactly
-        updates_per_step per counted step."""
-        if self._step_owes_updates:
-            self.state.update_debt -= self.config.updates_per_step
-            self._step_owes_updates = False
-
-    def _update(self) -> None:
-        batch = self.replay.sample(self.config.batch_size, self.device, self.config.n_step, self.agent.config.gamma)
-        metrics = self.agent.update(batch)
-        self.state.updates += 1
-        for key, value in metrics.items():
-            self._update_sums[key] = self._update_sums.get(key, 0.0) + float(value)
-        self._update_count += 1
-        if self._update_count >= UPDATE_LOG_EVERY:
-            self._flush_updates()
-
-    def _flush_updates(self) -> None:
-        if self._update_count:
-            self.run.log_updates(self.state.step, {k: v / self._update_count for k, v in self._update_sums.items()})
-        self._update_sums, self._update_count = {}, 0
-
-    def _train_reset(self) -> dict[str, Any]:
-        return {"seed": self.config.seed * 1_000_000 + self.state.episode, "domains": list(self.config.observers),
-                "split": self.config.split}
-
     def train(self) -> dict[str, Any]:
         """Runs until ``steps`` agent steps (or a stop request); returns the summary.
 
@@ -213,27 +157,40 @@ class Trainer:
         cfg = self.config
         self._started = time.monotonic()
         start_step, self._started_updates = self.state.step, self.state.updates
+        self.feed = ReplayFeed(self.replay, len(self.streams))
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
                          disable=not cfg.progress, desc=f"{cfg.algo} {cfg.task}")
         try:
             while not self._finished():
-                env_index = self.state.episode % len(self.envs)
-                reset = self._train_reset()
-                self.state.episode += 1
-                try:
-                    result = run_episode(self.envs[env_index], self._explore, cfg.frame_stack,
-                                         reset_kwargs=reset, on_step=self._on_train_step,
-                                         while_stepping=self._learn)
-                except StepTimeout as err:
-                    self._uncharge_lost_step()
-                    self._episode_failed(env_index, err)
-                    continue
-                self.state.failures = 0
-                self._log_episode(env_index, result)
-                if self.state.step >= self.state.next_eval and not self._finished():
+                for stream in self._live():
+                    if stream.stacks is None:
+                        self._start_episode(stream)
+                acting = [s for s in self._live() if s.stacks is not None][:cfg.steps - self.state.step]
+                learning = self._learning()
+                actions = self._act(acting, learning)  # act: one forward pass for every environment
+                for stream, action in zip(acting, actions):
+                    stream.env.step_async(self.to_task_units(action))
+                owed = cfg.updates_per_step if learning else 0.0
+                self._update(owed * len(acting))  # update, while the simulators compute their steps
+                for stream, action in zip(acting, actions):  # step
+                    try:
+                        step = stream.env.step_wait()
+                    except StepTimeout as err:
+                        self.state.update_debt -= owed  # the step is taken again, and charged again
+                        self._give_up(stream, err)
+                        continue
+                    self._collect(stream, action, step)
+                if cfg.checkpoint_every and self.state.step >= self.state.next_checkpoint:
+                    self.checkpoint()
+                if self._eval_due and self.state.step >= self.state.next_eval and not self._finished():
                     self.evaluate()
                     self.state.next_eval = self.state.step + (cfg.eval_every or cfg.steps)
+                self._eval_due = False
             loop_s = time.monotonic() - self._started
+            for stream in self._live():  # the episodes cut by the end of training, with what they got
+                if stream.stacks is not None and stream.length:
+                    self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
+            self.feed.flush()
             self._flush_updates()
             if not self._stop and self._needs_final_eval():
                 self.evaluate()
@@ -253,12 +210,108 @@ class Trainer:
             "updates_per_s": round((self.state.updates - self._started_updates) / max(loop_s, 1e-9), 3),
             "eval": self.last_eval, "stopped": self._stop, "time_limited": self._time_up,
             "resumed_from": self._resumed_from,
-            "drops": [env.drop_stats() for env in self.envs if hasattr(env, "drop_stats")],
+            "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step}
+                             for s in self.streams],
+            "drops": [{**s.env.drop_stats(), "lost_at_step": s.lost_at_step} for s in self.streams
+                      if hasattr(s.env, "drop_stats")],
         }
         self.run.write_summary(summary)
         self.run.plot_curve(f"{cfg.algo} on {cfg.task}, K={self.num_views} ({' + '.join(cfg.observers)})")
         self.run.flush()
         return summary
+
+    def _start_episode(self, stream: Stream) -> None:
+        reset = {"seed": self.config.seed * 1_000_000 + self.state.episode, "domains": list(self.config.observers),
+                 "split": self.config.split}
+        self.state.episode += 1
+        try:
+            step = stream.env.reset(**reset)
+        except StepTimeout as err:
+            self._give_up(stream, err)
+            return
+        views = np.stack(step.images)
+        self.feed.add(stream.index, views, None, 0.0, 1.0, first=True)
+        stream.stacks, stream.return_, stream.length = stream.frames.reset(views), 0.0, 0
+
+    def _act(self, acting: list[Stream], learning: bool) -> list[np.ndarray]:
+        """Actions in [-1, 1]: uniform during the initial collection, else the agent's (exploring)."""
+        if not acting:
+            return []
+        if not learning:
+            return list(self.rng.uniform(-1.0, 1.0, size=(len(acting), self.action_dim)))
+        return list(act_batch(self.agent, np.stack([s.stacks for s in acting]), explore=True))
+
+    def _collect(self, stream: Stream, unit_action: np.ndarray, step: Any) -> None:
+        """One step of ``stream`` into the replay and the counters; an episode's end is logged."""
+        views = np.stack(step.images)
+        self.feed.add(stream.index, views, np.asarray(unit_action, np.float32), float(step.reward),
+                      float(step.discount), first=False)
+        stream.return_ += float(step.reward)
+        stream.length += 1
+        stream.steps += 1
+        self.state.step += 1
+        if self._bar is not None:
+            self._bar.update(1)
+        if not step.last:
+            stream.stacks = stream.frames.push(views)
+            return
+        self.feed.end(stream.index)
+        stream.stacks, stream.failures = None, 0
+        self._eval_due |= stream is self._live()[0]
+        self._log_episode(stream, EpisodeResult(stream.return_, stream.length))
+
+    def _give_up(self, stream: Stream, err: Exception) -> None:
+        """``stream``'s episode is given up (a timeout); too many in a row and the environment is lost."""
+        stream.stacks = None
+        self.feed.end(stream.index)  # the steps it had make a truncated episode
+        if self._stop:
+            return  # interrupted by the stop request, not a failure
+        stream.failures += 1
+        self.state.failed_episodes += 1
+        self.log(f"warning: episode on {stream.name} given up "
+                 f"({stream.failures}/{self.config.max_failures} in a row): {err}")
+        if stream.failures < self.config.max_failures:
+            return
+        stream.lost_at_step = self.state.step
+        live = self._live()
+        if not live:
+            raise TrainingError(f"{stream.failures} consecutive episodes failed on {stream.name}, the last "
+                                f"environment left; last error: {err}")
+        self.log(f"warning: {stream.name} lost at step {self.state.step} after {stream.failures} failed episodes in "
+                 f"a row; training goes on with {', '.join(s.name for s in live)}")
+
+    def to_task_units(self, unit_action: np.ndarray) -> np.ndarray:
+        """[-1, 1] -> the task's action bounds."""
+        return self.action_low + (np.asarray(unit_action, dtype=np.float64) + 1.0) * 0.5 * (
+            self.action_high - self.action_low)
+
+    def _learning(self) -> bool:
+        """Past the initial collection (random steps plus transitions loaded from a dataset)."""
+        return self.state.step + self.state.prefilled >= self.config.initial_steps
+
+    def _deterministic(self, stacks: np.ndarray) -> np.ndarray:
+        return self.to_task_units(self.agent.act(stacks, explore=False))
+
+    # --- updates -------------------------------------------------------------------------
+    def _update(self, owed: float) -> None:
+        """The updates owed for the steps being taken (fractional rates accumulate)."""
+        self.state.update_debt += owed
+        while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
+            batch = self.replay.sample(self.config.batch_size, self.device, self.config.n_step,
+                                       self.agent.config.gamma)
+            metrics = self.agent.update(batch)
+            self.state.updates += 1
+            self.state.update_debt -= 1.0
+            for key, value in metrics.items():
+                self._update_sums[key] = self._update_sums.get(key, 0.0) + float(value)
+            self._update_count += 1
+            if self._update_count >= UPDATE_LOG_EVERY:
+                self._flush_updates()
+
+    def _flush_updates(self) -> None:
+        if self._update_count:
+            self.run.log_updates(self.state.step, {k: v / self._update_count for k, v in self._update_sums.items()})
+        self._update_sums, self._update_count = {}, 0
 
     def _needs_final_eval(self) -> bool:
         return bool(self.config.eval_domains) and self._last_eval_step() != self.state.step
@@ -268,19 +321,9 @@ class Trainer:
         rows = self.run.eval_log.rows()
         return int(rows[-1]["step"]) if rows else None
 
-    def _episode_failed(self, env_index: int, err: Exception) -> None:
-        if self._stop:
-            return  # interrupted by the stop request, not a failure
-        self.state.failures += 1
-        self.state.failed_episodes += 1
-        self.log(f"warning: episode on environment {env_index} given up "
-                 f"({self.state.failures}/{self.config.max_failures} in a row): {err}")
-        if self.state.failures >= self.config.max_failures:
-            raise TrainingError(f"{self.state.failures} consecutive episodes failed; last error: {err}")
-
-    def _log_episode(self, env_index: int, result: EpisodeResult) -> None:
+    def _log_episode(self, stream: Stream, result: EpisodeResult) -> None:
         row = {"step": self.state.step, "frames": self.state.step * self.action_repeat,
-               "episode": self.state.episode, "env": env_index, "return": result.return_,
+               "episode": self.state.episode, "env": stream.index, "return": result.return_,
                "length": result.length, "updates": self.state.updates,
                "wall_s": time.monotonic() - self._started}
         self.run.train_log.append(row)
@@ -289,19 +332,21 @@ class Trainer:
             elapsed = max(time.monotonic() - self._started, 1e-9)
             self._bar.set_postfix(ret=f"{result.return_:.1f}", upd=self.state.updates,
                                   upd_s=f"{(self.state.updates - self._started_updates) / elapsed:.2f}",
-                                  refresh=False)
+                                  **({"envs": len(self._live())} if len(self.streams) > 1 else {}), refresh=False)
 
     # --- evaluation ----------------------------------------------------------------------
     def evaluate(self) -> dict[str, float]:
-        """Deterministic episodes from view 0 on the eval split of each ``eval_domains`` entry."""
+        """Deterministic episodes from view 0 on the eval split of each ``eval_domains`` entry, on
+        the first live environment (between its training episodes; the others wait)."""
         cfg = self.config
+        env = self._live()[0].env
         means: dict[str, float] = {}
         for domain in cfg.eval_domains:
             returns = []
             for i in range(cfg.eval_episodes):
                 reset = {"seed": EVAL_SEED_BASE + i, "domains": [domain] * self.num_views, "split": "eval"}
                 try:
-                    result = run_episode(self.envs[0], self._deterministic, cfg.frame_stack, views=[0],
+                    result = run_episode(env, self._deterministic, cfg.frame_stack, views=[0],
                                          reset_kwargs=reset, on_step=lambda step, action: self._stop)
                 except StepTimeout as err:
                     self.log(f"warning: evaluation episode on {domain} given up: {err}")
@@ -371,8 +416,7 @@ class Trainer:
                 continue
             self.agent.load_state_dict(state["agent"])
             self.replay = replay
-            self.state = LoopState(**state["loop"])
-            self.state.failures = 0
+            self.state = LoopState(**{k: v for k, v in state["loop"].items() if k in LOOP_FIELDS})
             self.rng.bit_generator.state = state["rng"]
             self.last_eval = dict(state.get("last_eval", {}))
             self.run.rewind(step)
@@ -392,7 +436,7 @@ class Trainer:
             "task": self.config.task, "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(), "image_size": self.config.image_size,
             "frame_stack": self.config.frame_stack, "observer": self.config.observers[0],
-            "algo": self.config.algo, "step": self.state.step,
+            "algo": self.config.algo, "step": self.state.step, "control_period_s": self.control_period_s,
         })
 
 

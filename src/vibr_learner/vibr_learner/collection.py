@@ -1,0 +1,159 @@
+"""Collection from several environments at once, for the training loop (no ROS here).
+
+- :class:`Stream`: one environment and the episode it is running (frame stack, return, failures).
+- :class:`SplitStep`: an in-process environment stepped in two halves like a remote one
+  (``step_async`` keeps the action, ``step_wait`` steps), so the loop is the same for both.
+- :class:`ReplayFeed`: the steps of N concurrent episodes into one ``MultiViewReplay``, which
+  keeps each episode in consecutive slots.
+- :func:`act_batch`: the agent's acting rule for N observations in one forward pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from vibr_learner.frames import FrameStack
+from vibr_learner.replay import MultiViewReplay
+
+
+class SplitStep:
+    """An environment without ``step_async`` (a ``World``) seen as one stepped elsewhere:
+    ``step_async`` keeps the action and ``step_wait`` steps, so whatever the loop does between
+    the two (the updates) runs before the step, where over ROS it runs during it."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        self._action: np.ndarray | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def step_async(self, action: np.ndarray) -> None:
+        self._action = action
+
+    def step_wait(self) -> Any:
+        return self.env.step(self._action)
+
+    @property
+    def control_period_s(self) -> float:
+        """Seconds of one agent step: action repeat x physics control timestep."""
+        return self.env.action_repeat * self.env.control_timestep
+
+
+def split_step(env: Any) -> Any:
+    """``env`` itself if it steps in two halves already, else a :class:`SplitStep` around it."""
+    return env if hasattr(env, "step_async") else SplitStep(env)
+
+
+@dataclass
+class Stream:
+    """One environment of the loop and the episode it runs; ``stacks`` is None while no
+    observation waits for an action (before a reset, after an episode's end or failure)."""
+
+    index: int
+    env: Any
+    name: str
+    frames: FrameStack
+    stacks: np.ndarray | None = None
+    return_: float = 0.0
+    length: int = 0
+    steps: int = 0  # steps collected from this environment in this run
+    failures: int = 0  # consecutive failed episodes
+    lost_at_step: int | None = None  # given up for good at this step (too many failures)
+
+    @property
+    def live(self) -> bool:
+        return self.lost_at_step is None
+
+
+@dataclass
+class ReplayFeed:
+    """Steps of several concurrent episodes into one replay that stores each episode in consecutive
+    slots (its frame stacks and n-step returns are rebuilt from neighbouring slots).
+
+    One stream at a time, the head, writes through; the others hold their episode's steps until
+    it ends and the head's episode ends too. Then the held episodes are written, and the stream
+    holding the most steps of a running episode writes them and becomes the head. With one stream
+    every step goes straight into the replay, as if there were no feed. Held steps reach the
+    replay at most one episode late; ``flush`` writes whatever is held (at the end of training).
+    """
+
+    replay: MultiViewReplay
+    streams: int
+    head: int | None = None
+    held: list[list[tuple]] = field(default_factory=list)
+    ended: list[list[tuple]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.held = [[] for _ in range(self.streams)]
+
+    def add(self, stream: int, views: np.ndarray, action: np.ndarray | None, reward: float, discount: float,
+            first: bool) -> None:
+        """One time step of ``stream``'s episode, as ``MultiViewReplay.add`` takes it."""
+        if first:
+            self.end(stream)  # what it held is an episode that ended (given up, or its last step lost)
+            if self.head is None:
+                self.head = stream
+        item = (views, action, reward, discount, first)
+        if stream == self.head:
+            self.replay.add(*item)
+        else:
+            self.held[stream].append(item)
+
+    def end(self, stream: int) -> None:
+        """``stream``'s episode ended (its last step, or given up)."""
+        if stream != self.head:
+            if self.held[stream]:
+                self.ended.append(self.held[stream])
+                self.held[stream] = []
+            return
+        self.head = None
+        for episode in self.ended:
+            self._write(episode)
+        self.ended = []
+        running = max(range(self.streams), key=lambda s: len(self.held[s]))
+        if self.held[running]:
+            self._write(self.held[running])
+            self.held[running] = []
+            self.head = running
+
+    def flush(self) -> None:
+        """Writes every held step; the episodes they belong to count as ended."""
+        for stream in range(self.streams):
+            self.end(stream)
+        if self.head is not None:
+            self.end(self.head)
+
+    def _write(self, episode: list[tuple]) -> None:
+        for item in episode:
+            self.replay.add(*item)
+
+
+@torch.no_grad()
+def act_batch(agent: Any, stacks: np.ndarray, explore: bool) -> np.ndarray:
+    """``VIBRSAC.act`` for N observations ``[N, V, C, H, W]`` uint8 in one forward pass -> ``[N, A]``
+    in [-1, 1]. Exploring: per observation one sampled candidate per view, the one with the highest
+    mean min-Q over that observation's views kept. Not exploring: the deterministic action of view 0."""
+    stacks = np.asarray(stacks)
+    n, v = stacks.shape[:2]
+    obs = agent._stacks(stacks.reshape(n * v, *stacks.shape[2:]))  # view-major within each observation
+    if not explore:
+        conv = agent._encode(obs.view(n, v, *obs.shape[1:])[:, 0])
+        mu, _ = agent.actor.distribution(agent._features(agent.actor.trunk, conv))
+        return torch.tanh(mu).cpu().numpy()
+    conv = agent._encode(obs)
+    candidates, _ = agent._sample(conv)  # [N*V, A]
+    if v == 1:
+        return candidates.cpu().numpy()
+    features = agent._features(agent.critic.trunk, conv)  # [N*V, D]
+    dim, action_dim = features.shape[-1], candidates.shape[-1]
+    # Q of observation n's candidate c on its view w: [N, V candidates, V views].
+    feats = features.view(n, 1, v, dim).expand(n, v, v, dim).reshape(n * v * v, dim)
+    acts = candidates.view(n, v, 1, action_dim).expand(n, v, v, action_dim).reshape(n * v * v, action_dim)
+    score = agent.critic.heads(feats, acts).min(dim=0).values.view(n, v, v).mean(dim=2)
+    best = score.argmax(dim=1)
+    return candidates.view(n, v, action_dim)[torch.arange(n), best].cpu().numpy()

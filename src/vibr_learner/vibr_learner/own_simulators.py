@@ -1,0 +1,114 @@
+"""The learner's own ``sim`` nodes: child processes on a DDS domain of their own.
+
+``train`` without ``--attach`` starts ``sims`` simulator nodes (``ros2 run vibr_sim sim``) with
+the run's task, observers and image size, each under a namespace of its own; they get SIGTERM
+when the learner dies, even by ``kill -9``.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+from pathlib import Path
+
+from vibr_learner.config import TrainConfig
+
+
+def domain_in_use(domain: int, participants: int = 16) -> bool:
+    """Whether a DDS participant of this host holds one of the first metatraffic unicast ports of
+    ``domain`` (RTPS default port formula: 7400 + 250 * domain + 10 + 2 * participant)."""
+    for participant in range(participants):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", 7400 + 250 * domain + 10 + 2 * participant))
+            except OSError:
+                return True
+    return False
+
+
+def free_domain_id(rng: random.Random | None = None) -> int:
+    """A random ROS_DOMAIN_ID in 101..200 that no participant of this host uses now."""
+    rng = rng or random.Random()
+    candidates = list(range(101, 201))
+    rng.shuffle(candidates)
+    for domain in candidates:
+        if not domain_in_use(domain):
+            return domain
+    raise RuntimeError("no free ROS_DOMAIN_ID in 101..200")
+
+
+def isolate_dds() -> str:
+    """LOCALHOST discovery and a free domain, unless the user set their own; returns the domain."""
+    if not any(os.environ.get(v) for v in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS",
+                                             "ROS_LOCALHOST_ONLY")):
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if not os.environ.get("ROS_DOMAIN_ID"):
+        os.environ["ROS_DOMAIN_ID"] = str(free_domain_id())
+    return os.environ["ROS_DOMAIN_ID"]
+
+
+def own_namespaces(count: int) -> list[str]:
+    """Namespaces of their own for the own simulators, so that even a shared domain cannot mix runs."""
+    run = f"train_{os.getpid()}_{random.randrange(16**6):06x}"
+    return [run] if count == 1 else [f"{run}/sim{k}" for k in range(count)]
+
+
+def sim_executable() -> Path:
+    """What ``ros2 run vibr_sim sim`` runs, found through the ament index."""
+    from ament_index_python.packages import get_package_prefix
+
+    path = Path(get_package_prefix("vibr_sim")) / "lib" / "vibr_sim" / "sim"
+    if not path.exists():
+        raise RuntimeError(f"{path} is missing: build the workspace (ros_ws/setup or colcon build)")
+    return path
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the learner dies, even by kill -9 (Linux prctl PR_SET_PDEATHSIG)."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def start_simulator(config: TrainConfig, namespace: str, seed: int, log_path: Path) -> subprocess.Popen:
+    """One ``sim`` node under ``namespace``: config's task and observers, lockstep, on this
+    process's DDS domain, its output appended to ``log_path``."""
+    observers = "[" + ", ".join(config.observers) + "]"
+    args = [str(sim_executable()), "--ros-args", "-r", f"__ns:=/{namespace}",
+            "-p", f"task:={config.task}", "-p", f"observers:={observers}",
+            "-p", f"split:={config.split}", "-p", f"mode:={config.sim_mode}", "-p", f"image_size:={config.image_size}",
+            "-p", f"quality:={config.quality}", "-p", f"seed:={seed}"]
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    log = open(log_path, "ab")
+    try:
+        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                preexec_fn=_die_with_parent, env=dict(os.environ))
+    finally:
+        log.close()
+
+
+def start_simulators(config: TrainConfig, run_path: Path) -> tuple[list[str], list[subprocess.Popen]]:
+    """``config.sims`` simulators, started together (they import dm_control side by side); logs
+    ``<run>/sim.log`` for one, ``<run>/sim<k>.log`` for more. Returns namespaces and processes."""
+    namespaces = own_namespaces(config.sims)
+    logs = [run_path / "sim.log"] if config.sims == 1 else [run_path / f"sim{k}.log" for k in range(config.sims)]
+    return namespaces, [start_simulator(config, ns, config.seed + k, log)
+                        for k, (ns, log) in enumerate(zip(namespaces, logs))]
+
+
+def stop_simulators(procs: list[subprocess.Popen]) -> None:
+    """SIGINT to every one still running, then a wait (and SIGKILL after 10 s)."""
+    running = [p for p in procs if p.poll() is None]
+    for proc in running:
+        proc.send_signal(signal.SIGINT)
+    for proc in running:
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
