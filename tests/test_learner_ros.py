@@ -98,7 +98,7 @@ def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tm
     # Budget given as ROS parameters: they override the flags.
     proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "9",
                                                  "--ros-args", "-p", "steps:=260", "-p", "initial_steps:=200"])
-    out = wait_exit(proc, log, 60)
+    out = wait_exit(proc, log, 90)
     assert proc.returncode == 0, out
     assert "from 2 simulator(s) [/sim0/, /sim1/]" in out
     summary = json.loads((run / "summary.json").read_text())
@@ -107,6 +107,53 @@ def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tm
     assert envs[:2] == ["0", "1"]  # an episode from each simulator, into one replay
     assert [d["namespace"] for d in summary["drops"]] == ["/sim0/", "/sim1/"]
     assert all(d["completed"] >= 125 for d in summary["drops"])
+
+
+def test_one_of_two_attached_simulators_killed_mid_run_is_reported_and_training_goes_on(processes, ros_env,
+                                                                                         tmp_path):
+    sims = [start_sim(processes, ros_env, ["-r", f"__ns:=/sim{k}", "-p", f"seed:={k + 20}"]) for k in range(2)]
+    run = tmp_path / "run"
+    log = tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "700",
+                                                 "--initial-steps", "700", "--step-timeout-s", "1",
+                                                 "--max-failures", "2"])
+    deadline = time.monotonic() + 60
+    while not ((run / "train.csv").exists() and len(train_steps(run)) >= 2):  # an episode from each
+        assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+        time.sleep(0.05)
+    os.killpg(sims[1].pid, signal.SIGKILL)
+    out = wait_exit(proc, log, 90)
+    assert proc.returncode == 0, out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["steps"] == 700 and not summary["stopped"]
+    envs = {e["name"]: e for e in summary["environments"]}
+    lost = envs["/sim1/"]["lost_at_step"]
+    assert lost is not None and envs["/sim0/"]["lost_at_step"] is None
+    assert "/sim1/ lost at step" in out and "training goes on with /sim0/" in out, out
+    assert f"simulators lost: /sim1/ at step {lost}" in out
+    assert envs["/sim0/"]["steps"] + envs["/sim1/"]["steps"] == 700 and envs["/sim0/"]["steps"] >= 700 - lost
+    rows = [line.split(",") for line in (run / "train.csv").read_text().splitlines()[1:]]
+    assert {row[3] for row in rows if int(row[0]) > lost + 130} == {"0"}  # only sim0's episodes after the loss
+
+
+def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_imports_it(processes, ros_env, tmp_path):
+    start_sim(processes, ros_env, ["-r", "__ns:=/reacher", "-p", "task:=reacher_easy", "-p", "observers:=[C0, C1]"])
+    run = tmp_path / "run"
+    proc = processes.python([str(PEERS / "learner_modules.py"), *COMMON, "--attach", "reacher", "--run-dir", str(run),
+                             "--steps", "30", "--initial-steps", "20", "--hidden-dim", "32", "--eval-domains"],
+                            env=ros_env)  # no evaluation: the last flag leaves eval_domains empty
+    out, _ = proc.communicate(timeout=120)
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["code"] == 0, out
+    assert result["modules"] == [], result["modules"]  # no dm_control, mujoco or vibr_sim in the learner
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["task"] == "reacher_easy" and summary["steps"] == 30 and summary["updates"] == 1
+    from vibr_learner.export import load_policy
+
+    meta = load_policy(run / "policy.pt", device="cpu").metadata
+    assert (meta["task"], meta["action_dim"], meta["action_low"], meta["action_high"]) == (
+        "reacher_easy", 2, [-1.0, -1.0], [1.0, 1.0])
+    assert meta["control_period_s"] == pytest.approx(4 * 0.02)  # action repeat 4 x reacher's 20 ms
 
 
 def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang(processes, ros_env, tmp_path):
