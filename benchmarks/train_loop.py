@@ -18,11 +18,14 @@ each kind counts, as the machine may be shared):
 - ``light``: 1 update per 10 steps, half the steps random: little learner work to hide the
   round trip behind;
 - ``collect``: random actions only, no agent, no updates: nothing hides the cost of ROS, the worst
-  case for it.
+  case for it;
+- ``sims``: ``collect`` over ROS with 1, 2 and 4 own simulators (``train --sims N``: every
+  simulator runs its own episodes and all are stepped at once), 1000 steps per simulator; the
+  JSON keys ``collect_steps_per_s_1sim``, ``collect_steps_per_s_2sims``, ``collect_steps_per_s_4sims``.
 
 Prints a table and, last, one JSON line.
 
-    ros_ws/.venv/bin/python benchmarks/train_loop.py [--regimes train paper light collect] [--repeats 2]
+    ros_ws/.venv/bin/python benchmarks/train_loop.py [--regimes train paper light collect sims] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ REGIMES: dict[str, dict[str, object]] = {
     "light": {"steps": 500, "initial_steps": 250, "updates_per_step": 0.1, "batch_size": 32, "precision": "fp32"},
     "collect": {"steps": 500, "initial_steps": 500, "updates_per_step": 0.0, "batch_size": 32, "precision": "fp32"},
 }
+SIMS = (1, 2, 4)  # own simulators of the sims regime
+SIM_STEPS = 1000  # its steps per simulator
 
 
 def settings(args: argparse.Namespace, regime: str) -> dict:
@@ -93,17 +98,38 @@ def run_ros(values: dict, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def run_sims(args: argparse.Namespace, tmp: Path) -> dict[int, dict]:
+    """The collect regime over ROS with 1, 2 and 4 own simulators, alternately; the best run of each."""
+    best: dict[int, dict] = {}
+    for i in range(args.repeats):
+        for sims in SIMS:
+            values = {**settings(args, "collect"), "steps": SIM_STEPS * sims, "initial_steps": SIM_STEPS * sims,
+                      "sims": sims}
+            started = time.monotonic()
+            summary = run_ros(values, tmp / f"sims{sims}-{i}")
+            summary["total_s"] = time.monotonic() - started
+            print(f"  collect with {sims} simulator(s) run {i}: {summary['steps_per_s']:.1f} steps/s", file=sys.stderr,
+                  flush=True)
+            if summary["steps_per_s"] > best.get(sims, {"steps_per_s": -1})["steps_per_s"]:
+                best[sims] = summary
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="cartpole_swingup")
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=2, help="alternating runs of each kind; the best counts")
-    parser.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
+    parser.add_argument("--regimes", nargs="+", default=[*REGIMES, "sims"], choices=[*REGIMES, "sims"])
     args = parser.parse_args(argv)
     best: dict[tuple[str, str], dict] = {}
+    by_sims: dict[int, dict] = {}
+    regimes = [r for r in args.regimes if r != "sims"]
     with tempfile.TemporaryDirectory(prefix="train_loop_") as tmp:
-        for regime in args.regimes:
+        if "sims" in args.regimes:
+            by_sims = run_sims(args, Path(tmp))
+        for regime in regimes:
             values = settings(args, regime)
             for i in range(args.repeats):
                 for kind, run in (("in-process", run_inprocess), ("ros", run_ros)):
@@ -114,10 +140,11 @@ def main(argv: list[str] | None = None) -> int:
                           flush=True)
                     if summary["steps_per_s"] > best.get((regime, kind), {"steps_per_s": -1})["steps_per_s"]:
                         best[(regime, kind)] = summary
-    print(f"{'regime':<9}{'loop':<12}{'steps/s':>10}{'updates/s':>11}{'steps':>7}{'updates':>9}{'loop s':>8}"
-          f"{'total s':>9}{'ROS/in-process':>16}")
+    if regimes:
+        print(f"{'regime':<9}{'loop':<12}{'steps/s':>10}{'updates/s':>11}{'steps':>7}{'updates':>9}{'loop s':>8}"
+              f"{'total s':>9}{'ROS/in-process':>16}")
     result: dict[str, object] = {}
-    for regime in args.regimes:
+    for regime in regimes:
         local, ros = best[(regime, "in-process")], best[(regime, "ros")]
         ratio = ros["steps_per_s"] / local["steps_per_s"]
         for kind, s in (("in-process", local), ("ros", ros)):
@@ -127,9 +154,22 @@ def main(argv: list[str] | None = None) -> int:
         prefix = "" if regime == "train" else regime + "_"
         result.update({f"{prefix}ros_steps_per_s": ros["steps_per_s"],
                        f"{prefix}inprocess_steps_per_s": local["steps_per_s"], f"{prefix}ratio": round(ratio, 4)})
+    if by_sims:
+        print(f"{'simulators':<12}{'steps/s':>10}{'steps':>7}{'loop s':>8}{'total s':>9}{'x 1 simulator':>15}")
+        for sims, s in by_sims.items():
+            speedup = s["steps_per_s"] / by_sims[1]["steps_per_s"]
+            print(f"{sims:<12}{s['steps_per_s']:>10.1f}{s['steps']:>7}{s['loop_s']:>8.1f}{s['total_s']:>9.1f}"
+                  f"{speedup:>15.2f}")
+            result[f"collect_steps_per_s_{sims}sim" + ("s" if sims > 1 else "")] = s["steps_per_s"]
+        result["collect_sims_speedup"] = {str(n): round(s["steps_per_s"] / by_sims[1]["steps_per_s"], 3)
+                                          for n, s in by_sims.items()}
+        print("the bar: 2 simulators >= 1.5 x the steps/s of 1")
     print(f"the bar: ROS / in-process >= 0.9 (train); machine: {os.cpu_count()} CPUs, shared, so figures are noisy")
     result["settings"] = {regime: {k: v for k, v in settings(args, regime).items() if k in (
-        "steps", "initial_steps", "updates_per_step", "batch_size", "precision")} for regime in args.regimes}
+        "steps", "initial_steps", "updates_per_step", "batch_size", "precision")} for regime in regimes}
+    if by_sims:
+        result["settings"]["sims"] = {"simulators": list(SIMS), "steps_per_simulator": SIM_STEPS,
+                                      "quality": "fast", "actions": "random"}
     result["settings"].update(task=args.task, observers=["C0", "C2"], image_size=args.image_size)
     result["repeats"] = args.repeats
     print(json.dumps(result))

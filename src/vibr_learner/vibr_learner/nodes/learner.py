@@ -81,16 +81,12 @@ def split_argv(argv: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
 
 
 # --- simulators ---------------------------------------------------------------------------
-def connect(node: Node, namespaces: Sequence[str], config: TrainConfig, timeout_error: type[Exception],
-            alive: Callable[[], bool]) -> list[RosEnvironment]:
-    """An environment per simulator, each reset once: its response tells what the simulator is."""
-    envs = [RosEnvironment(node, ns, len(config.observers), config.image_size, config.step_timeout_s, timeout_error)
-            for ns in namespaces]
+def connect(envs: Sequence[RosEnvironment], config: TrainConfig, alive: Callable[[], bool]) -> None:
+    """Waits for every simulator and resets each once: its response tells what the simulator is."""
     for env in envs:
         env.wait_ready(SIM_START_TIMEOUT_S, alive)
     for env in envs:
         env.reset(domains=list(config.observers), split=config.split)
-    return envs
 
 
 def with_simulators_task(config: TrainConfig, envs: Sequence[RosEnvironment], explicit: dict[str, Any]) -> TrainConfig:
@@ -132,8 +128,6 @@ def main(args: list[str] | None = None) -> int:
         return 2
 
     executor = SingleThreadedExecutor()  # callbacks only feed the synchronizers; the loop waits on Conditions
-    executor.add_node(node)
-    threading.Thread(target=executor.spin, name="ros-executor", daemon=True).start()
     sims: list[subprocess.Popen] = []
     envs: list[RosEnvironment] = []
     run: RunDir | None = None
@@ -147,7 +141,13 @@ def main(args: list[str] | None = None) -> int:
                          f"log in {run.path})")
         else:
             namespaces = ["" if ns == "/" else ns for ns in config.attach]
-        envs = connect(node, namespaces, config, StepTimeout, alive=lambda: all(p.poll() is None for p in sims))
+        # Every subscription, publisher and client exists before the executor spins: rclpy does not
+        # like entities made from one thread while another waits on them.
+        envs = [RosEnvironment(node, ns, len(config.observers), config.image_size, config.step_timeout_s,
+                               StepTimeout) for ns in namespaces]
+        executor.add_node(node)
+        threading.Thread(target=executor.spin, name="ros-executor", daemon=True).start()
+        connect(envs, config, alive=lambda: all(p.poll() is None for p in sims))
         if not own_simulators:
             config = with_simulators_task(config, envs, explicit)
             run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
