@@ -4,6 +4,11 @@
 #
 #   docker compose -f docker/compose.yaml up sim learner      # train from the sim container
 #   docker compose -f docker/compose.yaml up sim policy       # deploy the exported policy
+#
+# The services start in any order: the learner waits up to 120 s for the simulator, and a
+# lockstep simulator publishes the step that waits for its action again when a subscriber joins
+# (and every second while it waits), so a learner or policy node that comes up later gets it.
+# For simulators on other hosts see docs/training.md ("Simulators on other machines").
 x-vibr: &vibr
   image: vibr-ros
   build:
@@ -26,13 +31,12 @@ services:
       -p task:=cartpole_swingup -p "observers:=[C0, C2]" -p mode:=lockstep
   learner:
     <<: *vibr
-    depends_on: [sim]
+    restart: on-failure  # e.g. no simulator within 120 s
     command: >
       ros2 run vibr_learner train --attach sim0 --run-dir /opt/vibr/runs/compose
   policy:
     <<: *vibr
-    depends_on: [sim]
-    restart: on-failure
+    restart: on-failure  # until the learner has exported runs/compose/policy.pt
     command: >
       ros2 run vibr_learner policy --ros-args -r __ns:=/sim0
       -p policy:=/opt/vibr/runs/compose/policy.pt
