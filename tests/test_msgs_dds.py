@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402 - a missing rclpy fails the DDS tier loudly, never skips it
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 from vibr_msgs.srv import ResetEpisode  # noqa: E402

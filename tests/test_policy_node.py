@@ -283,7 +283,7 @@ def test_latency_stats_report_percentiles_of_the_window():
 
 # --- the node, a separate process over real DDS -----------------------------------------------
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402 - a missing rclpy fails the DDS tier loudly, never skips it
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402

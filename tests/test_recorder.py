@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_sim.client import SimClient  # noqa: E402
 
 from tests.test_images import psnr  # noqa: E402

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_sim.client import SimClient  # noqa: E402
 
 PEERS = Path(__file__).resolve().parent / "ros_peers"
