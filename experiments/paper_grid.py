@@ -107,12 +107,22 @@ def deviations(args: argparse.Namespace, task: str) -> list[tuple[str, str, str,
                      f"{values['steps']} agent steps; 1000 is DrQ's for 100k frames"))
     rows.append(("final evaluation", "21 episodes per domain", f"{args.final_episodes} episodes per domain",
                  "time; 10 episodes x 4 seeds per domain"))
-    rows.append(("evaluation during training", "every 50k steps", f"every {args.eval_frames // 1000}k frames on "
+    rows.append(("evaluation during training", "every 50k steps", f"every {args.eval_frames:,} frames on "
                  f"C0 and C2 ({args.eval_episodes} episodes)", "learning curves within the shorter budget"))
     if args.device != "cuda":
-        rows.append(("hardware", "GPU", f"{args.device} ({platform.processor() or platform.machine()})",
-                     "no GPU in this task; the code is the same"))
+        rows.append(("hardware", "GPU", f"{args.device}: {cpu_model()}", "no GPU in this task; the code is the same"))
     return rows
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else the machine type."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()}, {os.cpu_count()} cores"
+    except OSError:
+        pass
+    return platform.machine()
 
 
 def grid(args: argparse.Namespace) -> list[Run]:
@@ -259,7 +269,7 @@ def write_results(args: argparse.Namespace, task: str, runs: list[Run], out: Pat
 
 Command: `source ros_ws/env.bash && python -m experiments.paper_grid --tasks {task} --algos {' '.join(args.algos)}
 --seeds {' '.join(map(str, args.seeds))} --frames {args.frames}` (resumable; runs per algo: {counts}).
-Machine: {platform.machine()}, {os.cpu_count()} CPUs ({platform.node()}), shared; {args.jobs} run(s) at once,
+Machine: {cpu_model()} ({platform.node()}), shared; {args.jobs} run(s) at once,
 {args.threads or 'default'} torch thread(s) each, device {args.device}.
 Training: `train` over ROS with its own `sim` node, K = 2 observers C0 + C2 (train split),
 {values['steps']} agent steps, batch {values['batch_size']}, {values['updates_per_step']:g} update per step,

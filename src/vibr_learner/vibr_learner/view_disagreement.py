@@ -77,7 +77,7 @@ def plot_view_disagreement(per_algo: dict[str, list[dict[str, dict[str, float]]]
 
     plt = pyplot()
     domains = list(next(iter(per_algo.values()))[0])
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), layout="constrained")
     width = 0.8 / max(len(per_algo), 1)
     for ax, metric, label, name in zip(axes, ("q", "action"), ("relative |Q(Ci) - Q(C0)|", "||pi(Ci) - pi(C0)||"),
                                        ("critic", "policy")):
@@ -90,7 +90,7 @@ def plot_view_disagreement(per_algo: dict[str, list[dict[str, dict[str, float]]]
                         ecolor="black", capsize=2, linewidth=0.8)
         ax.set_xticks(np.arange(len(domains)), domains)
         ax.set_ylabel(label)
-        ax.set_title(f"{name}: disagreement with the C0 view of the same state")
+        ax.set_title(f"{name}: change from the C0 view", fontsize=10)
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
