@@ -11,13 +11,18 @@ by other processes on a shared machine; medians are in the JSON too). The bf16 c
 --loss-updates updates in fp32 and in bf16 from the same initial weights on the same
 batches and compares the mean losses.
 
+``algo_ms``: ms per K = 2 update of vibr and the representation baselines curl, spr, dbc
+(--algo-precision, default bf16), timed in rounds of one update of each, so that a shared
+machine's load falls on all of them alike; ``algo_x_vibr`` their ratios to vibr's.
+
 Prints the tables, then (last line) JSON: K2_bf16_ms, K2_bf16_gflops, bf16_matmul_gflops,
-bf16_conv_gflops, fp32_*, each run's *_matmul_share and *_conv_share, phase_ms, and more.
+bf16_conv_gflops, fp32_*, each run's *_matmul_share and *_conv_share, phase_ms, algo_ms, and more.
 
     python benchmarks/update_speed.py                    # full run
     python benchmarks/update_speed.py --device cuda      # the same on a GPU
     python benchmarks/update_speed.py --loss-updates 0   # timings only
     python benchmarks/update_speed.py --runs K1 K2 --profile-run K2 --loss-updates 0
+    python benchmarks/update_speed.py --runs --profile-run none --loss-updates 0 --algo-precision fp32  # algo_ms
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from vibr_learner.agent import VIBRSAC, AgentConfig
 OBS = (9, 84, 84)
 ACTION_DIM = 6  # walker / cheetah
 RUNS = {"K1": (1, "fp32"), "K2": (2, "fp32"), "K2_bf16": (2, "bf16")}
+ALGOS = ("vibr", "curl", "spr", "dbc")  # vibr and the representation baselines, for algo_ms
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 # The phases the agent names (agent.sac), in update order, and what each holds.
 PHASES = {
@@ -149,6 +155,44 @@ def time_updates(num_views: int, precision: str, batch_size: int, warmup: int, r
     return {"best_s": min(wall), "median_s": statistics.median(wall), "cpu_s": statistics.median(cpu)}
 
 
+def algo_batch(agent: VIBRSAC, batch_size: int, seed: int, device: torch.device) -> dict[str, torch.Tensor]:
+    """make_batch, plus the replay's future sequences when the algo asks for them (spr)."""
+    batch = make_batch(batch_size, agent.num_views, seed, device)
+    n = agent.future_steps
+    if n:
+        g = torch.Generator().manual_seed(seed + 1)
+        future = {"future_obs": torch.randint(0, 256, (batch_size, n, agent.num_views, *OBS), dtype=torch.uint8,
+                                              generator=g),
+                  "future_action": torch.rand(batch_size, n, ACTION_DIM, generator=g) * 2 - 1,
+                  "future_valid": torch.ones(batch_size, n, dtype=torch.bool)}
+        batch |= {k: v.to(device) for k, v in future.items()}
+    return batch
+
+
+def time_algos(algos: list[str], precision: str, batch_size: int, warmup: int, reps: int,
+               device: torch.device) -> dict[str, dict[str, float]]:
+    """Best and median wall seconds and least process CPU seconds per K = 2 update of each
+    algo; each round runs one update of every algo, so that the load of a shared machine
+    changes for all of them alike."""
+    agents = {algo: VIBRSAC(OBS, ACTION_DIM, 2, AgentConfig(algo=algo, precision=precision), device)
+              for algo in algos}
+    batches = {algo: algo_batch(agent, batch_size, 0, device) for algo, agent in agents.items()}
+    for algo, agent in agents.items():
+        for _ in range(warmup):
+            agent.update(batches[algo])
+    wall: dict[str, list[float]] = collections.defaultdict(list)
+    cpu: dict[str, list[float]] = collections.defaultdict(list)
+    for _ in range(reps):
+        for algo, agent in agents.items():
+            synchronize(device)
+            c0, w0 = time.process_time(), time.perf_counter()
+            agent.update(batches[algo])  # ends with the metrics' copy to the host: synchronized
+            wall[algo].append(time.perf_counter() - w0)
+            cpu[algo].append(time.process_time() - c0)
+    return {algo: {"best_s": min(wall[algo]), "median_s": statistics.median(wall[algo]), "cpu_s": min(cpu[algo])}
+            for algo in algos}
+
+
 def _phase_of(event) -> str | None:
     """The ``vibr::`` phase an op ran in (its nearest labelled ancestor)."""
     parent = event.cpu_parent
@@ -223,11 +267,14 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=list(RUNS))
+    parser.add_argument("--runs", nargs="*", default=list(RUNS), choices=list(RUNS), help="none: only algo_ms")
     parser.add_argument("--profile-run", default="K2_bf16", choices=[*RUNS, "none"],
                         help="the run whose update is broken down by phase")
     parser.add_argument("--profile-updates", type=int, default=2)
     parser.add_argument("--loss-updates", type=int, default=100)
+    parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=list(ALGOS),
+                        help="algos of algo_ms, K = 2 (none: skip it)")
+    parser.add_argument("--algo-precision", default="bf16", choices=list(DTYPES))
     args = parser.parse_args()
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
@@ -237,6 +284,7 @@ def main() -> None:
     views = {RUNS[name][0] for name in [*args.runs, args.profile_run] if name in RUNS}
     flops = {k: update_flops(k, args.batch, device) for k in sorted(views)}
     results = {name: time_updates(*RUNS[name], args.batch, args.warmup, args.reps, device) for name in args.runs}
+    algo_results = time_algos(args.algos, args.algo_precision, args.batch, args.warmup, args.reps, device)
     breakdown = None
     if args.profile_run != "none":
         breakdown = phase_breakdown(*RUNS[args.profile_run], args.batch, 1, args.profile_updates, device)
@@ -275,6 +323,18 @@ def main() -> None:
                   f"{PHASES.get(phase, '')} |")
         summary["phase_run"] = args.profile_run
         summary["phase_ms"] = {p: round(r["ms"], 1) for p, r in breakdown["rows"].items()}
+    if algo_results:
+        base = algo_results.get("vibr", next(iter(algo_results.values())))
+        print(f"\nK=2 {args.algo_precision}, one update of each algo per round, best of {args.reps}:")
+        print(f"{'algo':6} {'best ms':>9} {'median ms':>10} {'cpu s':>7} {'x vibr':>7} {'x vibr cpu':>11}")
+        for algo, r in algo_results.items():
+            print(f"{algo:6} {r['best_s'] * 1e3:9.0f} {r['median_s'] * 1e3:10.0f} {r['cpu_s']:7.2f} "
+                  f"{r['best_s'] / base['best_s']:7.2f} {r['cpu_s'] / base['cpu_s']:11.2f}")
+        summary |= {"algo_ms": {a: round(r["best_s"] * 1e3, 1) for a, r in algo_results.items()},
+                    "algo_median_ms": {a: round(r["median_s"] * 1e3, 1) for a, r in algo_results.items()},
+                    "algo_cpu_ms": {a: round(r["cpu_s"] * 1e3, 1) for a, r in algo_results.items()},
+                    "algo_x_vibr": {a: round(r["best_s"] / base["best_s"], 3) for a, r in algo_results.items()},
+                    "algo_precision": args.algo_precision}
     if args.loss_updates > 0:
         agreement = loss_agreement(2, args.batch, args.loss_updates, device)
         print(f"\nbf16 vs fp32 over {args.loss_updates} updates (same init, same batches): "

@@ -152,6 +152,6 @@ def test_shape_mismatch_is_a_clear_error():
 
 
 def test_registry_names_what_is_supported():
-    assert set(OBJECTIVES) == {"vibr", "erm", "minmax", "drq", "fm"}
-    with pytest.raises(ValueError, match="unknown algo 'sac'; supported: vibr, erm, minmax, drq, fm"):
+    assert set(OBJECTIVES) == {"vibr", "erm", "minmax", "drq", "fm", "curl", "spr", "dbc"}
+    with pytest.raises(ValueError, match="unknown algo 'sac'; supported: vibr, erm, minmax, drq, fm, curl, spr, dbc"):
         get_objective("sac")

@@ -135,6 +135,38 @@ def test_n_step_transitions_by_hand_stop_at_episode_ends_and_at_the_newest_step(
         buffer.sample(1, n_step=3)
 
 
+def test_future_sequences_by_hand_stop_at_episode_ends_and_at_the_newest_step():
+    buffer = MultiViewReplay(100, 2, (H, W, 3), action_dim=2, frame_stack=3, seed=5)
+    episodes = fill(buffer, [2, 4])  # frames 0,1,2 then 3..7
+    buffer.add(views_of(8), None, 0.0, 1.0, first=True)  # an episode still running
+    buffer.add(views_of(9), np.array([9, 0.0]), 9.0, 1.0, first=False)
+    episodes.append([8, 9])
+    batch = buffer.sample(300, future=3)
+    assert batch["future_obs"].shape == (300, 3, 2, 9, H, W) and batch["future_obs"].dtype == torch.uint8
+    assert batch["future_action"].shape == (300, 3, 2) and batch["future_valid"].dtype == torch.bool
+    assert torch.equal(batch["future_obs"][:, 0], batch["next_obs"])
+    where = {i: (ep, pos) for ep in episodes for pos, i in enumerate(ep)}
+    seen = set()
+    for b in range(300):
+        frame = int(batch["action"][b, 0])
+        ids, pos = where[frame]
+        seen.add(frame)
+        valid = [pos + j < len(ids) for j in range(3)]  # o_{t+j+1} must be in the same episode
+        assert batch["future_valid"][b].tolist() == valid
+        for j in range(3):
+            last = min(pos + j, len(ids) - 1)  # invalid steps repeat the last valid one
+            assert int(batch["future_action"][b, j, 0]) == ids[last]
+            for view in range(2):
+                assert stack_ids(batch["future_obs"][b, j, view], view) == expected_stack(ids, last)
+    assert seen == {1, 2, 4, 5, 6, 7, 9}
+    by_index = buffer.batch(buffer.transitions(), future=2)
+    assert by_index["future_valid"].tolist() == [[True, True], [True, False], [True, True], [True, True],
+                                                 [True, True], [True, False], [True, False]]
+    assert "future_obs" not in buffer.sample(4)
+    with pytest.raises(ReplayError, match="future"):
+        buffer.sample(1, future=-1)
+
+
 def test_wrap_around_never_serves_overwritten_frames():
     buffer = MultiViewReplay(7, 2, (H, W, 3), action_dim=2, frame_stack=3, seed=2)
     episodes = fill(buffer, [3, 5, 4, 6, 2, 9])

@@ -65,7 +65,8 @@ class TrainConfig:
     observers: list[str] = param(["C0", "C2"], "curriculum domain of each training observer (K = their number)")
     split: str = param("train", "curriculum split of the training observers", choices=("train", "eval"))
     algo: str = param("vibr", "critic objective (vibr: the paper's method; erm: vibr at beta 0; drq: each view's "
-                      "own Bellman residual, no cross-view term; fm: drq plus feature matching)",
+                      "own Bellman residual, no cross-view term; fm, curl, spr, dbc: drq plus the representation "
+                      "loss of feature matching, CURL, SPR, DBC between views of different observers)",
                       choices=tuple(OBJECTIVES))
     beta: float = param(-1.0, "VIBR variance weight; negative: the task's default from the paper")
     lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "

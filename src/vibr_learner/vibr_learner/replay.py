@@ -130,13 +130,19 @@ class MultiViewReplay:
         return length
 
     def sample(self, batch_size: int, device: str | torch.device = "cpu", n_step: int = 1,
-               gamma: float | None = None) -> dict[str, torch.Tensor]:
+               gamma: float | None = None, future: int = 0) -> dict[str, torch.Tensor]:
         """Uniform batch: obs, next_obs [B, K, 3F, H, W] uint8, action [B, A], reward [B], discount [B].
 
         With ``n_step`` > 1 a transition spans m <= n steps (DrQ-v2's n-step returns):
         reward = sum_j gamma^j r_{t+j} and discount = gamma^(m-1) * prod_j d_{t+j}, so that the
         agent's target r + gamma * discount * V(next_obs) is the m-step one (so ``gamma`` is
-        the agent's and must be given); n_step=1 is the one-step transition."""
+        the agent's and must be given); n_step=1 is the one-step transition.
+
+        With ``future`` = n > 0 the batch also holds the n steps that follow obs (for latent
+        prediction): ``future_action`` [B, n, A] (a_t .. a_{t+n-1}), ``future_obs``
+        [B, n, K, 3F, H, W] (o_{t+1} .. o_{t+n}) and ``future_valid`` [B, n] bool, false for
+        the steps past the episode's end or past the newest step (their entries repeat the
+        last valid step)."""
         if len(self) == 0:
             raise ReplayError("cannot sample from a replay buffer without transitions")
         lo = self._window_start()
@@ -146,7 +152,7 @@ class MultiViewReplay:
             if not bad.any():
                 break
             index[bad] = self.rng.integers(lo, self._total, size=int(bad.sum()))
-        return self._gather(index, device, n_step, gamma)
+        return self._gather(index, device, n_step, gamma, future)
 
     def transitions(self) -> np.ndarray:
         """Indices of every transition held, oldest first (what ``batch`` takes)."""
@@ -154,7 +160,7 @@ class MultiViewReplay:
         return index[self._step[index % self._slots] != 0]  # episode starts hold no transition
 
     def batch(self, index: np.ndarray, device: str | torch.device = "cpu", n_step: int = 1,
-              gamma: float | None = None) -> dict[str, torch.Tensor]:
+              gamma: float | None = None, future: int = 0) -> dict[str, torch.Tensor]:
         """The batch of the transitions ``index`` (from ``transitions``), as ``sample`` returns it."""
         index = np.asarray(index, np.int64)
         lo = self._window_start()
@@ -162,13 +168,15 @@ class MultiViewReplay:
                 or (self._step[index % self._slots] == 0).any()):
             raise ReplayError("batch: indices must be a non-empty 1-d array of transitions the replay holds "
                               "(see transitions())")
-        return self._gather(index, device, n_step, gamma)
+        return self._gather(index, device, n_step, gamma, future)
 
     def _gather(self, index: np.ndarray, device: str | torch.device, n_step: int,
-                gamma: float | None) -> dict[str, torch.Tensor]:
+                gamma: float | None, future: int = 0) -> dict[str, torch.Tensor]:
         """The batch of valid transition indices (``sample`` draws only those, ``batch`` checks)."""
         if n_step < 1:
             raise ReplayError(f"n_step must be >= 1, not {n_step}")
+        if future < 0:
+            raise ReplayError(f"future must be >= 0, not {future}")
         if n_step > 1 and gamma is None:
             raise ReplayError("n_step > 1 needs the agent's gamma to sum the rewards")
         batch_size = len(index)
@@ -184,14 +192,22 @@ class MultiViewReplay:
             if j + 1 < length.max():
                 weight = weight * gamma * self._discount[step_slots]
         start = index - self._step[slots].astype(np.int64)  # episode's first step
-        frames_at = np.concatenate([self._stack_frames(index - 1, start),
-                                    self._stack_frames(index + length - 1, start)], axis=1)
+        windows = [self._stack_frames(index - 1, start), self._stack_frames(index + length - 1, start)]
+        if future:
+            # Step j (0-based) of the sequence: action a_{t+j} in slot index + j, and o_{t+j+1}
+            # the stack ending there; steps past the valid ones repeat the last valid one.
+            valid_steps = self._n_step_lengths(index, future)
+            offsets = np.minimum(np.arange(future)[None, :], valid_steps[:, None] - 1)
+            future_slots = index[:, None] + offsets  # [B, n] absolute indices
+            windows.append(self._stack_frames(future_slots.reshape(-1), np.repeat(start, future))
+                           .reshape(batch_size, -1))
+        frames_at = np.concatenate(windows, axis=1)
         frames = torch.from_numpy(np.take(self._frames, frames_at % self._slots, axis=0))
         h, w, c = self.frame_shape
         f = self.frame_stack
 
-        def stacks(part: torch.Tensor) -> torch.Tensor:  # [B, F, K, 3, H, W] -> [B, K, 3F, H, W]
-            return part.permute(0, 2, 1, 3, 4, 5).reshape(batch_size, self.num_views, f * c, h, w)
+        def stacks(part: torch.Tensor) -> torch.Tensor:  # [N, F, K, 3, H, W] -> [N, K, 3F, H, W]
+            return part.permute(0, 2, 1, 3, 4, 5).reshape(len(part), self.num_views, f * c, h, w)
 
         device = torch.device(device)
         pin = device.type == "cuda"
@@ -199,13 +215,19 @@ class MultiViewReplay:
         def put(x: torch.Tensor) -> torch.Tensor:
             return (x.pin_memory() if pin else x).to(device, non_blocking=pin)
 
-        return {
+        batch = {
             "obs": put(stacks(frames[:, :f])),
-            "next_obs": put(stacks(frames[:, f:])),
+            "next_obs": put(stacks(frames[:, f:2 * f])),
             "action": put(torch.from_numpy(self._action[slots])),
             "reward": put(torch.from_numpy(reward.astype(np.float32))),
             "discount": put(torch.from_numpy(discount.astype(np.float32))),
         }
+        if future:
+            sequence = frames[:, 2 * f:].reshape(batch_size * future, f, *frames.shape[2:])
+            batch["future_obs"] = put(stacks(sequence).view(batch_size, future, self.num_views, f * c, h, w))
+            batch["future_action"] = put(torch.from_numpy(self._action[future_slots % self._slots]))
+            batch["future_valid"] = put(torch.from_numpy(np.arange(future)[None, :] < valid_steps[:, None]))
+        return batch
 
     # ---- persistence -----------------------------------------------------------------
 

@@ -298,7 +298,7 @@ class Trainer:
         self.state.update_debt += owed
         while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
             batch = self.replay.sample(self.config.batch_size, self.device, self.config.n_step,
-                                       self.agent.config.gamma)
+                                       self.agent.config.gamma, future=self.agent.future_steps)
             metrics = self.agent.update(batch)
             self.state.updates += 1
             self.state.update_debt -= 1.0

@@ -14,6 +14,8 @@ from typing import Callable
 
 import torch
 
+from vibr_learner.agent.representation import CURL, DBC, SPR, RepresentationLearner
+
 
 def pairwise_residuals(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """L_BR(k, l) = mean over the batch of (Q(o^k, a) - y^l)^2.
@@ -74,21 +76,30 @@ class CriticTerms:
 
 @dataclass(frozen=True)
 class Objective:
-    """A critic objective by name: the loss on CriticTerms, given beta and the aux-loss weight."""
+    """A critic objective by name: the loss on CriticTerms, given beta and the aux-loss weight;
+    ``representation``: the auxiliary learner a baseline adds (built from the agent)."""
 
     name: str
     loss: Callable[[CriticTerms, float, float], torch.Tensor]
     min_views: int = 1
+    representation: Callable[..., RepresentationLearner] | None = None
+
+
+def _drq(t: CriticTerms, beta: float, w: float) -> torch.Tensor:
+    return drq_loss(t.q, t.target)
 
 
 OBJECTIVES: dict[str, Objective] = {
     "vibr": Objective("vibr", lambda t, beta, w: vibr_loss(pairwise_residuals(t.q, t.target), beta)),
     "erm": Objective("erm", lambda t, beta, w: vibr_loss(pairwise_residuals(t.q, t.target), 0.0)),
     "minmax": Objective("minmax", lambda t, beta, w: minmax_loss(pairwise_residuals(t.q, t.target))),
-    "drq": Objective("drq", lambda t, beta, w: drq_loss(t.q, t.target)),
+    "drq": Objective("drq", _drq),
     # Representation baselines add an auxiliary loss to the DrQ critic loss (the diagonal).
     "fm": Objective("fm", lambda t, beta, w: drq_loss(t.q, t.target) + w * feature_matching_loss(t.features),
                     min_views=2),
+    "curl": Objective("curl", _drq, min_views=2, representation=CURL),
+    "spr": Objective("spr", _drq, min_views=2, representation=SPR),
+    "dbc": Objective("dbc", _drq, min_views=2, representation=DBC),
 }
 
 

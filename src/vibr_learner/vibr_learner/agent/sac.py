@@ -33,13 +33,15 @@ from vibr_learner.agent.augment import random_shift
 from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, Encoder, sample_action
 from vibr_learner.agent.objectives import CriticTerms, get_objective
+from vibr_learner.agent.representation import AuxInputs
 
 
 @dataclass(frozen=True)
 class Views:
     """One augmented batch on the device: obs and next_obs [B*K, C, H, W] (view-major within
     each transition, the conv stack's dtype and memory format), action [B, A], reward and
-    discount [B], and the temperature alpha (detached) that this update uses."""
+    discount [B], the temperature alpha (detached) that this update uses, and the batch as
+    sampled (for keys beyond these, such as SPR's sequences)."""
 
     obs: torch.Tensor
     next_obs: torch.Tensor
@@ -49,6 +51,7 @@ class Views:
     batch_size: int
     num_views: int
     alpha: torch.Tensor
+    batch: Mapping[str, torch.Tensor]
 
 
 def default_device() -> torch.device:
@@ -125,6 +128,10 @@ class VIBRSAC:
         self.update_count = 0
         self._critic_heads = [*self.critic.q1.parameters(), *self.critic.q2.parameters()]
         self.synchronize_phases = False  # see _phase
+        # A representation baseline's learner (CURL, SPR, DBC): its own networks and Adam.
+        make = self.objective.representation
+        self.representation = make(self) if make is not None else None
+        self.future_steps = self.representation.future_steps if self.representation is not None else 0
 
     # ---- helpers ---------------------------------------------------------------------
 
@@ -224,15 +231,17 @@ class VIBRSAC:
 
     @torch.no_grad()
     def soft_target(self, next_obs: torch.Tensor, reward: torch.Tensor, discount: torch.Tensor,
-                    alpha: torch.Tensor) -> torch.Tensor:
+                    alpha: torch.Tensor, next_conv: torch.Tensor | None = None) -> torch.Tensor:
         """y^l = r + gamma * d * (min Q_target(o'^l, a') - alpha log pi(a'|o'^l)), a' ~ pi(o'^l).
 
         next_obs: [B*K, C, H, W] (view-major within each transition), reward and discount [B]
         -> [B, K]. One conv pass serves the actor's sample and the target critic: with
         ``target_encoder`` both read the lagging stack (DrQ's actor reads the online one, at
-        the cost of a second pass; the two differ by the EMA's lag only)."""
+        the cost of a second pass; the two differ by the EMA's lag only). ``next_conv``: that
+        pass, when the caller has made it."""
         b = reward.shape[0]
-        next_conv = self._encode(next_obs, self.encoder_target)
+        if next_conv is None:
+            next_conv = self._encode(next_obs, self.encoder_target)
         next_action, next_log_prob = self._sample(next_conv)
         next_q = self._q(self.critic_target, next_conv, next_action).min(dim=0).values
         soft_value = next_q - alpha * next_log_prob.squeeze(-1)
@@ -264,7 +273,7 @@ class VIBRSAC:
                          action=batch["action"].to(dev, torch.float32, non_blocking=True),
                          reward=batch["reward"].to(dev, torch.float32, non_blocking=True),
                          discount=batch["discount"].to(dev, torch.float32, non_blocking=True),
-                         batch_size=b, num_views=k, alpha=self.log_alpha.detach().exp())
+                         batch_size=b, num_views=k, alpha=self.log_alpha.detach().exp(), batch=batch)
 
     def update_critic(self, views: Views) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """One Adam step of the conv stack and the critic on the objective's loss (plus the
@@ -275,8 +284,9 @@ class VIBRSAC:
         conv features that collects their gradient (the same gradient as one backward)."""
         cfg = self.config
         b, k = views.batch_size, views.num_views
-        with self._phase("target"):
-            target = self.soft_target(views.next_obs, views.reward, views.discount, views.alpha)
+        with self._phase("target"), torch.no_grad():
+            next_conv = self._encode(views.next_obs, self.encoder_target)
+            target = self.soft_target(views.next_obs, views.reward, views.discount, views.alpha, next_conv)
         with self._phase("encoder_forward"):
             conv = self._encode(views.obs)
         with self._phase("critic_forward"):
@@ -290,6 +300,11 @@ class VIBRSAC:
             )
             critic_loss = self.objective.loss(terms, cfg.beta, cfg.fm_weight)
             auxiliary = self.auxiliary_loss(views, conv_leaf)
+            if self.representation is not None:  # a baseline's loss joins the critic's backward
+                aux = AuxInputs.of(views, terms.features, None if self.encoder_target else next_conv)
+                joint = self.representation.joint_loss(self, aux)
+                if joint is not None:
+                    auxiliary = joint if auxiliary is None else auxiliary + joint
             loss = critic_loss if auxiliary is None else critic_loss + auxiliary
         self.critic_opt.zero_grad(set_to_none=True)
         with self._phase("critic_backward"):
@@ -304,6 +319,9 @@ class VIBRSAC:
             self.critic_opt.step()
         metrics = {"critic_loss": critic_loss.detach(), "critic_grad_norm": grad_norm,
                    "q_mean": terms.q.detach().mean(), "target_mean": target.mean()}
+        if self.representation is not None:
+            with self._phase("representation"):
+                metrics |= self.representation.step(self, aux)
         if auxiliary is not None:
             metrics["auxiliary_loss"] = auxiliary.detach()
         return metrics, conv.detach()
@@ -370,6 +388,7 @@ class VIBRSAC:
             "critic": self.critic.state_dict(),
             "critic_target": self.critic_target.state_dict(),
             **({"encoder_target": self.encoder_target.state_dict()} if self.encoder_target is not None else {}),
+            **({"representation": self.representation.state_dict()} if self.representation is not None else {}),
             "log_alpha": self.log_alpha.detach().cpu().clone(),
             "critic_opt": self.critic_opt.state_dict(),
             "actor_opt": self.actor_opt.state_dict(),
@@ -393,6 +412,10 @@ class VIBRSAC:
             if "encoder_target" not in state:
                 raise ValueError("state has no encoder_target, this agent has one (config.target_encoder)")
             self.encoder_target.load_state_dict(state["encoder_target"])
+        if self.representation is not None:
+            if "representation" not in state:
+                raise ValueError(f"state has no representation learner, this agent ({self.config.algo}) has one")
+            self.representation.load_state_dict(state["representation"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         # Optimizer.load_state_dict keeps the given tensors when dtype and device match;
