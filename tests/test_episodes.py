@@ -354,6 +354,22 @@ def test_recorder_core_writes_one_file_per_episode(tmp_path, cartpole):
     assert last.complete and len(last.actions) == len(second_actions)
 
 
+def test_a_step_the_simulator_publishes_again_is_recorded_once_and_counted(tmp_path, cartpole):
+    """A lockstep simulator republishes its waiting step (same stamp) for late joiners: the
+    recorder keeps the first copy of each message and counts the copies, none as late."""
+    steps, actions = cartpole
+    recorder = EpisodeRecorder(tmp_path, num_views=2, namespace="sim0", seed=4, chunk_size=16 * 1024)
+    messages = list(raw_messages(steps, actions))
+    copies = [m for m in raw_messages(steps[2:3], []) ]  # step 2 again: 2 images, joint state, step_info
+    at = max(i for i, (topic, _, stamp) in enumerate(messages) if stamp == steps[2].stamp_ns and topic == "step_info")
+    for topic, data, stamp in messages[:at + 1] + copies + messages[at + 1:]:
+        recorder.add(topic, data, log_time_ns=stamp + 1)
+    [path] = recorder.close()
+    assert recorder.stats.repeated == len(copies) == 4 and recorder.stats.late == 0
+    [episode] = read_episodes(path)
+    assert_same_steps(episode.steps, steps)
+
+
 def test_recorder_core_can_record_camera_images_as_jpeg(tmp_path, cartpole):
     steps, actions = cartpole
     recorder = EpisodeRecorder(tmp_path, num_views=2, prefix="j-", image_codec="jpeg", jpeg_quality=90)

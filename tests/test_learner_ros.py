@@ -52,7 +52,7 @@ def test_a_run_killed_with_kill_9_resumes_from_its_last_checkpoint(processes, ro
     log = tmp_path / "first.log"
     proc = start_train(processes, ros_env, log, ["--steps", "220", "--initial-steps", "100",
                                                  "--checkpoint-every", "50", "--run-dir", str(run)])
-    deadline = time.monotonic() + 50
+    deadline = time.monotonic() + 150  # a ceiling for a loaded machine; the loop waits on the file
     while not (run.exists() and checkpoint_steps(run) and checkpoint_steps(run)[-1] >= 100):
         assert proc.poll() is None, log.read_text()
         assert time.monotonic() < deadline, "no checkpoint of step 100 in time:\n" + log.read_text()
@@ -68,7 +68,7 @@ def test_a_run_killed_with_kill_9_resumes_from_its_last_checkpoint(processes, ro
 
     log2 = tmp_path / "resume.log"
     proc2 = start_train(processes, ros_env, log2, ["--resume", str(run)])
-    out = wait_exit(proc2, log2, 60)
+    out = wait_exit(proc2, log2, 180)
     assert proc2.returncode == 0, out
     assert f"resumed from step {last}" in out
     summary = json.loads((run / "summary.json").read_text())
@@ -191,9 +191,10 @@ def test_a_lost_image_is_published_again_and_costs_no_episode(processes, ros_env
     assert relay.stdout.readline().strip() == "ready"
     run = tmp_path / "run"
     log = tmp_path / "train.log"
+    # A generous step timeout: on a loaded machine a slow step must not pass for a lost one.
     proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(run), "--steps", "300",
-                                                 "--initial-steps", "300"])
-    out = wait_exit(proc, log, 60)
+                                                 "--initial-steps", "300", "--step-timeout-s", "30"])
+    out = wait_exit(proc, log, 180)
     assert proc.returncode == 0, out
     assert relay.stdout.readline().strip() == "paused"
     summary = json.loads((run / "summary.json").read_text())

@@ -37,6 +37,12 @@ def client_factory(ros_env):
         c.close()
 
 
+def _distinct_steps(client) -> int:
+    """Steps the node has moved through as this client saw them (copies of one step count once)."""
+    with client._cond:
+        return len({(s.info.episode_index, s.info.step_index) for s in client.steps})
+
+
 def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env, client_factory) -> None:
     proc = _start(processes, ros_env, "observers:=[C0, C2]", "image_size:=32", "wait_warning_period_s:=1.0",
                   "republish_period_s:=0.0")  # every step below is counted: no periodic copies
@@ -59,10 +65,11 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     assert list(first.joint_state.name) == ["slider", "hinge_1"]
     assert np.abs(first.rgb(0).astype(int) - first.rgb(1).astype(int)).mean() > 5  # C0 vs C2
 
-    # Lockstep: nothing moves until the action of the current step arrives.
-    before = client.count()
+    # Lockstep: nothing moves until the action of the current step arrives. (A late match of
+    # one of the client's subscriptions may bring a copy of the waiting step: not a move.)
+    before = _distinct_steps(client)
     time.sleep(1.5)
-    assert client.count() == before
+    assert _distinct_steps(client) == before
     step = first
     for i in range(1, 6):
         client.act(step, [0.5])
@@ -77,15 +84,16 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     client.act(step, [float("inf")])
     client.act(step, [0.3], step_index=step.info.step_index - 2)
     time.sleep(1.0)
-    assert client.count() == before + 5
+    assert _distinct_steps(client) == before + 5
     # The action of the step before (its sender lacks the current step) gets the current step
     # again, under its own stamp, and does not step.
+    received = client.count()
     client.act(step, [0.3], step_index=step.info.step_index - 1)
     deadline = time.monotonic() + 5
-    while client.count() < before + 6 and time.monotonic() < deadline:
+    while client.count() == received and time.monotonic() < deadline:
         time.sleep(0.05)
     again = client.steps[-1]
-    assert client.count() == before + 6 and again is not step
+    assert client.count() > received and again is not step and _distinct_steps(client) == before + 5
     assert again.info.header.stamp == step.info.header.stamp and again.info.step_index == step.info.step_index
     assert again.rgb(0).tobytes() == step.rgb(0).tobytes()
     client.act(step, [25.0])

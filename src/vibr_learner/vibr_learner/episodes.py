@@ -406,12 +406,14 @@ class RecorderStats:
     steps: int = 0
     episodes: int = 0
     late: int = 0          # a message for an episode whose file was already closed
+    repeated: int = 0      # a copy of a message already recorded (a lockstep simulator republishes its waiting step)
     orphaned: int = 0      # a message whose step_info never came, written where it fits
     step_gaps: int = 0     # step_info messages missed (gaps in step_index)
     missing: Counter = field(default_factory=Counter)  # per topic: steps recorded without it
 
     def as_dict(self) -> dict[str, Any]:
         return {"messages": self.messages, "steps": self.steps, "episodes": self.episodes, "late": self.late,
+                "repeated": self.repeated,
                 "orphaned": self.orphaned, "step_gaps": self.step_gaps, "missing": dict(self.missing)}
 
 
@@ -524,8 +526,11 @@ class EpisodeRecorder:
         episode_index, step_index = int(info.episode_index), int(info.step_index)
         current = self._current
         if current is not None and episode_index == current.episode_index:
-            if stamp <= current.last_info_stamp:
-                self.stats.late += 1  # a repeated or reordered step_info
+            if stamp == current.last_info_stamp:
+                self.stats.repeated += 1  # the simulator published its waiting step again
+                return
+            if stamp < current.last_info_stamp:
+                self.stats.late += 1  # a reordered step_info
                 return
             self.stats.step_gaps += max(0, step_index - current.last_step_index - 1)
         elif stamp <= self._closed_until or (current is not None and stamp < current.last_info_stamp):
@@ -599,6 +604,9 @@ class EpisodeRecorder:
 
     def _write(self, current: _OpenEpisode, stamp: int, item: tuple[str, bytes, int, int]) -> None:
         relative, cdr, log_time, publish_time = item
+        if relative in current.parts[stamp]:
+            self.stats.repeated += 1  # the first copy is kept
+            return
         current.writer.write(full_topic(self.namespace, relative), topic_type(relative), cdr, log_time, publish_time)
         current.parts[stamp].add(relative)
         self.stats.messages += 1
