@@ -130,6 +130,20 @@ def test_replay_feed_keeps_each_of_interleaved_episodes_in_one_piece():
         assert np.array_equal(obs[:, 3 * k + 1, 0, 0], np.maximum(step - 3 + k, 0))
 
 
+def test_a_streams_stacks_built_late_are_those_built_at_every_step():
+    from vibr_learner.collection import Stream
+    from vibr_learner.frames import FrameStack
+
+    views = [np.full((2, 4, 4, 3), t, np.uint8) for t in range(6)]
+    for late in range(6):  # the first stacks() call after step `late`
+        stream, eager = Stream(0, None, "s", frame_stack=3), FrameStack(3)
+        for t, v in enumerate(views):
+            stream.observe(v, first=t == 0)
+            expected = eager.reset(v) if t == 0 else eager.push(v)
+            if t >= late:
+                assert np.array_equal(stream.stacks(), expected), (late, t)
+
+
 def test_batched_acting_is_the_agents_acting_rule_per_observation(world, tmp_path):
     from vibr_learner.collection import act_batch
 

@@ -1,6 +1,7 @@
 """Collection from several environments at once, for the training loop (no ROS here).
 
-- :class:`Stream`: one environment and the episode it is running (frame stack, return, failures).
+- :class:`Stream`: one environment and the episode it is running (frame stack, return, failures,
+  the action in flight: :class:`Sent`).
 - :class:`SplitStep`: an in-process environment stepped in two halves like a remote one
   (``step_async`` keeps the action, ``step_wait`` steps), so the loop is the same for both.
 - :class:`ReplayFeed`: the steps of N concurrent episodes into one ``MultiViewReplay``, which
@@ -10,6 +11,8 @@
 
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,25 +52,59 @@ def split_step(env: Any) -> Any:
     return env if hasattr(env, "step_async") else SplitStep(env)
 
 
+@dataclass(frozen=True)
+class Sent:
+    """An action on its way: what the replay stores of it, the updates charged for its step, and
+    the wait for that step running in a worker thread (None: ``step_wait`` runs when received)."""
+
+    action: np.ndarray
+    owed: float
+    waiting: Future | None
+
+
 @dataclass
 class Stream:
-    """One environment of the loop and the episode it runs; ``stacks`` is None while no
-    observation waits for an action (before a reset, after an episode's end or failure)."""
+    """One environment of the loop and the episode it runs. ``waiting``: an observation waits for
+    an action (not before a reset, nor after an episode's end or failure)."""
 
     index: int
     env: Any
     name: str
-    frames: FrameStack
-    stacks: np.ndarray | None = None
+    frame_stack: int
+    waiting: bool = False
     return_: float = 0.0
     length: int = 0
     steps: int = 0  # steps collected from this environment in this run
     failures: int = 0  # consecutive failed episodes
     lost_at_step: int | None = None  # given up for good at this step (too many failures)
+    sent: Sent | None = None  # the action whose step has not been received yet
+    _recent: deque = field(default_factory=deque)  # the episode's newest frame_stack views
+    _frames: FrameStack | None = None  # built on the first call of stacks() in an episode, then kept up
+    _stacks: np.ndarray | None = None
 
     @property
     def live(self) -> bool:
         return self.lost_at_step is None
+
+    def observe(self, views: np.ndarray, first: bool) -> None:
+        """The newest views of the running episode (``first``: of a new one), waiting for an action.
+        Frame stacks cost a copy of every frame, so they are built only once an agent acts on them."""
+        if first:
+            self._recent, self._frames = deque(maxlen=self.frame_stack), None
+            self.return_, self.length = 0.0, 0
+        self._recent.append(views)
+        if self._frames is not None:
+            self._stacks = self._frames.push(views)
+        self.waiting = True
+
+    def stacks(self) -> np.ndarray:
+        """``[V, 3 * frame_stack, H, W]`` of the newest views, as ``FrameStack`` stacks them."""
+        if self._frames is None:
+            self._frames = FrameStack(self.frame_stack)
+            self._stacks = self._frames.reset(self._recent[0])  # the first frame repeats, as at an episode's start
+            for views in list(self._recent)[1:]:
+                self._stacks = self._frames.push(views)
+        return self._stacks
 
 
 @dataclass

@@ -61,6 +61,10 @@ class RosEnvironment:
     subscribers) are counted by the synchronizer as ``late`` and never taken for a new step.
     """
 
+    # Its steps are computed by another process and step_wait only waits (thread-safe, GIL released):
+    # the training loop waits for several such environments at once, each from a worker thread.
+    parallel_steps = True
+
     def __init__(self, node: Node, namespace: str, num_views: int, image_size: int, timeout_s: float,
                  timeout_error: type[Exception]) -> None:
         self.namespace = namespace

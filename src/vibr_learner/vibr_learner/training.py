@@ -2,9 +2,9 @@
 
 The learner node hands it ROS-backed environments (one per simulator), tests and benchmarks hand
 it in-process ``World`` objects; the loop is the same. Every environment runs its own episodes and
-all are stepped at once, in DrQ-v2's order: act (one forward pass for all their actions), update
-(the gradient steps owed, while the simulators compute), step (each environment's step into the
-one replay). Random actions for the initial collection, then ensembled acting and
+all step at once, in DrQ-v2's order: act (one forward pass for the actions of every environment
+whose observation waits), update (the gradient steps owed, while the simulators compute), step
+(every step that has come, at least one, into the one replay; the others come at a later turn). Random actions for the initial collection, then ensembled acting and
 ``updates_per_step`` updates per step of any environment; deterministic single-view evaluation on
 the eval split; checkpoints (agent, loop state, replay snapshot) that a run killed with
 ``kill -9`` resumes from.
@@ -15,6 +15,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from concurrent import futures
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -25,10 +27,9 @@ from tqdm import tqdm
 from vibr_learner.agent.config import task_defaults
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from vibr_learner.collection import ReplayFeed, Stream, act_batch, split_step
+from vibr_learner.collection import ReplayFeed, Sent, Stream, act_batch, split_step
 from vibr_learner.config import TrainConfig
 from vibr_learner.export import export_policy
-from vibr_learner.frames import FrameStack
 from vibr_learner.replay import MultiViewReplay
 from vibr_learner.rollout import Environment, EpisodeResult, run_episode
 from vibr_learner.run_dir import RunDir
@@ -96,7 +97,7 @@ class Trainer:
         self.action_high = np.asarray(first.action_high, dtype=np.float64)
         self.action_repeat = int(first.action_repeat)
         self.control_period_s = float(first.control_period_s)
-        self.streams = [Stream(i, env, str(getattr(env, "name", f"environment {i}")), FrameStack(config.frame_stack))
+        self.streams = [Stream(i, env, str(getattr(env, "name", f"environment {i}")), config.frame_stack)
                         for i, env in enumerate(self.envs)]
         self.device = resolve_device(config.device)
         if config.threads:
@@ -118,6 +119,7 @@ class Trainer:
         self._stop = False
         self._time_up = False
         self._eval_due = False  # the episode evaluations wait for (the first live environment's) ended
+        self.feed = ReplayFeed(self.replay, len(self.streams))  # made again by train(), after a restore
         self._update_sums: dict[str, float] = {}
         self._update_count = 0
         self._bar: tqdm | None = None
@@ -160,26 +162,24 @@ class Trainer:
         self.feed = ReplayFeed(self.replay, len(self.streams))
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
                          disable=not cfg.progress, desc=f"{cfg.algo} {cfg.task}")
+        waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
         try:
-            while not self._finished():
-                for stream in self._live():
-                    if stream.stacks is None:
+            while not self._finished() or self._in_flight():
+                finishing = self._finished()  # then only the steps in flight are received
+                for stream in [] if finishing else self._live():
+                    if not stream.waiting and stream.sent is None:
                         self._start_episode(stream)
-                acting = [s for s in self._live() if s.stacks is not None][:cfg.steps - self.state.step]
+                acting = [] if finishing else [s for s in self._live() if s.waiting and s.sent is None][
+                    :cfg.steps - self.state.step - len(self._in_flight())]
                 learning = self._learning()
-                actions = self._act(acting, learning)  # act: one forward pass for every environment
+                actions = self._act(acting, learning)  # act: one forward pass for all that wait
+                owed = cfg.updates_per_step if learning else 0.0
                 for stream, action in zip(acting, actions):
                     stream.env.step_async(self.to_task_units(action))
-                owed = cfg.updates_per_step if learning else 0.0
+                    stream.sent = Sent(action, owed, waiters.submit(stream.env.step_wait)
+                                       if getattr(stream.env, "parallel_steps", False) else None)
                 self._update(owed * len(acting))  # update, while the simulators compute their steps
-                for stream, action in zip(acting, actions):  # step
-                    try:
-                        step = stream.env.step_wait()
-                    except StepTimeout as err:
-                        self.state.update_debt -= owed  # the step is taken again, and charged again
-                        self._give_up(stream, err)
-                        continue
-                    self._collect(stream, action, step)
+                self._receive()  # step: every step that came (at least one), into the replay
                 if cfg.checkpoint_every and self.state.step >= self.state.next_checkpoint:
                     self.checkpoint()
                 if self._eval_due and self.state.step >= self.state.next_eval and not self._finished():
@@ -188,7 +188,7 @@ class Trainer:
                 self._eval_due = False
             loop_s = time.monotonic() - self._started
             for stream in self._live():  # the episodes cut by the end of training, with what they got
-                if stream.stacks is not None and stream.length:
+                if stream.waiting and stream.length:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
             self.feed.flush()
             self._flush_updates()
@@ -198,6 +198,7 @@ class Trainer:
                 self.checkpoint()
             self.export()
         finally:
+            waiters.shutdown(wait=False, cancel_futures=True)
             self._bar.close()
             self._bar = None
         elapsed = time.monotonic() - self._started
@@ -231,7 +232,30 @@ class Trainer:
             return
         views = np.stack(step.images)
         self.feed.add(stream.index, views, None, 0.0, 1.0, first=True)
-        stream.stacks, stream.return_, stream.length = stream.frames.reset(views), 0.0, 0
+        stream.observe(views, first=True)
+
+    def _in_flight(self) -> list[Stream]:
+        return [s for s in self.streams if s.sent is not None]
+
+    def _receive(self) -> None:
+        """Waits for the steps in flight, at least one, and collects every one that came. A step
+        that never comes is given up and its charge of updates taken back: the step is taken
+        again, and charged again, so a run stopped mid-step resumes with exactly its updates."""
+        sent = self._in_flight()
+        if not any(s.sent.waiting is None for s in sent):  # all are awaited elsewhere: the first to come
+            futures.wait([s.sent.waiting for s in sent], return_when=futures.FIRST_COMPLETED)
+        for stream in sent:
+            pending = stream.sent
+            if pending.waiting is not None and not pending.waiting.done():
+                continue
+            stream.sent = None
+            try:
+                step = stream.env.step_wait() if pending.waiting is None else pending.waiting.result()
+            except StepTimeout as err:
+                self.state.update_debt -= pending.owed
+                self._give_up(stream, err)
+                continue
+            self._collect(stream, pending.action, step)
 
     def _act(self, acting: list[Stream], learning: bool) -> list[np.ndarray]:
         """Actions in [-1, 1]: uniform during the initial collection, else the agent's (exploring)."""
@@ -239,7 +263,7 @@ class Trainer:
             return []
         if not learning:
             return list(self.rng.uniform(-1.0, 1.0, size=(len(acting), self.action_dim)))
-        return list(act_batch(self.agent, np.stack([s.stacks for s in acting]), explore=True))
+        return list(act_batch(self.agent, np.stack([s.stacks() for s in acting]), explore=True))
 
     def _collect(self, stream: Stream, unit_action: np.ndarray, step: Any) -> None:
         """One step of ``stream`` into the replay and the counters; an episode's end is logged."""
@@ -253,16 +277,16 @@ class Trainer:
         if self._bar is not None:
             self._bar.update(1)
         if not step.last:
-            stream.stacks = stream.frames.push(views)
+            stream.observe(views, first=False)
             return
         self.feed.end(stream.index)
-        stream.stacks, stream.failures = None, 0
+        stream.waiting, stream.failures = False, 0
         self._eval_due |= stream is self._live()[0]
         self._log_episode(stream, EpisodeResult(stream.return_, stream.length))
 
     def _give_up(self, stream: Stream, err: Exception) -> None:
         """``stream``'s episode is given up (a timeout); too many in a row and the environment is lost."""
-        stream.stacks = None
+        stream.waiting = False
         self.feed.end(stream.index)  # the steps it had make a truncated episode
         if self._stop:
             return  # interrupted by the stop request, not a failure
@@ -391,8 +415,10 @@ class Trainer:
         self._flush_updates()
         self.replay.save(self.run.replay_path(step))
         self.state.next_checkpoint = step + self.config.checkpoint_every
+        loop = dataclasses.asdict(self.state)
+        loop["update_debt"] -= sum(s.sent.owed for s in self._in_flight())  # charged, not counted yet
         save_checkpoint(self.run.checkpoint_path(step), {
-            "loop": dataclasses.asdict(self.state), "agent": self.agent.state_dict(),
+            "loop": loop, "agent": self.agent.state_dict(),
             "agent_config": self.agent_config.to_dict(), "config": self.config.to_dict(),
             "rng": self.rng.bit_generator.state, "replay": self.run.replay_path(step).name,
             "last_eval": self.last_eval,
