@@ -103,10 +103,12 @@ def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tm
     assert "from 2 simulator(s) [/sim0/, /sim1/]" in out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["steps"] == 260 and summary["updates"] == 6
-    envs = [line.split(",")[3] for line in (run / "train.csv").read_text().splitlines()[1:]]
-    assert envs[:2] == ["0", "1"]  # an episode from each simulator, into one replay
+    envs = {line.split(",")[3] for line in (run / "train.csv").read_text().splitlines()[1:]}
+    assert envs == {"0", "1"}  # episodes from each simulator, into one replay
+    steps = [e["steps"] for e in summary["environments"]]
+    assert sum(steps) == 260 and min(steps) >= 100, steps  # both stepped at once, not in turn
     assert [d["namespace"] for d in summary["drops"]] == ["/sim0/", "/sim1/"]
-    assert all(d["completed"] >= 125 for d in summary["drops"])
+    assert all(d["completed"] >= 100 and d["dropped"] == 0 for d in summary["drops"])
 
 
 def test_one_of_two_attached_simulators_killed_mid_run_is_reported_and_training_goes_on(processes, ros_env,

@@ -59,10 +59,14 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     assert list(first.joint_state.name) == ["slider", "hinge_1"]
     assert np.abs(first.rgb(0).astype(int) - first.rgb(1).astype(int)).mean() > 5  # C0 vs C2
 
-    # Lockstep: nothing moves until the action of the current step arrives.
-    before = client.count()
+    # Lockstep: nothing moves until the action of the current step arrives. (Copies of a waiting
+    # step, for a subscriber that matched late, may come: count distinct stamps.)
+    def stamps() -> int:
+        return len({s.stamp_ns for s in client.steps})
+
+    before = stamps()
     time.sleep(1.5)
-    assert client.count() == before
+    assert stamps() == before
     step = first
     for i in range(1, 6):
         client.act(step, [0.5])
@@ -77,15 +81,16 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     client.act(step, [float("inf")])
     client.act(step, [0.3], step_index=step.info.step_index - 2)
     time.sleep(1.0)
-    assert client.count() == before + 5
+    assert stamps() == before + 5
     # The action of the step before (its sender lacks the current step) gets the current step
     # again, under its own stamp, and does not step.
+    copies = sum(s.stamp_ns == step.stamp_ns for s in client.steps)
     client.act(step, [0.3], step_index=step.info.step_index - 1)
     deadline = time.monotonic() + 5
-    while client.count() < before + 6 and time.monotonic() < deadline:
+    while sum(s.stamp_ns == step.stamp_ns for s in client.steps) == copies and time.monotonic() < deadline:
         time.sleep(0.05)
     again = client.steps[-1]
-    assert client.count() == before + 6 and again is not step
+    assert stamps() == before + 5 and again is not step
     assert again.info.header.stamp == step.info.header.stamp and again.info.step_index == step.info.step_index
     assert again.rgb(0).tobytes() == step.rgb(0).tobytes()
     client.act(step, [25.0])
@@ -103,7 +108,7 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     log = proc.stdout.read()
     assert log.count("refused an action") == 2, log  # once per kind: length, nonfinite
     assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
-    assert re.search(r"\d+ steps re-published \(1 for a repeated action, [01] for a new subscriber, 0 while "
+    assert re.search(r"\d+ steps re-published \(1 for a repeated action, \d+ for a new subscriber, 0 while "
                      r"waiting\); refused actions 1 wrong length, 2 NaN/inf", log), log  # reported at shutdown
 
 

@@ -158,3 +158,19 @@ def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="view 2"):
         sync.add_image(2, 0, image(0))
     assert len(sync) == 0
+
+
+def test_older_incomplete_sets_are_abandoned_not_dropped_once_a_newer_step_is_taken():
+    sync = StepSynchronizer(num_views=2, timeout_s=1.0, max_pending=8)
+    copy = parts(sync, stamp=100, step=0, arrival=0)  # a re-published copy, one image lost
+    for name in ("camera_0", "joint_states", "step_info"):
+        copy[name]()
+    newer = parts(sync, stamp=200, step=0, arrival=0)
+    for name in ("camera_0", "camera_1", "joint_states", "step_info"):
+        done = newer[name]()
+    assert done is not None and len(sync) == 1
+    assert sync.abandon_before(done.stamp_ns) == 1 and len(sync) == 0
+    assert copy["camera_1"]() is None  # the lost part, come at last: late, no new set
+    assert sync.expire(10**12) == []
+    stats = sync.stats.as_dict()
+    assert (stats["abandoned"], stats["dropped"], stats["late"], stats["completed"]) == (1, 0, 1, 1)

@@ -58,7 +58,9 @@ class RosEnvironment:
     one that does not arrive within ``timeout_s`` raises ``timeout_error``, with the drops
     counted by the synchronizer (which part was missing), so the trainer can warn and go on.
     Copies of a step already complete (the simulator re-publishes a waiting step for late
-    subscribers) are counted by the synchronizer as ``late`` and never taken for a new step.
+    subscribers) are counted by the synchronizer as ``late`` and never taken for a new step; an
+    incomplete set older than the step taken (such a copy, part of it lost) is ``abandoned``,
+    not dropped: nothing the learner waits for was lost.
     """
 
     # Its steps are computed by another process and step_wait only waits (thread-safe, GIL released):
@@ -222,6 +224,7 @@ class RosEnvironment:
                 while self._ready:
                     step = self._ready.popleft()
                     if step.episode_index == episode and step.step_index == step_index:
+                        self.sync.abandon_before(step.stamp_ns)  # in lockstep no older step is awaited again
                         return step
                 now = time.monotonic()
                 if now >= deadline:

@@ -81,6 +81,7 @@ class SyncStats:
     dropped_overflow: int = 0
     duplicates: int = 0
     late: int = 0
+    abandoned: int = 0  # incomplete sets older than a step the receiver took: never needed, not lost
     missing: Counter = field(default_factory=Counter)
 
     @property
@@ -90,7 +91,8 @@ class SyncStats:
     def as_dict(self) -> dict[str, Any]:
         return {"completed": self.completed, "dropped": self.dropped,
                 "dropped_timeout": self.dropped_timeout, "dropped_overflow": self.dropped_overflow,
-                "duplicates": self.duplicates, "late": self.late, "missing": dict(self.missing)}
+                "duplicates": self.duplicates, "late": self.late, "abandoned": self.abandoned,
+                "missing": dict(self.missing)}
 
 
 @dataclass(frozen=True)
@@ -207,6 +209,17 @@ class StepSynchronizer:
                 break  # sets are in arrival order: the rest are younger
             dropped.append(self._drop(stamp, "timeout"))
         return dropped
+
+    def abandon_before(self, stamp_ns: int) -> int:
+        """Gives up the incomplete sets stamped before ``stamp_ns`` without counting them as
+        drops (``abandoned``): a receiver that took that step needs no older one (copies of a step
+        that a simulator re-published for late subscribers, say). Returns how many."""
+        old = [s for s in self._pending if s < stamp_ns]
+        for stamp in old:
+            del self._pending[stamp]
+            self._remember(stamp)
+        self.stats.abandoned += len(old)
+        return len(old)
 
     def _slot(self, stamp_ns: int, arrival_ns: int | None) -> _Pending | None:
         """The pending set of ``stamp_ns``, created if new; None for a finished stamp."""

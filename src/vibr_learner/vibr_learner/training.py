@@ -171,14 +171,14 @@ class Trainer:
                         self._start_episode(stream)
                 acting = [] if finishing else [s for s in self._live() if s.waiting and s.sent is None][
                     :cfg.steps - self.state.step - len(self._in_flight())]
-                learning = self._learning()
-                actions = self._act(acting, learning)  # act: one forward pass for all that wait
-                owed = cfg.updates_per_step if learning else 0.0
-                for stream, action in zip(acting, actions):
+                ahead = self.state.step + len(self._in_flight())  # the index of the first step sent now
+                actions = self._act(acting, self._learning(ahead))  # act: one forward pass for all that wait
+                owed = [cfg.updates_per_step if self._learning(ahead + k) else 0.0 for k in range(len(acting))]
+                for stream, action, charge in zip(acting, actions, owed):
                     stream.env.step_async(self.to_task_units(action))
-                    stream.sent = Sent(action, owed, waiters.submit(stream.env.step_wait)
+                    stream.sent = Sent(action, charge, waiters.submit(stream.env.step_wait)
                                        if getattr(stream.env, "parallel_steps", False) else None)
-                self._update(owed * len(acting))  # update, while the simulators compute their steps
+                self._update(sum(owed))  # update, while the simulators compute their steps
                 self._receive()  # step: every step that came (at least one), into the replay
                 if cfg.checkpoint_every and self.state.step >= self.state.next_checkpoint:
                     self.checkpoint()
@@ -309,9 +309,10 @@ class Trainer:
         return self.action_low + (np.asarray(unit_action, dtype=np.float64) + 1.0) * 0.5 * (
             self.action_high - self.action_low)
 
-    def _learning(self) -> bool:
-        """Past the initial collection (random steps plus transitions loaded from a dataset)."""
-        return self.state.step + self.state.prefilled >= self.config.initial_steps
+    def _learning(self, step: int) -> bool:
+        """Whether agent step ``step`` is past the initial collection (random steps plus
+        transitions loaded from a dataset)."""
+        return step + self.state.prefilled >= self.config.initial_steps
 
     def _deterministic(self, stacks: np.ndarray) -> np.ndarray:
         return self.to_task_units(self.agent.act(stacks, explore=False))
