@@ -229,6 +229,23 @@ def test_a_run_stopped_during_a_step_resumes_with_exactly_its_updates(world, tmp
     assert summary["steps"] == 60 and summary["updates"] == int((60 - 20) * updates_per_step)
 
 
+def test_spr_trains_on_the_replays_sequences_and_its_learner_resumes_from_the_checkpoint(world, tmp_path):
+    import torch
+
+    run = RunDir(tmp_path / "run")
+    trainer = Trainer(tiny(algo="spr"), [world], run)
+    summary = trainer.train()
+    assert summary["updates"] == 6
+    with open(run.path / "updates.csv") as f:
+        assert "spr_loss" in f.readline().split(",")
+    run.close()
+    resumed = Trainer(tiny(algo="spr"), [world], RunDir(tmp_path / "run"))
+    assert resumed.restore() == 160
+    mine, theirs = resumed.agent.representation.state_dict(), trainer.agent.representation.state_dict()
+    assert all(torch.equal(a, b) for a, b in zip(mine["nets"].values(), theirs["nets"].values()))
+    assert mine["opt"]["state"][0]["step"] == theirs["opt"]["state"][0]["step"] == 6
+
+
 def test_a_corrupt_checkpoint_falls_back_to_the_previous_one(world, tmp_path):
     run = RunDir(tmp_path / "run")
     Trainer(tiny(steps=120, checkpoint_every=60, initial_steps=200), [world], run).train()
