@@ -131,8 +131,10 @@ class RepresentationLearner:
     future_steps = 0
 
     def __init__(self, agent: "VIBRSAC", nets: dict[str, nn.Module], trained: list[nn.Parameter]) -> None:
+        from vibr_learner.agent.sac import adam  # the agent's module imports this one
+
         self.nets = nn.ModuleDict(nets).to(agent.device)
-        self.opt = torch.optim.Adam(trained, lr=agent.config.critic_lr, fused=agent.device.type in ("cpu", "cuda"))
+        self.opt = adam(trained, agent.config.critic_lr, agent.device)
 
     def joint_loss(self, agent: "VIBRSAC", inputs: AuxInputs) -> torch.Tensor | None:
         """The loss added to the critic's before its backward (None: nothing to add)."""
