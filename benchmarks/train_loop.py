@@ -34,6 +34,7 @@ import argparse
 import json
 import os
 import random
+import re
 import subprocess
 import sys
 import tempfile
@@ -98,6 +99,13 @@ def run_ros(values: dict, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def sim_cpu_ms(run: Path) -> float:
+    """The own simulators' process CPU time per step of theirs, from the stats line each logs at shutdown."""
+    values = [float(m.group(1)) for log in sorted(run.glob("sim*.log"))
+              for m in re.finditer(r"CPU time: process ([0-9.]+) ms/step", log.read_text())]
+    return sum(values) / max(len(values), 1)
+
+
 def run_sims(args: argparse.Namespace, tmp: Path) -> dict[int, dict]:
     """The collect regime over ROS with 1, 2 and 4 own simulators, alternately; the best run of each."""
     best: dict[int, dict] = {}
@@ -108,6 +116,7 @@ def run_sims(args: argparse.Namespace, tmp: Path) -> dict[int, dict]:
             started = time.monotonic()
             summary = run_ros(values, tmp / f"sims{sims}-{i}")
             summary["total_s"] = time.monotonic() - started
+            summary["sim_cpu_ms"] = sim_cpu_ms(tmp / f"sims{sims}-{i}")
             print(f"  collect with {sims} simulator(s) run {i}: {summary['steps_per_s']:.1f} steps/s", file=sys.stderr,
                   flush=True)
             if summary["steps_per_s"] > best.get(sims, {"steps_per_s": -1})["steps_per_s"]:
@@ -155,15 +164,24 @@ def main(argv: list[str] | None = None) -> int:
         result.update({f"{prefix}ros_steps_per_s": ros["steps_per_s"],
                        f"{prefix}inprocess_steps_per_s": local["steps_per_s"], f"{prefix}ratio": round(ratio, 4)})
     if by_sims:
-        print(f"{'simulators':<12}{'steps/s':>10}{'steps':>7}{'loop s':>8}{'total s':>9}{'x 1 simulator':>15}")
+        # CPU per step: the learner's over its loop, and a simulator's per step it computed; `cores`
+        # is the CPU the run got (of this machine's 2), at its steps/s.
+        print(f"{'simulators':<12}{'steps/s':>10}{'steps':>7}{'loop s':>8}{'total s':>9}{'x 1 simulator':>15}"
+              f"{'learner ms':>12}{'sim ms':>8}{'cores':>7}")
         for sims, s in by_sims.items():
             speedup = s["steps_per_s"] / by_sims[1]["steps_per_s"]
+            learner_ms = 1e3 * s["loop_cpu_s"] / s["steps"]
+            cores = (learner_ms + s["sim_cpu_ms"]) * s["steps_per_s"] / 1e3
             print(f"{sims:<12}{s['steps_per_s']:>10.1f}{s['steps']:>7}{s['loop_s']:>8.1f}{s['total_s']:>9.1f}"
-                  f"{speedup:>15.2f}")
-            result[f"collect_steps_per_s_{sims}sim" + ("s" if sims > 1 else "")] = s["steps_per_s"]
+                  f"{speedup:>15.2f}{learner_ms:>12.2f}{s['sim_cpu_ms']:>8.2f}{cores:>7.2f}")
+            key = f"{sims}sim" + ("s" if sims > 1 else "")
+            result[f"collect_steps_per_s_{key}"] = s["steps_per_s"]
+            result[f"collect_cpu_ms_per_step_{key}"] = {"learner": round(learner_ms, 3),
+                                                        "simulator": round(s["sim_cpu_ms"], 3)}
         result["collect_sims_speedup"] = {str(n): round(s["steps_per_s"] / by_sims[1]["steps_per_s"], 3)
                                           for n, s in by_sims.items()}
         print("the bar: 2 simulators >= 1.5 x the steps/s of 1")
+        result["load_average"] = list(os.getloadavg())
     print(f"the bar: ROS / in-process >= 0.9 (train); machine: {os.cpu_count()} CPUs, shared, so figures are noisy")
     result["settings"] = {regime: {k: v for k, v in settings(args, regime).items() if k in (
         "steps", "initial_steps", "updates_per_step", "batch_size", "precision")} for regime in regimes}

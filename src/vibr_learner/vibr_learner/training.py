@@ -157,7 +157,7 @@ class Trainer:
         ``steps_per_s`` and ``updates_per_s`` cover the loop (training episodes, updates and
         periodic evaluations and checkpoints), not the final evaluation, checkpoint and export."""
         cfg = self.config
-        self._started = time.monotonic()
+        self._started, started_cpu = time.monotonic(), time.process_time()
         start_step, self._started_updates = self.state.step, self.state.updates
         self.feed = ReplayFeed(self.replay, len(self.streams))
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
@@ -186,7 +186,7 @@ class Trainer:
                     self.evaluate()
                     self.state.next_eval = self.state.step + (cfg.eval_every or cfg.steps)
                 self._eval_due = False
-            loop_s = time.monotonic() - self._started
+            loop_s, loop_cpu_s = time.monotonic() - self._started, time.process_time() - started_cpu
             for stream in self._live():  # the episodes cut by the end of training, with what they got
                 if stream.waiting and stream.length:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
@@ -206,7 +206,7 @@ class Trainer:
             "run_dir": str(self.run.path), "task": cfg.task, "algo": cfg.algo, "steps": self.state.step,
             "frames": self.state.step * self.action_repeat, "episodes": self.state.episode,
             "updates": self.state.updates, "failed_episodes": self.state.failed_episodes,
-            "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2),
+            "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2), "loop_cpu_s": round(loop_cpu_s, 2),
             "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
             "updates_per_s": round((self.state.updates - self._started_updates) / max(loop_s, 1e-9), 3),
             "eval": self.last_eval, "stopped": self._stop, "time_limited": self._time_up,

@@ -141,6 +141,7 @@ class SimNode(Node):
         # publishing messages; CPU time is what the code costs whatever else runs on the machine.
         self._world_s = self._publish_s = self._world_cpu_s = self._publish_cpu_s = 0.0
         self._first_published: float | None = None
+        self._cpu_at_first = self._cpu_at_last = 0.0  # process CPU time (all threads) at the first and last step
         self._current: WorldStep | None = None
         self._published_at = self._sent_at = time.monotonic()
         self._held_action = np.clip(np.zeros(self.world.action_dim), self.world.action_low, self.world.action_high)
@@ -177,8 +178,9 @@ class SimNode(Node):
         self._recent.append((step, stamp))
         self.steps_published += 1
         self._published_at = self._sent_at = time.monotonic()
+        self._cpu_at_last = time.process_time()
         if self._first_published is None:
-            self._first_published = self._published_at
+            self._first_published, self._cpu_at_first = self._published_at, self._cpu_at_last
         if step.last and self.mode == "lockstep":
             # No action leads to a first step: start the next episode right away.
             self._step_world(self._held_action)
@@ -315,8 +317,10 @@ class SimNode(Node):
         """One line: steps published, ms per step in the world and in publishing, refusals."""
         n = max(self.steps_published, 1)
         wall = (self._published_at - self._first_published) / max(n - 1, 1) if self._first_published else 0.0
+        process = (self._cpu_at_last - self._cpu_at_first) / max(n - 1, 1)
         return (f"stats: {self.steps_published} steps published; world {1e3 * self._world_s / n:.3f} ms/step, "
                 f"publishing {1e3 * self._publish_s / n:.3f} ms/step, wall {1e3 * wall:.3f} ms/step; CPU time: "
+                f"process {1e3 * process:.3f} ms/step, "
                 f"world {1e3 * self._world_cpu_s / n:.3f} ms/step, publishing {1e3 * self._publish_cpu_s / n:.3f} "
                 f"ms/step; {sum(self.republished.values())} steps re-published ("
                 + ", ".join(f"{n} for a {cause}" if cause != "waiting" else f"{n} while waiting"
