@@ -158,8 +158,12 @@ def test_a_waiting_step_goes_out_again_under_its_stamp_at_the_set_period(process
     client.act(first, [0.0])
     assert client.wait_step(response.episode_index, 1).stamp_ns != first.stamp_ns
     assert processes.stop(proc) == 0
-    waiting = int(re.search(r"(\d+) while waiting", proc.stdout.read()).group(1))
-    assert waiting >= 3
+    log = proc.stdout.read()
+    # Every copy the client saw was counted by the node (some may answer a late subscription
+    # match rather than the period), and the period fired more than once.
+    total = int(re.search(r"(\d+) steps re-published", log).group(1))
+    waiting = int(re.search(r"(\d+) while waiting", log).group(1))
+    assert total >= len(copies) - 1 and waiting >= 2, log
 
 
 def test_episode_end_starts_the_next_episode_by_itself(processes, ros_env, client_factory) -> None:
