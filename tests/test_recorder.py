@@ -116,12 +116,13 @@ def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(r
         for t in range(length - 1):
             np.testing.assert_array_equal(episode.actions[t], sent[(index, t)])
     stats = final_stats(log, len(episodes))
-    assert stats["step_gaps"] == 0
+    assert stats["step_gaps"] == 0 and stats["late"] == 0
     # The simulator publishes a waiting step again for subscribers that match late (the client,
-    # the recorder); the recorder counts such copies as late and keeps them out of the episodes.
+    # the recorder); the recorder keeps the first copy of each message (the read-back above) and
+    # counts the others as repeated: at most 2 images, the joint state and step_info per copy.
     assert processes.stop(sim) == 0
     copies = int(re.search(r"(\d+) steps re-published", sim.stdout.read()).group(1))
-    assert stats["late"] <= copies
+    assert stats["repeated"] <= 4 * copies
 
 
 def test_recorder_keeps_up_with_the_simulator_at_full_speed(rig, processes):
