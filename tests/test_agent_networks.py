@@ -65,10 +65,10 @@ def test_actor_log_std_stays_in_bounds():
 def test_mean_min_q_averages_the_min_head_over_views():
     torch.manual_seed(2)
     critic = Critic(repr_dim=10, action_dim=2, feature_dim=4, hidden_dim=8)
-    features, candidates = torch.randn(3, 4), torch.randn(2, 2)
-    expected = torch.stack([
-        torch.stack([critic.heads(features[v:v + 1], candidates[c:c + 1]).min() for v in range(3)]).mean()
-        for c in range(2)])
+    features, candidates = torch.randn(2, 3, 4), torch.randn(2, 5, 2)  # 2 observations, 3 views, 5 candidates
+    expected = torch.stack([torch.stack([
+        torch.stack([critic.heads(features[n, v:v + 1], candidates[n, c:c + 1]).min() for v in range(3)]).mean()
+        for c in range(5)]) for n in range(2)])
     assert torch.allclose(critic.mean_min_q(features, candidates), expected, atol=1e-6)
 
 

@@ -146,18 +146,17 @@ def test_a_streams_stacks_built_late_are_those_built_at_every_step():
 
 
 def test_batched_acting_is_the_agents_acting_rule_per_observation(world, tmp_path):
-    from vibr_learner.collection import act_batch
-
     agent = Trainer(tiny(hidden_dim=64), [world], RunDir(tmp_path / "run")).agent
     stacks = np.random.default_rng(0).integers(0, 255, size=(3, 2, 9, IMAGE, IMAGE), dtype=np.uint8)
-    deterministic = act_batch(agent, stacks, explore=False)
+    deterministic = agent.act_batch(stacks, explore=False)
     assert deterministic.shape == (3, 1)
     for n in range(3):
         assert np.allclose(deterministic[n], agent.act(stacks[n], explore=False), atol=1e-6)
     state = agent.generator.get_state()
-    one = act_batch(agent, stacks[:1], explore=True)
-    agent.generator.set_state(state)
-    assert np.allclose(one[0], agent.act(stacks[0], explore=True), atol=1e-6)
+    batched = agent.act_batch(stacks, explore=True)  # one noise draw for all 3 x 2 candidates
+    agent.generator.set_state(state)  # the same noise, drawn per observation (equal for so few)
+    for n in range(3):
+        assert np.allclose(batched[n], agent.act(stacks[n], explore=True), atol=1e-6)
 
 
 # --- training, run directory, resume -----------------------------------------------------

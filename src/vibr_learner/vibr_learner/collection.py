@@ -6,7 +6,6 @@
   (``step_async`` keeps the action, ``step_wait`` steps), so the loop is the same for both.
 - :class:`ReplayFeed`: the steps of N concurrent episodes into one ``MultiViewReplay``, which
   keeps each episode in consecutive slots.
-- :func:`act_batch`: the agent's acting rule for N observations in one forward pass.
 """
 
 from __future__ import annotations
@@ -17,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
 from vibr_learner.frames import FrameStack
 from vibr_learner.replay import MultiViewReplay
@@ -169,28 +167,3 @@ class ReplayFeed:
         for item in episode:
             self.replay.add(*item)
 
-
-@torch.no_grad()
-def act_batch(agent: Any, stacks: np.ndarray, explore: bool) -> np.ndarray:
-    """``VIBRSAC.act`` for N observations ``[N, V, C, H, W]`` uint8 in one forward pass -> ``[N, A]``
-    in [-1, 1]. Exploring: per observation one sampled candidate per view, the one with the highest
-    mean min-Q over that observation's views kept. Not exploring: the deterministic action of view 0."""
-    stacks = np.asarray(stacks)
-    n, v = stacks.shape[:2]
-    obs = agent._stacks(stacks.reshape(n * v, *stacks.shape[2:]))  # view-major within each observation
-    if not explore:
-        conv = agent._encode(obs.view(n, v, *obs.shape[1:])[:, 0])
-        mu, _ = agent.actor.distribution(agent._features(agent.actor.trunk, conv))
-        return torch.tanh(mu).cpu().numpy()
-    conv = agent._encode(obs)
-    candidates, _ = agent._sample(conv)  # [N*V, A]
-    if v == 1:
-        return candidates.cpu().numpy()
-    features = agent._features(agent.critic.trunk, conv)  # [N*V, D]
-    dim, action_dim = features.shape[-1], candidates.shape[-1]
-    # Q of observation n's candidate c on its view w: [N, V candidates, V views].
-    feats = features.view(n, 1, v, dim).expand(n, v, v, dim).reshape(n * v * v, dim)
-    acts = candidates.view(n, v, 1, action_dim).expand(n, v, v, action_dim).reshape(n * v * v, action_dim)
-    score = agent.critic.heads(feats, acts).min(dim=0).values.view(n, v, v).mean(dim=2)
-    best = score.argmax(dim=1)
-    return candidates.view(n, v, action_dim)[torch.arange(n), best].cpu().numpy()

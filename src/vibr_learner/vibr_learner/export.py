@@ -50,7 +50,7 @@ class PolicyModule(nn.Module):
         candidates = self.actor.mean_action(conv)
         if candidates.shape[0] == 1:
             return candidates[0]
-        score = self.critic.mean_min_q(self.critic.trunk(conv), candidates)
+        score = self.critic.mean_min_q(self.critic.trunk(conv)[None], candidates[None])[0]
         return candidates[score.argmax()]
 
 

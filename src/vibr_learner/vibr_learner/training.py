@@ -27,7 +27,7 @@ from tqdm import tqdm
 from vibr_learner.agent.config import task_defaults
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from vibr_learner.collection import ReplayFeed, Sent, Stream, act_batch, split_step
+from vibr_learner.collection import ReplayFeed, Sent, Stream, split_step
 from vibr_learner.config import TrainConfig
 from vibr_learner.export import export_policy
 from vibr_learner.replay import MultiViewReplay
@@ -263,7 +263,7 @@ class Trainer:
             return []
         if not learning:
             return list(self.rng.uniform(-1.0, 1.0, size=(len(acting), self.action_dim)))
-        return list(act_batch(self.agent, np.stack([s.stacks() for s in acting]), explore=True))
+        return list(self.agent.act_batch(np.stack([s.stacks() for s in acting]), explore=True))
 
     def _collect(self, stream: Stream, unit_action: np.ndarray, step: Any) -> None:
         """One step of ``stream`` into the replay and the counters; an episode's end is logged."""

@@ -186,12 +186,11 @@ class Critic(nn.Module):
         return self.heads(self.trunk(conv), action)
 
     def mean_min_q(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        """For each candidate action [N, A], min over heads of Q, averaged over the V views
-        whose trunk features [V, D] are given -> [N]. The ensemble rule of acting."""
-        num_views = features.shape[0]
-        num_candidates = candidates.shape[0]
-        feats = features.unsqueeze(0).expand(num_candidates, num_views, features.shape[1])
-        acts = candidates.unsqueeze(1).expand(num_candidates, num_views, candidates.shape[1])
-        q = self.heads(feats.reshape(num_candidates * num_views, -1),
-                       acts.reshape(num_candidates * num_views, -1))
-        return q.min(dim=0).values.view(num_candidates, num_views).mean(dim=1)
+        """For N observations, the trunk features of their V views ``[N, V, D]`` and C candidate
+        actions each ``[N, C, A]``: min over heads of Q, averaged over the views -> ``[N, C]``.
+        The ensemble rule of acting."""
+        n, v, d = features.shape[0], features.shape[1], features.shape[2]
+        c, a = candidates.shape[1], candidates.shape[2]
+        feats = features.unsqueeze(1).expand(n, c, v, d).reshape(n * c * v, d)
+        acts = candidates.unsqueeze(2).expand(n, c, v, a).reshape(n * c * v, a)
+        return self.heads(feats, acts).min(dim=0).values.view(n, c, v).mean(dim=2)

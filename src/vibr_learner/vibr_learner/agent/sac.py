@@ -189,18 +189,31 @@ class VIBRSAC:
 
     @torch.no_grad()
     def act(self, stacks: np.ndarray | torch.Tensor, explore: bool) -> np.ndarray:
-        """Exploring: one sampled candidate per view, keep the one with the highest mean
-        min-Q over all views. Not exploring: the deterministic action from stacks[0]."""
-        obs = self._stacks(stacks)
+        """The action for one observation, its V views ``[V, C, H, W]``: see ``act_batch``."""
+        return self.act_batch(self._stacks(stacks)[None], explore)[0]
+
+    @torch.no_grad()
+    def act_batch(self, stacks: np.ndarray | torch.Tensor, explore: bool) -> np.ndarray:
+        """Actions for N observations ``[N, V, C, H, W]`` uint8 in one forward pass -> ``[N, A]``
+        in [-1, 1]. Exploring: per observation one sampled candidate per view, the one with the
+        highest mean min-Q over that observation's views kept, so the views act as an ensemble.
+        Not exploring: the deterministic action of view 0, what the single-camera policy does."""
+        obs = torch.as_tensor(stacks, device=self.device)
+        if obs.dim() != 5:
+            raise ValueError(f"stacks must be [N, V, {', '.join(map(str, self.obs_shape))}], got {tuple(obs.shape)}")
+        n, v = obs.shape[:2]
+        flat = self._stacks(obs.reshape(n * v, *obs.shape[2:]))  # view-major within each observation
         if not explore:
-            mu, _ = self.actor.distribution(self._features(self.actor.trunk, self._encode(obs[:1])))
-            return torch.tanh(mu[0]).cpu().numpy()
-        conv = self._encode(obs)
-        candidates, _ = self._sample(conv)
-        if len(candidates) > 1:
-            score = self.critic.mean_min_q(self._features(self.critic.trunk, conv), candidates)
-            candidates = candidates[score.argmax()][None]
-        return candidates[0].cpu().numpy()
+            conv = self._encode(flat.view(n, v, *flat.shape[1:])[:, 0])
+            mu, _ = self.actor.distribution(self._features(self.actor.trunk, conv))
+            return torch.tanh(mu).cpu().numpy()
+        conv = self._encode(flat)
+        candidates, _ = self._sample(conv)  # [N*V, A]
+        if v == 1:
+            return candidates.cpu().numpy()
+        candidates = candidates.view(n, v, -1)
+        score = self.critic.mean_min_q(self._features(self.critic.trunk, conv).view(n, v, -1), candidates)
+        return candidates[torch.arange(n), score.argmax(dim=1)].cpu().numpy()
 
     @torch.no_grad()
     def inspect_views(self, stacks: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
