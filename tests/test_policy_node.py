@@ -697,3 +697,35 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
                              f"\n--- actions ---\n{[(a.episode_index, a.step_index) for a in actions]}") from failure
     finally:
         client.close()
+
+
+def test_a_policy_node_started_after_a_waiting_lockstep_simulator_moves_it(tmp_path, processes, ros_env):
+    """The README's and the compose file's order: the lockstep simulator first, its first step
+    published to nobody and waiting for its action; the policy node a while later. The simulator
+    publishes the waiting step again when the node's subscriptions match, the node answers it, and
+    the episode advances within 5 s of the node's subscriptions appearing (the node's own start-up,
+    importing torch, is not counted: on a loaded machine it alone can take longer)."""
+    from vibr_sim.client import SimClient
+
+    policy_file = make_policy(tmp_path / "cartpole.pt", task="cartpole_swingup", action_low=[-1.0],
+                              action_high=[1.0])
+    sim = processes.executable("vibr_sim", "sim", ["--ros-args", "-p", "observers:=[C0]", "-p", "image_size:=48",
+                                                   "-p", "republish_period_s:=0.0"], env=ros_env)
+    client = SimClient(num_views=1)  # watches step_info; never answers
+    try:
+        client.wait_ready(timeout=60, alive=lambda: sim.poll() is None)
+        wait_for(lambda: client.last_step_index(0) == 0, 30, "the simulator's first step")
+        time.sleep(2.0)  # the first step has waited for its action a while when the node joins
+        assert client.last_step_index(0) == 0  # nobody answered: lockstep holds it
+        policy = start_policy_node(processes, ros_env, policy_file, "gap_timeout_s:=30.0",
+                                   "image_timeout_s:=30.0")
+        wait_for(lambda: policy.poll() is None and client.node.count_subscribers("/step_info") >= 2, 60,
+                 "the policy node's subscriptions")
+        wait_for(lambda: client.last_step_index(0) >= 3, 5, "the episode to advance past step 3")
+    except AssertionError as failure:
+        logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
+                for name, proc in (("sim", sim), ("policy", locals().get("policy", sim)))}
+        raise AssertionError(f"{failure}\n--- sim log ---\n{logs['sim']}\n--- policy log ---\n{logs['policy']}") \
+            from failure
+    finally:
+        client.close()
