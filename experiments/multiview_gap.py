@@ -17,8 +17,8 @@ tanh-Gaussian sampling of ``vibr_learner.agent.networks`` and the critic objecti
 ``vibr_learner.agent.objectives`` (``vibr``, ``erm``, ``drq``) as the image agent uses them
 (the critic trains the encoder, the actor works on detached features, acting while training
 keeps the per-view candidate with the highest mean min-Q). DrQ's random shift has no vector
-analogue, so ``drq`` here is its objective alone (each view regressed onto the view-averaged
-target).
+analogue, so ``drq`` here is its objective alone (each view regressed onto its own view's
+target, no cross-view term).
 
     python -m experiments.multiview_gap            # 3 algos x 5 seeds, a few minutes on 2 cores
 """
