@@ -193,6 +193,43 @@ def test_with_two_views_every_objective_has_its_own_gradient_and_beta_matters():
     assert torch.allclose(_critic_gradient("vibr", batch, beta=0.0), grads["erm"], rtol=1e-5, atol=1e-7)
 
 
+def test_drq_with_two_shifts_averages_targets_and_losses_as_drqs_own_code():
+    """DrQ's K = M = 2, as its reference code writes it: target = (y(aug1 o') + y(aug2 o')) / 2,
+    and the critic regressed onto it from both shifted observations (the mean here, the sum in
+    DrQ: a factor of 2). Each view on its own (the drq diagonal). Computed one shift at a time,
+    against the agent's batched copies."""
+    agent = VIBRSAC(OBS, 2, 2, small_config(algo="drq", aug_copies=2), "cpu")
+    b, k = 8, 2
+    views = agent.augment(make_batch(b, k))
+    assert views.batch_size == 2 * b and views.obs.shape[0] == 2 * b * k
+    first, second = views.obs[: b * k], views.obs[b * k:]
+    assert not torch.equal(first, second)  # each copy has shifts of its own
+    noise_state = agent.generator.get_state()
+    params = [*agent.encoder.parameters(), *agent.critic.parameters()]
+    y = agent.soft_target(views.next_obs, views.reward, views.discount, views.alpha)  # [2B, K]
+    y_mean = (y[:b] + y[b:]) / 2
+    action = views.action[:b].repeat_interleave(k, dim=0)
+    losses = []
+    for obs in (first, second):
+        q = agent.critic.heads(agent.critic.trunk(agent.encoder(obs)), action).view(2, b, k)
+        losses.append((q - y_mean).pow(2).mean(dim=(1, 2)).sum())  # both heads, as DrQ's two mse terms
+    expected = torch.autograd.grad((losses[0] + losses[1]) / 2, params)
+    unaveraged = [(agent.critic.heads(agent.critic.trunk(agent.encoder(obs)), action).view(2, b, k) - target)
+                  .pow(2).mean(dim=(1, 2)).sum() for obs, target in ((first, y[:b]), (second, y[b:]))]
+    own_targets = torch.autograd.grad((unaveraged[0] + unaveraged[1]) / 2, params)
+    agent.generator.set_state(noise_state)  # the same action noise in the target
+    metrics, conv = agent.update_critic(views)
+    assert metrics["critic_loss"].item() == pytest.approx(((losses[0] + losses[1]) / 2).item(), rel=1e-5)
+    for p, g in zip(params, expected):
+        assert torch.allclose(p.grad, g, rtol=1e-4, atol=1e-7)
+    flat = torch.cat([p.grad.flatten() for p in params])
+    other = torch.cat([g.flatten() for g in own_targets])
+    assert (flat - other).norm() / flat.norm() > 1e-3  # the targets' averaging changes the step
+    assert conv.shape[0] == 2 * b * k
+    with pytest.raises(ValueError, match="aug_copies"):
+        VIBRSAC(OBS, 2, 2, small_config(algo="curl", aug_copies=2), "cpu")
+
+
 def test_unsupported_algo_and_bad_batches_are_clear_errors():
     with pytest.raises(ValueError, match="unknown algo 'sac'"):
         VIBRSAC(OBS, 2, 2, small_config(algo="sac"), "cpu")

@@ -32,6 +32,7 @@ class AgentConfig:
     log_std_min: float = -10.0
     log_std_max: float = 2.0
     aug_pad: int = 4  # random shift of up to this many pixels, per view
+    aug_copies: int = 1  # DrQ's K = M: targets and critic losses averaged over this many shifts of each view
     critic_grad_clip: float = 0.0  # max global norm of the critic's and encoder's gradient; 0: none (paper)
     precision: str = "fp32"  # "fp32" or "bf16" (autocast for the forward passes)
     channels_last: bool = True  # memory format of the conv stack (faster on CPU and GPU)
@@ -44,6 +45,8 @@ class AgentConfig:
             raise ValueError(f"beta must be >= 0, not {self.beta}")
         if self.critic_grad_clip < 0:
             raise ValueError(f"critic_grad_clip must be >= 0 (0: no clipping), not {self.critic_grad_clip}")
+        if self.aug_copies < 1:
+            raise ValueError(f"aug_copies must be >= 1, not {self.aug_copies}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], not {self.tau}")
 

@@ -52,6 +52,7 @@ class Views:
     num_views: int
     alpha: torch.Tensor
     batch: Mapping[str, torch.Tensor]
+    copies: int = 1  # augmented copies of the sampled batch, copy-major: batch_size is copies x B
 
 
 def default_device() -> torch.device:
@@ -131,6 +132,9 @@ class VIBRSAC:
         # A representation baseline's learner (CURL, SPR, DBC): its own networks and Adam.
         make = self.objective.representation
         self.representation = make(self) if make is not None else None
+        if self.representation is not None and self.config.aug_copies > 1:
+            raise ValueError(f"aug_copies > 1 (DrQ's averaging over shifts) is for the critic objectives; "
+                             f"{self.config.algo} learns its representation from one shift per view")
         self.future_steps = self.representation.future_steps if self.representation is not None else 0
 
     # ---- helpers ---------------------------------------------------------------------
@@ -264,6 +268,7 @@ class VIBRSAC:
         """One gradient step of critic (and encoder), actor and temperature; then the EMA."""
         views = self.augment(batch)
         metrics, conv = self.update_critic(views)
+        conv = conv[: views.batch_size // views.copies * views.num_views]  # the actor sees the first copy, as DrQ's
         actor_metrics, log_prob = self.update_actor(conv, views.alpha)
         metrics |= actor_metrics
         metrics |= self.update_temperature(log_prob)
@@ -274,19 +279,24 @@ class VIBRSAC:
 
     def augment(self, batch: Mapping[str, torch.Tensor]) -> Views:
         """The batch on the device, every image of obs and next_obs with its own random shift,
-        converted to the conv stack's dtype and memory format."""
+        converted to the conv stack's dtype and memory format. With ``aug_copies`` n > 1 the
+        batch is there n times (copy-major), each copy with shifts of its own."""
         self._check_batch(batch)
         with self._phase("augment"):
-            dev = self.device
+            dev, n = self.device, self.config.aug_copies
             b, k = batch["obs"].shape[:2]
-            shifted = [random_shift(batch[key].to(dev, non_blocking=True).flatten(0, 1), self.config.aug_pad,
-                                    self.generator) for key in ("obs", "next_obs")]
+
+            def copies(key: str, dtype: torch.dtype | None = None) -> torch.Tensor:
+                t = batch[key].to(dev, dtype, non_blocking=True)
+                return t if n == 1 else t.repeat(n, *([1] * (t.dim() - 1)))
+
+            shifted = [random_shift(copies(key).flatten(0, 1), self.config.aug_pad, self.generator)
+                       for key in ("obs", "next_obs")]
             obs, next_obs = (self._conv_input(images) for images in shifted)
-            return Views(obs=obs, next_obs=next_obs,
-                         action=batch["action"].to(dev, torch.float32, non_blocking=True),
-                         reward=batch["reward"].to(dev, torch.float32, non_blocking=True),
-                         discount=batch["discount"].to(dev, torch.float32, non_blocking=True),
-                         batch_size=b, num_views=k, alpha=self.log_alpha.detach().exp(), batch=batch)
+            return Views(obs=obs, next_obs=next_obs, action=copies("action", torch.float32),
+                         reward=copies("reward", torch.float32), discount=copies("discount", torch.float32),
+                         batch_size=n * b, num_views=k, alpha=self.log_alpha.detach().exp(), batch=batch,
+                         copies=n)
 
     def update_critic(self, views: Views) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """One Adam step of the conv stack and the critic on the objective's loss (plus the
@@ -300,6 +310,8 @@ class VIBRSAC:
         with self._phase("target"), torch.no_grad():
             next_conv = self._encode(views.next_obs, self.encoder_target)
             target = self.soft_target(views.next_obs, views.reward, views.discount, views.alpha, next_conv)
+            if views.copies > 1:  # DrQ: each view's target is the mean over its K shifted next views
+                target = target.view(views.copies, -1, k).mean(dim=0).repeat(views.copies, 1)
         with self._phase("encoder_forward"):
             conv = self._encode(views.obs)
         with self._phase("critic_forward"):
