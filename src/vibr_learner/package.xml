@@ -16,8 +16,14 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>vibr_msgs</exec_depend>
   <exec_depend>vibr_sim</exec_depend>
-  <!-- Python dependencies (torch, mcap, mcap-ros2-support, rliable, matplotlib, tensorboard, tqdm)
-       come pinned from ros_ws/requirements.txt. -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
+  <!-- pip only (no rosdep key), pinned in ros_ws/requirements.txt: torch, mcap, mcap-ros2-support,
+       rliable, tensorboard. tests/test_package_manifests.py checks both lists against the imports. -->
 
   <exec_depend>ros2launch</exec_depend>  <!-- launch/*.launch.yaml -->
 

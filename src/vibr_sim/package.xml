@@ -14,8 +14,11 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>vibr_msgs</exec_depend>
-  <!-- Python dependencies (dm_control, mujoco, numpy, opencv, scikit-video, scikit-image)
-       come pinned from ros_ws/requirements.txt. -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- pip only (no rosdep key), pinned in ros_ws/requirements.txt: dm-control, mujoco, scikit-video,
+       scikit-image. tests/test_package_manifests.py checks both lists against the imports. -->
 
   <exec_depend>ros2launch</exec_depend>  <!-- launch/*.launch.yaml -->
 

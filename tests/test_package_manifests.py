@@ -1,0 +1,59 @@
+"""Each ROS package declares what its code imports: ROS packages and rosdep-keyed Python
+libraries in its package.xml, pip-only libraries pinned in ros_ws/requirements.txt."""
+
+from __future__ import annotations
+
+import ast
+import re
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# Import name -> the rosdep key package.xml declares (ROS packages are their own key).
+ROSDEP = {"numpy": "python3-numpy", "yaml": "python3-yaml", "cv2": "python3-opencv",
+          "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm", "zstandard": "python3-zstandard",
+          "scipy": "python3-scipy"}
+# Import name -> the pip distribution pinned in ros_ws/requirements.txt (no rosdep key for them).
+PIP = {"torch": "torch", "triton": "torch", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
+       "rliable": "rliable", "dm_control": "dm-control", "mujoco": "mujoco", "tensorboard": "tensorboard",
+       "skvideo": "scikit-video", "skimage": "scikit-image", "PIL": "pillow", "onnx": "onnx"}
+ROS = {"rclpy", "ament_index_python", "builtin_interfaces", "rcl_interfaces", "sensor_msgs", "std_msgs",
+       "diagnostic_msgs", "vibr_msgs", "vibr_sim", "vibr_learner", "launch", "launch_ros"}
+
+
+def imported_modules(package_dir: Path) -> set[str]:
+    """Top-level names of every absolute import in the package's Python files."""
+    names: set[str] = set()
+    for path in package_dir.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    return names - set(sys.stdlib_module_names) - {"__future__"}
+
+
+def declared(package_xml: Path) -> set[str]:
+    root = ET.parse(package_xml).getroot()
+    return {e.text.strip() for e in root if e.tag in ("depend", "exec_depend", "build_depend") and e.text}
+
+
+def pinned() -> set[str]:
+    text = (REPO / "ros_ws" / "requirements.txt").read_text()
+    return {m.group(1).lower() for m in re.finditer(r"^([A-Za-z0-9_.-]+)(?:\[[^]]*\])?==", text, re.M)}
+
+
+@pytest.mark.parametrize("package", ["vibr_learner", "vibr_sim"])
+def test_every_import_is_declared_in_package_xml_or_pinned(package):
+    src = REPO / "src" / package
+    imports = imported_modules(src / package)
+    unknown = imports - ROS - set(ROSDEP) - set(PIP)
+    assert not unknown, f"{package} imports {sorted(unknown)}: add them to this test's tables and declare them"
+    keys = declared(src / "package.xml")
+    missing = sorted({ROSDEP.get(name, name) for name in imports if name in ROS or name in ROSDEP} - keys - {package})
+    assert not missing, f"{package}/package.xml does not declare {missing}"
+    unpinned = sorted({PIP[name] for name in imports if name in PIP} - pinned())
+    assert not unpinned, f"ros_ws/requirements.txt does not pin {unpinned}"
