@@ -154,7 +154,7 @@ class VectorVIBRSAC(nn.Module):
         """One sampled candidate per view [K, obs_dim]; the one with the highest mean min-Q kept."""
         rep = self.encoder(torch.as_tensor(views, dtype=torch.float32))
         candidates, _ = self.sample(rep)
-        return candidates[self.critic.mean_min_q(self.critic.trunk(rep), candidates).argmax()].numpy()
+        return candidates[self.critic.mean_min_q(self.critic.trunk(rep)[None], candidates[None])[0].argmax()].numpy()
 
     def update(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> None:
         """obs, next_obs [B, K, obs_dim]; the episodes end by time limit only, so no terminal."""
