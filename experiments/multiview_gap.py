@@ -332,7 +332,8 @@ IQM over seeds with 95% stratified bootstrap intervals ({args.reps} reps). Data:
 `docs/results/multiview_gap.json`.
 
 {table}
-Verdict (from the intervals): {ev.separation(summary, "vibr", "gap", ev.AGGREGATE) if "vibr" in summary else "vibr not run"}
+Verdict (from the intervals): {" ".join(ev.separation(summary, "vibr", m, ev.AGGREGATE) for m in ("iqm", "gap"))
+                                 if "vibr" in summary else "vibr not run"}
 
 ![multi-view gap]({rel[0]})
 ![multi-view curves]({rel[1]})
