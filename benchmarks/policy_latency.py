@@ -59,6 +59,8 @@ def measure(publisher, received: dict[int, float], executor, height: int, width:
     and how many images got no action within ``timeout_s`` (lost on the way)."""
     from sensor_msgs.msg import Image
 
+    from vibr_interface.ros import to_stamp
+
     rng = np.random.default_rng(height * width)
     messages = [Image(height=height, width=width, encoding="rgb8", step=width * 3,
                       data=rng.integers(0, 256, (height, width, 3), dtype=np.uint8).tobytes()) for _ in range(4)]
@@ -66,7 +68,7 @@ def measure(publisher, received: dict[int, float], executor, height: int, width:
     for i in range(warmup + count):
         msg = messages[i % 4]
         now_ns = time.time_ns()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+        msg.header.stamp = to_stamp(now_ns)
         sent = time.perf_counter()
         publisher.publish(msg)
         while now_ns not in received and time.perf_counter() - sent < timeout_s:
@@ -86,6 +88,8 @@ def measure_stream(publisher, received: dict[int, float], executor, height: int,
     on, and how many it did not (paced: the frames between two control periods)."""
     from sensor_msgs.msg import Image
 
+    from vibr_interface.ros import to_stamp
+
     rng = np.random.default_rng(height * width)
     messages = [Image(height=height, width=width, encoding="rgb8", step=width * 3,
                       data=rng.integers(0, 256, (height, width, 3), dtype=np.uint8).tobytes()) for _ in range(4)]
@@ -96,7 +100,7 @@ def measure_stream(publisher, received: dict[int, float], executor, height: int,
             executor.spin_once(timeout_sec=max(0.0, start + i / rate_hz - time.perf_counter()))
         msg = messages[i % 4]
         stamp = start_ns + round(i * 1e9 / rate_hz)  # exposure times, regular as a camera's
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        msg.header.stamp = to_stamp(stamp)
         sent[stamp] = time.perf_counter()
         publisher.publish(msg)
     until = time.perf_counter() + 1.0
@@ -147,9 +151,11 @@ def main() -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from vibr_msgs.msg import ActionCommand
+
+    from vibr_interface import ACTION_TOPIC, camera_topic, stamp_ns
+    from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE
 
     with tempfile.TemporaryDirectory() as tmp:
         policy = args.policy or Path(tmp) / "policy.pt"
@@ -168,17 +174,17 @@ def main() -> int:
         received: dict[int, float] = {}
 
         def on_action(msg: ActionCommand) -> None:
-            received[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = time.perf_counter()
+            received[stamp_ns(msg.header.stamp)] = time.perf_counter()
 
-        node.create_subscription(ActionCommand, "action", on_action, 10)
+        node.create_subscription(ActionCommand, ACTION_TOPIC, on_action, STATE_PROFILE)
         diagnostics: list[tuple[float, dict[str, str]]] = []
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: diagnostics.append(
             (time.monotonic(), {kv.key: kv.value for status in msg.status for kv in status.values})), 10)
-        publisher = node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
+        publisher = node.create_publisher(Image, camera_topic(0), IMAGE_PROFILE)
         results: dict[str, tuple[np.ndarray, int, dict[str, str], float]] = {}
         try:
             deadline = time.monotonic() + 60
-            while publisher.get_subscription_count() == 0 or node.count_publishers("action") == 0:
+            while publisher.get_subscription_count() == 0 or node.count_publishers(ACTION_TOPIC) == 0:
                 if proc.poll() is not None:
                     log.seek(0)
                     raise RuntimeError(f"the policy node exited: {log.read()}")

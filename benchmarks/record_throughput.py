@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vibr_learner.episodes import (EpisodeRecorder, encode_action, encode_image, encode_joint_state,
-                                   encode_step_info, read_episodes)
-from vibr_learner.sync import StepInfo
+from vibr_interface import ACTION_TOPIC, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, StepInfo, camera_topic
+from vibr_learner.episodes import EpisodeRecorder, read_episodes
+from vibr_learner.episodes.cdr import encode_action, encode_image, encode_joint_state, encode_step_info
 
 REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros_ws" / "install"
@@ -42,10 +42,10 @@ def core_steps_per_s(steps: int = 2000) -> float:
     messages = []
     for t in range(steps):
         stamp = 10**18 + t * 1000
-        messages += [(f"camera_{k}/image_raw", encode_image(stamp, images[k])) for k in range(2)]
-        messages.append(("joint_states", encode_joint_state(stamp, ["slider", "hinge_1"], [0.0, 1.0], [1.0, 2.0])))
-        messages.append(("step_info", encode_step_info(stamp, StepInfo(0, t, 0.5, 1.0, t == 0, False), "b", 8)))
-        messages.append(("action", encode_action(stamp, 0, t, [0.3])))
+        messages += [(camera_topic(k), encode_image(stamp, images[k])) for k in range(2)]
+        messages.append((JOINT_STATES_TOPIC, encode_joint_state(stamp, ["slider", "hinge_1"], [0.0, 1.0], [1.0, 2.0])))
+        messages.append((STEP_INFO_TOPIC, encode_step_info(stamp, StepInfo(0, t, 0.5, 1.0, t == 0, False), "b", 8)))
+        messages.append((ACTION_TOPIC, encode_action(stamp, 0, t, [0.3])))
     with tempfile.TemporaryDirectory() as out:
         recorder = EpisodeRecorder(out, num_views=2, prefix="core-")
         started = time.perf_counter()
@@ -103,7 +103,7 @@ def main() -> None:
         "seconds": args.seconds, "sim_steps": made, "sim_steps_per_s": made / args.seconds,
         "step_info_recorded": stats["steps"], "complete_steps_written": complete,
         "step_gaps": stats["step_gaps"],
-        "images_missing": {k: v for k, v in stats["missing"].items() if k != "action"},
+        "images_missing": {k: v for k, v in stats["missing"].items() if k != ACTION_TOPIC},
         "complete_fraction": complete / made if made else 0.0, "recorder_cpu_cores": recorder_cpu,
         "core_steps_per_s": core,
     }

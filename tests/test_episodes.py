@@ -16,10 +16,12 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 
 from tests.test_images import psnr
-from vibr_learner.episodes import (
-    ACTION_TYPE, COMPRESSED_IMAGE_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, STEP_INFO_TYPE, EpisodeRecorder, EpisodeWriter, McapError,
-    encode_action, encode_compressed_image, encode_image, encode_joint_state, encode_step_info, episode_metadata, fill_replay,
-    message_definition, offered_qos_yaml, read_episodes)
+from vibr_interface import ACTION_TYPE, COMPRESSED_IMAGE_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, STEP_INFO_TYPE, Qos
+from vibr_learner.episodes import EpisodeRecorder, EpisodeWriter, McapError, episode_metadata, fill_replay, read_episodes
+from vibr_learner.episodes.cdr import (encode_action, encode_compressed_image, encode_image, encode_joint_state,
+                                       encode_step_info)
+from vibr_learner.episodes.definitions import message_definition
+from vibr_learner.episodes.writer import offered_qos_yaml
 from vibr_learner.replay import MultiViewReplay
 from vibr_learner.sync import SyncedStep
 
@@ -237,7 +239,7 @@ def write_rosbag2_style(path, episodes_by_ns):
     def channel(topic, type_name):
         if topic not in channels:
             channels[topic] = writer.register_channel(topic, "cdr", schema_ids[type_name], {
-                "offered_qos_profiles": offered_qos_yaml(type_name == IMAGE_TYPE, 5), "topic_type_hash": ""})
+                "offered_qos_profiles": offered_qos_yaml(Qos(type_name == IMAGE_TYPE, 5)), "topic_type_hash": ""})
         return channels[topic]
 
     count = 0

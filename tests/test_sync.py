@@ -8,7 +8,8 @@ import random
 import numpy as np
 import pytest
 
-from vibr_learner.sync import StepInfo, StepSynchronizer, SyncedStep
+from vibr_interface import StepInfo
+from vibr_learner.sync import StepSynchronizer, SyncedStep
 
 MS = 1_000_000
 

@@ -13,6 +13,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>vibr_interface</exec_depend>
   <exec_depend>vibr_msgs</exec_depend>
   <!-- Python dependencies (dm_control, mujoco, numpy, opencv, scikit-video, scikit-image)
        come pinned from ros_ws/requirements.txt. -->

@@ -15,14 +15,15 @@ from collections import deque
 from typing import Any, Callable, Sequence
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
 
+from vibr_interface import (ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic,
+                            full_topic, stamp_ns)
+from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, to_stamp
 from vibr_learner.images import decode_image, fit_to
 from vibr_learner.sync import StepSynchronizer, SyncedStep
 
@@ -31,20 +32,6 @@ READY_STEPS = 16  # completed steps the environment keeps; in lockstep only one 
 # image (the simulator answers in milliseconds): the action goes out again, and the simulator
 # publishes the step again.
 RESEND_AFTER_S = 0.5
-
-
-def stamp_ns(stamp: Time) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def to_stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def topic(namespace: str, name: str) -> str:
-    """``name`` under ``namespace`` ("" or "/" for none)."""
-    namespace = namespace.strip("/")
-    return f"/{namespace}/{name}" if namespace else f"/{name}"
 
 
 class RosEnvironment:
@@ -70,7 +57,7 @@ class RosEnvironment:
     def __init__(self, node: Node, namespace: str, num_views: int, image_size: int, timeout_s: float,
                  timeout_error: type[Exception]) -> None:
         self.namespace = namespace
-        self.name = topic(namespace, "")
+        self.name = full_topic(namespace, "")
         self.num_views = num_views
         self.image_size = image_size
         self.timeout_s = timeout_s
@@ -90,16 +77,15 @@ class RosEnvironment:
         self.resent_actions = 0
         self._interrupted = False
         self._node = node
-        state_qos = QoSProfile(depth=10)  # reliable, as the simulator publishes joint_states and step_info
-        self._subs = [node.create_subscription(Image, topic(namespace, f"camera_{k}/image_raw"),
-                                               lambda msg, k=k: self._on_image(k, msg), qos_profile_sensor_data)
+        self._subs = [node.create_subscription(Image, full_topic(namespace, camera_topic(k)),
+                                               lambda msg, k=k: self._on_image(k, msg), IMAGE_PROFILE)
                       for k in range(num_views)]
-        self._subs.append(node.create_subscription(JointState, topic(namespace, "joint_states"),
-                                                   self._on_joint_state, state_qos))
-        self._subs.append(node.create_subscription(StepInfo, topic(namespace, "step_info"),
-                                                   self._on_step_info, state_qos))
-        self._action_pub = node.create_publisher(ActionCommand, topic(namespace, "action"), 10)
-        self._reset_client = node.create_client(ResetEpisode, topic(namespace, "reset"))
+        self._subs.append(node.create_subscription(JointState, full_topic(namespace, JOINT_STATES_TOPIC),
+                                                   self._on_joint_state, STATE_PROFILE))
+        self._subs.append(node.create_subscription(StepInfo, full_topic(namespace, STEP_INFO_TOPIC),
+                                                   self._on_step_info, STATE_PROFILE))
+        self._action_pub = node.create_publisher(ActionCommand, full_topic(namespace, ACTION_TOPIC), STATE_PROFILE)
+        self._reset_client = node.create_client(ResetEpisode, full_topic(namespace, RESET_SERVICE))
 
     @property
     def control_period_s(self) -> float:
@@ -145,9 +131,9 @@ class RosEnvironment:
             time.sleep(0.05)
         missing = [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
         if not self._reset_client.service_is_ready():
-            missing.append(topic(self.namespace, "reset") + " (service)")
+            missing.append(full_topic(self.namespace, RESET_SERVICE) + " (service)")
         if self._action_pub.get_subscription_count() == 0:
-            missing.append(topic(self.namespace, "action") + " (no subscriber)")
+            missing.append(full_topic(self.namespace, ACTION_TOPIC) + " (no subscriber)")
         raise RuntimeError(f"no simulator found under {self.name} within {timeout_s:.0f} s; "
                            f"missing: {', '.join(missing)} (check the namespace and ROS_DOMAIN_ID)")
 
@@ -159,14 +145,15 @@ class RosEnvironment:
             self._ready.clear()
         self._action = None
         future = self._reset_client.call_async(request)
+        service = full_topic(self.namespace, RESET_SERVICE)
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
         if not done.wait(self.timeout_s):
             self._reset_client.remove_pending_request(future)
-            raise self._timeout_error(f"{topic(self.namespace, 'reset')}: no response within {self.timeout_s} s")
+            raise self._timeout_error(f"{service}: no response within {self.timeout_s} s")
         response = future.result()
         if not response.success:
-            raise ValueError(f"{topic(self.namespace, 'reset')} refused {request}: {response.message}")
+            raise ValueError(f"{service} refused {request}: {response.message}")
         self._learn(response)
         self._current = self._wait_step(int(response.episode_index), 0)
         return self._current

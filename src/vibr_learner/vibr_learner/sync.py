@@ -14,62 +14,23 @@ from __future__ import annotations
 import time
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-JOINT_STATES = "joint_states"
-STEP_INFO = "step_info"
+from vibr_interface import JOINT_STATES_TOPIC, STEP_INFO_TOPIC, StepInfo, camera_name
 
 
-def camera_part(view: int) -> str:
-    """Name of view ``view``'s part in drop counts: its topic, ``camera_<k>``."""
-    return f"camera_{view}"
-
-
-class StepInfoLike(Protocol):
-    """What the synchronizer reads from a step's info: a ``vibr_msgs/StepInfo`` or a :class:`StepInfo`."""
-
-    episode_index: int
-    step_index: int
-    reward: float
-    discount: float
-    first: bool
-    last: bool
-    observer_names: Sequence[str]
-
-
-@dataclass(frozen=True)
-class StepInfo:
-    """ROS-free twin of ``vibr_msgs/StepInfo`` (the message itself works just as well)."""
-
-    episode_index: int
-    step_index: int
-    reward: float
-    discount: float
-    first: bool
-    last: bool
-    observer_names: Sequence[str] = ()
-    task: str = ""
-    action_repeat: int = 1
-
-
-@dataclass
-class SyncedStep:
-    """One simulator step as the learner sees it: the ``WorldStep`` fields, plus the stamp."""
+@dataclass(kw_only=True)
+class SyncedStep(StepInfo):
+    """One simulator step as the learner sees it: every ``StepInfo`` field, the images and joint
+    state (the ``WorldStep`` fields), and the stamp the step went out with."""
 
     images: list[np.ndarray]
-    reward: float
-    discount: float
-    first: bool
-    last: bool
-    episode_index: int
-    step_index: int
     joint_names: list[str]
     joint_positions: np.ndarray
     joint_velocities: np.ndarray
     stamp_ns: int = 0
-    observer_names: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -113,14 +74,14 @@ class _Pending:
         self.arrival_ns = arrival_ns
         self.images: list[np.ndarray | None] = [None] * num_views
         self.joints: tuple[list[str], np.ndarray, np.ndarray] | None = None
-        self.info: StepInfoLike | None = None
+        self.info: Any = None
 
     def missing(self) -> tuple[str, ...]:
-        parts = [camera_part(k) for k, img in enumerate(self.images) if img is None]
+        parts = [camera_name(k) for k, img in enumerate(self.images) if img is None]
         if self.joints is None:
-            parts.append(JOINT_STATES)
+            parts.append(JOINT_STATES_TOPIC)
         if self.info is None:
-            parts.append(STEP_INFO)
+            parts.append(STEP_INFO_TOPIC)
         return tuple(parts)
 
     def complete(self) -> bool:
@@ -187,9 +148,9 @@ class StepSynchronizer:
                           np.asarray(velocities, dtype=np.float64))
         return self._finish_if_complete(stamp_ns, pending)
 
-    def add_step_info(self, stamp_ns: int, info: StepInfoLike,
-                      arrival_ns: int | None = None) -> SyncedStep | None:
-        """Adds the step info (reward, flags, indices) of the step stamped ``stamp_ns``."""
+    def add_step_info(self, stamp_ns: int, info: Any, arrival_ns: int | None = None) -> SyncedStep | None:
+        """Adds the step info of the step stamped ``stamp_ns``: a :class:`StepInfo`, or anything
+        it is read from (a ``vibr_msgs/StepInfo``, a decoded MCAP message)."""
         pending = self._slot(stamp_ns, arrival_ns)
         if pending is None:
             return None
@@ -243,14 +204,9 @@ class StepSynchronizer:
         del self._pending[stamp_ns]
         self._remember(stamp_ns)
         self.stats.completed += 1
-        info = pending.info
         names, positions, velocities = pending.joints
-        return SyncedStep(
-            images=list(pending.images), reward=float(info.reward), discount=float(info.discount),
-            first=bool(info.first), last=bool(info.last), episode_index=int(info.episode_index),
-            step_index=int(info.step_index), joint_names=names, joint_positions=positions,
-            joint_velocities=velocities, stamp_ns=stamp_ns,
-            observer_names=list(getattr(info, "observer_names", ()) or ()))
+        return SyncedStep(**StepInfo.of(pending.info).info_fields(), images=list(pending.images), joint_names=names,
+                          joint_positions=positions, joint_velocities=velocities, stamp_ns=stamp_ns)
 
     def _drop(self, stamp_ns: int, reason: str) -> DroppedSet:
         pending = self._pending.pop(stamp_ns)

@@ -13,10 +13,13 @@ from typing import Sequence
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
+
+from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, RESET_SERVICE, STATE_QOS, STEP_INFO_TOPIC,
+                            camera_topic, full_topic, stamp_ns)
+from vibr_interface.ros import STATE_PROFILE, qos_profile
 
 
 @dataclass
@@ -37,21 +40,16 @@ class ReceivedStep:
         return np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.width, 3)
 
 
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 class SimClient:
     """Subscribes to one sim node under ``namespace`` in its own rclpy context and thread."""
 
     def __init__(self, namespace: str = "", num_views: int = 2, name: str = "sim_client",
-                 image_depth: int = qos_profile_sensor_data.depth) -> None:
+                 image_depth: int = IMAGE_QOS.depth) -> None:
         """``image_depth``: the history of the best-effort image subscriptions. The sensor-data
         profile's 5 is what a deployed subscriber has; a client that must see every step (a
         test checking each one) keeps more, so that its thread being held up on a loaded
         machine does not cost it the images published meanwhile."""
         self.num_views = num_views
-        prefix = "/" + namespace.strip("/") + "/" if namespace.strip("/") else "/"
         self._context = rclpy.Context()
         rclpy.init(context=self._context)
         self.node = rclpy.create_node(name, context=self._context)
@@ -59,26 +57,24 @@ class SimClient:
         self._partial: dict[int, ReceivedStep] = {}
         self.steps: list[ReceivedStep] = []
         self._last_index: dict[int, int] = {}  # episode -> highest step index seen in step_info
-        image_qos = QoSProfile(reliability=qos_profile_sensor_data.reliability,
-                               durability=qos_profile_sensor_data.durability,
-                               history=qos_profile_sensor_data.history, depth=image_depth)
-        self._subs = [self.node.create_subscription(Image, f"{prefix}camera_{k}/image_raw",
+        image_qos = qos_profile(IMAGE_QOS, depth=image_depth)
+        self._subs = [self.node.create_subscription(Image, full_topic(namespace, camera_topic(k)),
                                                     lambda m, k=k: self._add(m.header.stamp, "image", m, k),
                                                     image_qos) for k in range(num_views)]
-        reliable = QoSProfile(depth=100)
-        self._subs.append(self.node.create_subscription(JointState, f"{prefix}joint_states",
+        reliable = qos_profile(STATE_QOS, depth=100)
+        self._subs.append(self.node.create_subscription(JointState, full_topic(namespace, JOINT_STATES_TOPIC),
                                                         lambda m: self._add(m.header.stamp, "joint", m), reliable))
-        self._subs.append(self.node.create_subscription(StepInfo, f"{prefix}step_info",
+        self._subs.append(self.node.create_subscription(StepInfo, full_topic(namespace, STEP_INFO_TOPIC),
                                                         lambda m: self._add(m.header.stamp, "info", m), reliable))
-        self.action_pub = self.node.create_publisher(ActionCommand, f"{prefix}action", QoSProfile(depth=10))
-        self.reset_client = self.node.create_client(ResetEpisode, f"{prefix}reset")
+        self.action_pub = self.node.create_publisher(ActionCommand, full_topic(namespace, ACTION_TOPIC), STATE_PROFILE)
+        self.reset_client = self.node.create_client(ResetEpisode, full_topic(namespace, RESET_SERVICE))
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._executor.spin, daemon=True)
         self._thread.start()
 
     def _add(self, stamp, kind: str, msg, view: int = 0) -> None:
-        ns = _ns(stamp)
+        ns = stamp_ns(stamp)
         with self._cond:
             step = self._partial.setdefault(ns, ReceivedStep(ns))
             if kind == "image":

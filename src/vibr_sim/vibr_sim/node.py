@@ -30,11 +30,13 @@ from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
+
+from vibr_interface import ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic
+from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, fill_step_info, to_stamp
 
 from .node_defaults import load_node_defaults
 from .observers import ObserverSpec
@@ -91,10 +93,6 @@ def observer_specs(observers: list[str], split: str, cameras: list[int]) -> list
     return specs
 
 
-def _stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
 class SimNode(Node):
     """Maps the parameters, topics and service onto one World."""
 
@@ -119,16 +117,14 @@ class SimNode(Node):
         self._image_msgs = [Image(header=Header(frame_id=f"{p['frame_id_prefix']}{k}"), height=height, width=width,
                                   encoding="rgb8", is_bigendian=0, step=3 * width)
                             for k in range(self.world.num_views)]
-        self._info_msg = StepInfo(task=self.world.task, action_repeat=self.world.action_repeat)
+        self._info_msg = StepInfo()
         matched = PublisherEventCallbacks(matched=self._on_matched)
-        self._image_pubs = [self.create_publisher(Image, f"camera_{k}/image_raw", qos_profile_sensor_data,
-                                                  event_callbacks=matched)
+        self._image_pubs = [self.create_publisher(Image, camera_topic(k), IMAGE_PROFILE, event_callbacks=matched)
                             for k in range(self.world.num_views)]
-        reliable = QoSProfile(depth=10)
-        self._joint_pub = self.create_publisher(JointState, "joint_states", reliable)
-        self._info_pub = self.create_publisher(StepInfo, "step_info", reliable, event_callbacks=matched)
-        self.create_subscription(ActionCommand, "action", self._on_action, reliable)
-        self.create_service(ResetEpisode, "reset", self._on_reset)
+        self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_PROFILE)
+        self._info_pub = self.create_publisher(StepInfo, STEP_INFO_TOPIC, STATE_PROFILE, event_callbacks=matched)
+        self.create_subscription(ActionCommand, ACTION_TOPIC, self._on_action, STATE_PROFILE)
+        self.create_service(ResetEpisode, RESET_SERVICE, self._on_reset)
         self.refused: dict[str, int] = {"length": 0, "nonfinite": 0}
         self.steps_published = 0
         # Re-publications of the waiting step, by cause.
@@ -174,7 +170,7 @@ class SimNode(Node):
         """Publishes the current step under a new stamp; in lockstep, a last step is followed
         by the next episode's first."""
         step = self._current
-        stamp = _stamp(self.get_clock().now().nanoseconds)
+        stamp = to_stamp(self.get_clock().now().nanoseconds)
         self._publish(step, stamp)
         if self._recent and not self._recent[-1][0].last:
             self._recent.clear()
@@ -200,11 +196,10 @@ class SimNode(Node):
         self._joint_pub.publish(JointState(header=header, name=step.joint_names,
                                            position=step.joint_positions.tolist(),
                                            velocity=step.joint_velocities.tolist()))
-        info = self._info_msg
-        info.header, info.episode_index, info.step_index = header, step.episode_index, step.step_index
-        info.reward, info.discount, info.first, info.last = step.reward, step.discount, step.first, step.last
-        info.observer_names = self.world.observer_names
-        self._info_pub.publish(info)
+        self._info_msg.header = header
+        self._info_pub.publish(fill_step_info(self._info_msg, step, task=self.world.task,
+                                              action_repeat=self.world.action_repeat,
+                                              observer_names=self.world.observer_names))
         self._publish_s += time.perf_counter() - started
         self._publish_cpu_s += time.process_time() - started_cpu
 
@@ -313,7 +308,7 @@ class SimNode(Node):
             refused = ", ".join(f"{k}: {v}" for k, v in self.refused.items() if v)
             self.get_logger().warning(
                 f"waiting {waited:.0f} s for the action of episode {step.episode_index} step {step.step_index} "
-                f"on {self.resolve_topic_name('action')}" + (f" (refused so far: {refused})" if refused else ""),
+                f"on {self.resolve_topic_name(ACTION_TOPIC)}" + (f" (refused so far: {refused})" if refused else ""),
                 throttle_duration_sec=self._wait_warning_period)
 
     def stats(self) -> str:

@@ -22,11 +22,12 @@ from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float64MultiArray, Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 
+from vibr_interface import compressed_topic, stamp_ns
+from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE
 from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
 from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
@@ -67,10 +68,6 @@ def yaml_defaults() -> dict[str, Any]:
     """The defaults of config/policy.yaml."""
     return load_node_defaults("vibr_learner", "policy.yaml", Path(__file__).resolve().parents[2] / "config",
                               PARAMETERS)
-
-
-def stamp_ns(header: Header) -> int:
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 class PolicyNode(Node):
@@ -120,19 +117,20 @@ class PolicyNode(Node):
         self._beside_simulator = False  # an observation carried a simulator's step mark
         self._failures_reported = 0
 
-        self.action_pub = self.create_publisher(ActionCommand, value("action_topic"), 10)
+        self.action_pub = self.create_publisher(ActionCommand, value("action_topic"), STATE_PROFILE)
         command_topic = value("command_topic")
         self.command_pub = self.create_publisher(Float64MultiArray, command_topic, 10) if command_topic else None
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for view, topic in enumerate(self.image_topics):
             msg_type = CompressedImage if transport == "compressed" else Image
             if transport == "compressed":
-                topic = f"{topic.rstrip('/')}/compressed"  # image_transport's name for it
+                topic = compressed_topic(topic)  # image_transport's name for it
             self.create_subscription(msg_type, topic, lambda msg, v=view, t=topic: self._on_image(v, t, msg),
-                                     qos_profile_sensor_data)
+                                     IMAGE_PROFILE)
             self.image_topics[view] = topic
         step_info_topic = value("step_info_topic")
-        self.step_info_sub = (self.create_subscription(StepInfo, step_info_topic, self._on_step_info, 10)
+        self.step_info_sub = (self.create_subscription(StepInfo, step_info_topic, self._on_step_info,
+                                                        STATE_PROFILE)
                               if step_info_topic else None)
         self.create_timer(float(value("watchdog_period_s")), self._watchdog)
         self.create_timer(float(value("diagnostics_period_s")), self._publish_diagnostics)
@@ -194,20 +192,20 @@ class PolicyNode(Node):
             self._silent = False
             self.get_logger().info("images arrive again; serving the policy")
         need_step = self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0
-        observation = self.joiner.add_frame(view, stamp_ns(msg.header), frame, need_step)
+        observation = self.joiner.add_frame(view, stamp_ns(msg.header.stamp), frame, need_step)
         if observation is not None:
             self._act(observation, msg.header, received)
 
     def _on_step_info(self, msg: StepInfo) -> None:
         received = time.perf_counter()
         mark = StepMark(int(msg.episode_index), int(msg.step_index), bool(msg.first))
-        observation = self.joiner.add_step(stamp_ns(msg.header), mark)
+        observation = self.joiner.add_step(stamp_ns(msg.header.stamp), mark)
         if observation is not None:
             self._act(observation, msg.header, received)
             return
         # A step published again under its stamp: the simulator did not get the answer (its
         # subscription matched after it was sent), so the same answer goes again.
-        again = self.server.answer_again(stamp_ns(msg.header), time.monotonic())
+        again = self.server.answer_again(stamp_ns(msg.header.stamp), time.monotonic())
         if again is not None:
             self._publish(again.action, self._answer_header, again)
             self.counts["answers_repeated"] += 1

@@ -21,13 +21,14 @@ import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 
-from vibr_learner.episodes import (ACTION_TOPIC, IMAGE_CODECS, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder,
-                                   camera_topic)
+from vibr_interface import ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, STATE_QOS, STEP_INFO_TOPIC, camera_topic
+from vibr_interface.ros import qos_profile
+from vibr_learner.episodes import IMAGE_CODECS, EpisodeRecorder
 from vibr_sim.node_defaults import load_node_defaults
 
 # Every parameter's description; the defaults live in config/record.yaml.
@@ -81,14 +82,11 @@ class RecorderNode(Node):
         self.rejected = 0
         self._files_reported = 0
         depth = int(value("queue_depth"))
-        images_qos = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
-                                reliability=qos_profile_sensor_data.reliability,
-                                durability=qos_profile_sensor_data.durability)
-        topics: list[tuple[str, type, QoSProfile | int]] = [
-            (camera_topic(k), Image, images_qos) for k in range(cameras)]
-        topics += [(JOINT_STATES_TOPIC, JointState, depth), (STEP_INFO_TOPIC, StepInfo, depth)]
+        images_qos, state_qos = qos_profile(IMAGE_QOS, depth), qos_profile(STATE_QOS, depth)
+        topics: list[tuple[str, type, QoSProfile]] = [(camera_topic(k), Image, images_qos) for k in range(cameras)]
+        topics += [(JOINT_STATES_TOPIC, JointState, state_qos), (STEP_INFO_TOPIC, StepInfo, state_qos)]
         if value("record_action"):
-            topics.append((ACTION_TOPIC, ActionCommand, depth))
+            topics.append((ACTION_TOPIC, ActionCommand, state_qos))
         for relative, msg_type, qos in topics:
             self.create_subscription(msg_type, relative, lambda data, info, r=relative: self._on_message(r, data, info),
                                      qos, raw=True)
