@@ -21,7 +21,7 @@ PIP = {"torch": "torch", "triton": "torch", "mcap": "mcap", "mcap_ros2": "mcap-r
        "rliable": "rliable", "dm_control": "dm-control", "mujoco": "mujoco", "tensorboard": "tensorboard",
        "skvideo": "scikit-video", "skimage": "scikit-image", "PIL": "pillow", "onnx": "onnx"}
 ROS = {"rclpy", "ament_index_python", "builtin_interfaces", "rcl_interfaces", "sensor_msgs", "std_msgs",
-       "diagnostic_msgs", "vibr_msgs", "vibr_sim", "vibr_learner", "launch", "launch_ros"}
+       "diagnostic_msgs", "vibr_msgs", "vibr_interface", "vibr_sim", "vibr_learner", "launch", "launch_ros"}
 
 
 def imported_modules(package_dir: Path) -> set[str]:
@@ -46,7 +46,7 @@ def pinned() -> set[str]:
     return {m.group(1).lower() for m in re.finditer(r"^([A-Za-z0-9_.-]+)(?:\[[^]]*\])?==", text, re.M)}
 
 
-@pytest.mark.parametrize("package", ["vibr_learner", "vibr_sim"])
+@pytest.mark.parametrize("package", ["vibr_interface", "vibr_learner", "vibr_sim"])
 def test_every_import_is_declared_in_package_xml_or_pinned(package):
     src = REPO / "src" / package
     imports = imported_modules(src / package)
