@@ -1,13 +1,16 @@
-"""An observer: one curriculum domain, split, camera and seed, with its own distraction state
+"""An observer: one curriculum domain, split, camera and seed, with its own distractions
 (colours, camera pose, background video), rendering its view of the shared physics state.
 
-Everything an observer changes in the model or data for its view (material colours, the
-camera pose) is put back right after its render, so nothing leaks into the next view.
+Each distraction is one ``Distraction``: it draws its episode's state, steps it, changes the
+model, data or render pass for its observer's render and puts back what it changed right
+after, so nothing leaks into the next view. A new distraction is one such class, listed in
+``DISTRACTIONS``, and one curriculum column that scales it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import mujoco
@@ -84,6 +87,163 @@ class Scene:
     agent_body: int = 1  # DCS centres moving cameras on the first body's subtree
 
 
+@dataclass
+class RenderPass:
+    """How one observer's view is rendered; a distraction's ``apply`` may change it."""
+
+    skybox: bool = True        # draw the model's skybox
+    with_depth: bool = False   # read the depth buffer too (given to ``overlay``)
+
+
+class Distraction:
+    """One distraction of one observer, scaled by the curriculum column ``column`` (the
+    observer has it when its domain's value there is not 0).
+
+    ``reset`` draws an episode's state from the distraction's own generator (the physics at
+    the episode's start); ``step`` advances it one control step; ``apply`` changes the model,
+    the data or the render pass for this observer's render and ``restore`` puts back what
+    ``apply`` changed (it runs also when the render fails); ``overlay`` draws on the rendered
+    image, before ``restore``. All but ``reset`` do nothing by default."""
+
+    column: ClassVar[str]
+
+    def __init__(self, scene: Scene, camera_id: int, spec: ObserverSpec) -> None:
+        self.scene = scene
+        self.camera_id = camera_id
+        self.scale = getattr(get_domain(spec.domain), self.column)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        raise NotImplementedError
+
+    def step(self) -> None:
+        pass
+
+    def apply(self, render: RenderPass) -> None:
+        pass
+
+    def restore(self) -> None:
+        pass
+
+    def overlay(self, image: np.ndarray, depth: np.ndarray | None) -> None:
+        pass
+
+
+class Colours(Distraction):
+    """The materials' RGB on DCS's colour random walk."""
+
+    column = "color_alpha"
+
+    def __init__(self, scene: Scene, camera_id: int, spec: ObserverSpec) -> None:
+        super().__init__(scene, camera_id, spec)
+        self._original = scene.model.mat_rgba[:, :3].copy()
+        self._saved: np.ndarray | None = None
+        self.walk: ColourWalk | None = None
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.walk = ColourWalk(self._original, self.scale, rng)
+
+    def step(self) -> None:
+        self.walk.step()
+
+    def apply(self, render: RenderPass) -> None:
+        rgba = self.scene.model.mat_rgba
+        self._saved = rgba[:, :3].copy()
+        rgba[:, :3] = self.walk.rgb
+
+    def restore(self) -> None:
+        self.scene.model.mat_rgba[:, :3] = self._saved
+
+
+def task_camera(scene: Scene, camera_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The task's own pose of a camera now (position, 3x3 frame) and the agent's centre."""
+    data = scene.data
+    return (data.cam_xpos[camera_id].copy(), data.cam_xmat[camera_id].reshape(3, 3).copy(),
+            data.subtree_com[scene.agent_body].copy())
+
+
+class CameraMotion(Distraction):
+    """The camera on DCS's camera random walk; ``pose`` is where the walk put it last."""
+
+    column = "camera_alpha"
+
+    def __init__(self, scene: Scene, camera_id: int, spec: ObserverSpec) -> None:
+        super().__init__(scene, camera_id, spec)
+        self._fixed = int(scene.model.cam_mode[camera_id]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+        self._saved: tuple[np.ndarray, np.ndarray] | None = None
+        self.walk: CameraWalk | None = None
+        self.pose: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pos, mat, agent = task_camera(self.scene, self.camera_id)
+        self.walk = CameraWalk(pos, mat, agent, self._fixed, self.scale, self.scene.camera_upper_half, rng)
+        self.step()
+
+    def step(self) -> None:
+        self.pose = self.walk.step(*task_camera(self.scene, self.camera_id))
+
+    def apply(self, render: RenderPass) -> None:
+        data, cam = self.scene.data, self.camera_id
+        self._saved = data.cam_xpos[cam].copy(), data.cam_xmat[cam].copy()
+        data.cam_xpos[cam] = self.pose[0]
+        data.cam_xmat[cam] = self.pose[1].reshape(-1)
+
+    def restore(self) -> None:
+        data, cam = self.scene.data, self.camera_id
+        data.cam_xpos[cam], data.cam_xmat[cam] = self._saved
+
+
+class Background(Distraction):
+    """A background video on the skybox, seen through DCS's translucent floor: the view is
+    rendered without the skybox and the frame composited along each background pixel's ray."""
+
+    column = "num_videos"
+
+    def __init__(self, scene: Scene, camera_id: int, spec: ObserverSpec) -> None:
+        super().__init__(scene, camera_id, spec)
+        self.videos = domain_videos(scene.backgrounds.videos(spec.split), get_domain(spec.domain))
+        if not self.videos:
+            raise BackgroundError(f"background source {scene.backgrounds.name} has no {spec.split} videos "
+                                  f"for observer {spec.name}")
+        self._saved_alpha: float | None = None
+        self.video: str | None = None
+        self.playback: VideoPlayback | None = None
+
+    def reset(self, rng: np.random.Generator) -> None:
+        scene = self.scene
+        self.video = self.videos[int(rng.integers(len(self.videos)))]
+        width = skybox.face_size(scene.renderer.height, float(scene.model.cam_fovy[self.camera_id]))
+        self.playback = VideoPlayback(scene.backgrounds.frames(self.video, skybox.FRAME_HEIGHT, width), rng)
+
+    def step(self) -> None:
+        self.playback.step()
+
+    def apply(self, render: RenderPass) -> None:
+        scene = self.scene
+        if scene.floor_material >= 0:  # DCS's translucent floor
+            self._saved_alpha = float(scene.model.mat_rgba[scene.floor_material, 3])
+            scene.model.mat_rgba[scene.floor_material, 3] = scene.floor_alpha
+        render.skybox = False
+        render.with_depth = True
+
+    def restore(self) -> None:
+        scene = self.scene
+        if self._saved_alpha is not None:
+            scene.model.mat_rgba[scene.floor_material, 3] = self._saved_alpha
+            self._saved_alpha = None
+
+    def overlay(self, image: np.ndarray, depth: np.ndarray | None) -> None:
+        scene = self.scene
+        renderer = scene.renderer
+        directions = renderer.view_directions()
+        sky, floor = renderer.background_masks(depth, scene.floor_geoms, scene.data, directions)
+        _composite(image, skybox.sample(self.playback.frame, directions), sky, floor, scene.floor_alpha)
+
+
+# Every distraction an observer may have, in the order their generators are spawned from the
+# (observer seed, episode seed) pair: a new one goes last, so the others draw as before.
+DISTRACTIONS: tuple[type[Distraction], ...] = (Colours, CameraMotion, Background)
+
+
 class Observer:
     """One view: the spec's distractions, reset per episode from (observer seed, episode seed)."""
 
@@ -93,18 +253,8 @@ class Observer:
         self.domain: Domain = get_domain(spec.domain)
         self._scene = scene
         self.camera_id = resolve_camera(scene.model, spec.camera)
-        self._fixed_camera = int(scene.model.cam_mode[self.camera_id]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
-        self.videos: list[str] = []
-        if self.domain.num_videos:
-            self.videos = domain_videos(scene.backgrounds.videos(spec.split), self.domain)
-            if not self.videos:
-                raise BackgroundError(f"background source {scene.backgrounds.name} has no {spec.split} videos "
-                                      f"for observer {spec.name}")
-        self._original_rgb = scene.model.mat_rgba[:, :3].copy()
-        self.colours: ColourWalk | None = None
-        self.camera: CameraWalk | None = None
-        self.background: VideoPlayback | None = None
-        self.video: str | None = None
+        self.distractions: dict[type[Distraction], Distraction] = {
+            kind: kind(scene, self.camera_id, spec) for kind in DISTRACTIONS if getattr(self.domain, kind.column)}
 
     @property
     def name(self) -> str:
@@ -112,71 +262,66 @@ class Observer:
 
     def reset(self, episode_seed: int) -> None:
         """Draws this episode's distractions (the physics must be at the episode's start)."""
-        colour_rng, camera_rng, video_rng = (np.random.Generator(np.random.PCG64(s)) for s in
-                                             np.random.SeedSequence([self.spec.seed, episode_seed]).spawn(3))
-        d, scene = self.domain, self._scene
-        self.colours = ColourWalk(self._original_rgb, d.color_alpha, colour_rng) if d.color_alpha else None
-        self.camera = None
-        if d.camera_alpha:
-            pos, mat, agent = self._task_camera()
-            self.camera = CameraWalk(pos, mat, agent, self._fixed_camera, d.camera_alpha,
-                                     scene.camera_upper_half, camera_rng)
-        self.background = None
-        if self.videos:
-            self.video = self.videos[int(video_rng.integers(len(self.videos)))]
-            r = scene.renderer
-            width = skybox.face_size(r.height, float(scene.model.cam_fovy[self.camera_id]))
-            self.background = VideoPlayback(scene.backgrounds.frames(self.video, skybox.FRAME_HEIGHT, width),
-                                            video_rng)
-        self._pose = self._advance_camera()
+        seeds = np.random.SeedSequence([self.spec.seed, episode_seed]).spawn(len(DISTRACTIONS))
+        for kind, seed in zip(DISTRACTIONS, seeds):
+            if kind in self.distractions:
+                self.distractions[kind].reset(np.random.Generator(np.random.PCG64(seed)))
 
     def step(self) -> None:
         """Advances the distractions by one control step (after the physics has stepped)."""
-        if self.colours is not None:
-            self.colours.step()
-        if self.background is not None:
-            self.background.step()
-        self._pose = self._advance_camera()
-
-    def _task_camera(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        data = self._scene.data
-        return (data.cam_xpos[self.camera_id].copy(), data.cam_xmat[self.camera_id].reshape(3, 3).copy(),
-                data.subtree_com[self._scene.agent_body].copy())
-
-    def _advance_camera(self) -> tuple[np.ndarray, np.ndarray] | None:
-        return None if self.camera is None else self.camera.step(*self._task_camera())
+        for distraction in self.distractions.values():
+            distraction.step()
 
     def render(self) -> np.ndarray:
         """This observer's view of the current physics state, ``H x W x 3 uint8``."""
         scene = self._scene
-        model, data = scene.model, scene.data
-        saved_rgba = saved_pos = saved_mat = None
-        if self.colours is not None or self.background is not None:
-            saved_rgba = model.mat_rgba.copy()
-        if self.colours is not None:
-            model.mat_rgba[:, :3] = self.colours.rgb
-        if self.background is not None and scene.floor_material >= 0:
-            model.mat_rgba[scene.floor_material, 3] = scene.floor_alpha  # DCS's translucent floor
-        if self._pose is not None:
-            saved_pos = data.cam_xpos[self.camera_id].copy()
-            saved_mat = data.cam_xmat[self.camera_id].copy()
-            data.cam_xpos[self.camera_id] = self._pose[0]
-            data.cam_xmat[self.camera_id] = self._pose[1].reshape(-1)
+        render = RenderPass()
+        applied: list[Distraction] = []
         try:
-            if self.background is None:
-                image, _ = scene.renderer.render(data, self.camera_id)
-                return image
-            image, depth = scene.renderer.render(data, self.camera_id, skybox=False, with_depth=True)
-            directions = scene.renderer.view_directions()
-            sky, floor = scene.renderer.background_masks(depth, scene.floor_geoms, data, directions)
+            for distraction in self.distractions.values():
+                distraction.apply(render)
+                applied.append(distraction)
+            image, depth = scene.renderer.render(scene.data, self.camera_id, skybox=render.skybox,
+                                                 with_depth=render.with_depth)
+            for distraction in applied:
+                distraction.overlay(image, depth)
         finally:
-            if saved_rgba is not None:
-                model.mat_rgba[:] = saved_rgba
-            if saved_pos is not None:
-                data.cam_xpos[self.camera_id] = saved_pos
-                data.cam_xmat[self.camera_id] = saved_mat
-        _composite(image, skybox.sample(self.background.frame, directions), sky, floor, scene.floor_alpha)
+            for distraction in reversed(applied):
+                distraction.restore()
         return image
+
+    # The distractions' states, for inspection (None where the domain has no such distraction).
+    @property
+    def colours(self) -> ColourWalk | None:
+        d = self.distractions.get(Colours)
+        return d.walk if d else None
+
+    @property
+    def camera(self) -> CameraWalk | None:
+        d = self.distractions.get(CameraMotion)
+        return d.walk if d else None
+
+    @property
+    def _pose(self) -> tuple[np.ndarray, np.ndarray] | None:
+        d = self.distractions.get(CameraMotion)
+        return d.pose if d else None
+
+    @property
+    def background(self) -> VideoPlayback | None:
+        d = self.distractions.get(Background)
+        return d.playback if d else None
+
+    @background.setter
+    def background(self, playback: VideoPlayback) -> None:
+        self.distractions[Background].playback = playback
+
+    @property
+    def video(self) -> str | None:
+        d = self.distractions.get(Background)
+        return d.video if d else None
+
+    def _task_camera(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return task_camera(self._scene, self.camera_id)
 
 
 def _composite(image: np.ndarray, background: np.ndarray, sky: np.ndarray, floor: np.ndarray,
