@@ -130,8 +130,13 @@ class CameraWalk:
         self._roll_vel = rng.uniform(-self._max_roll_vel, self._max_roll_vel)
 
     def step(self, cam_pos: np.ndarray, cam_mat: np.ndarray, agent_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Advances the walk one agent step; returns the camera's world position and 3x3 frame.
-        ``cam_pos``/``cam_mat`` are the task's own camera pose now (for a moving camera)."""
+        """Advances the walk one control step; returns the camera's world position and 3x3
+        frame. ``cam_pos``/``cam_mat`` are the task's own camera pose now (for a moving camera)."""
+        self.advance()
+        return self.pose(cam_pos, cam_mat, agent_pos)
+
+    def advance(self) -> None:
+        """Advances the walk one control step (its spherical coordinates and roll)."""
         self._vel = self._vel + self._rng.standard_normal(3) * self._vel_std
         self._roll_vel += float(self._rng.standard_normal()) * self._roll_std
         speed = float(np.linalg.norm(self._vel))
@@ -142,11 +147,17 @@ class CameraWalk:
         here = sphere_to_cart(self.radius, self.azimuth, self.polar)
         r, az, po = cart_to_sphere(here + self._vel)
         self.radius, self.azimuth, self.polar = _clip(r, *b.radius), _clip(az, *b.azimuth), _clip(po, *b.polar)
-        there = sphere_to_cart(self.radius, self.azimuth, self.polar)
-        self._vel = there - here
+        self._there = sphere_to_cart(self.radius, self.azimuth, self.polar)
+        self._vel = self._there - here
         roll = _clip(self.roll + self._roll_vel, *b.roll)
         self._roll_vel = roll - self.roll
         self.roll = roll
+
+    def pose(self, cam_pos: np.ndarray, cam_mat: np.ndarray, agent_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's world position and 3x3 frame where the walk is now, around the task's
+        own camera pose ``cam_pos``/``cam_mat`` and ``agent_pos`` (for a moving camera; a
+        fixed camera's pose does not depend on them)."""
+        there = self._there
         look_at = look_at_upright if self.upper_half else look_at_shortest
         if self.fixed:
             pos, target = there, self._target

@@ -162,7 +162,8 @@ def task_camera(scene: Scene, camera_id: int) -> tuple[np.ndarray, np.ndarray, n
 
 
 class CameraMotion(Distraction):
-    """The camera on DCS's camera random walk; ``pose`` is where the walk put it last."""
+    """The camera on DCS's camera random walk. Its pose is made when it is needed (the render
+    after the action repeat), from the task's camera pose of the last control step."""
 
     column = "camera_alpha"
 
@@ -170,22 +171,35 @@ class CameraMotion(Distraction):
         super().__init__(scene, camera_id, spec)
         self._fixed = int(scene.model.cam_mode[camera_id]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
         self._saved: tuple[np.ndarray, np.ndarray] | None = None
+        self._task_pose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._pose: tuple[np.ndarray, np.ndarray] | None = None
         self.walk: CameraWalk | None = None
-        self.pose: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self, rng: np.random.Generator) -> None:
         pos, mat, agent = task_camera(self.scene, self.camera_id)
         self.walk = CameraWalk(pos, mat, agent, self._fixed, self.scale, self.scene.camera_upper_half, rng)
+        self._task_pose = None
         self.step()
 
     def step(self) -> None:
-        self.pose = self.walk.step(*task_camera(self.scene, self.camera_id))
+        self.walk.advance()
+        if not self._fixed or self._task_pose is None:  # a fixed camera's pose ignores it
+            self._task_pose = task_camera(self.scene, self.camera_id)
+        self._pose = None
+
+    @property
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the walk has put the camera: world position and 3x3 frame."""
+        if self._pose is None:
+            self._pose = self.walk.pose(*self._task_pose)
+        return self._pose
 
     def apply(self, render: RenderPass) -> None:
         data, cam = self.scene.data, self.camera_id
         self._saved = data.cam_xpos[cam].copy(), data.cam_xmat[cam].copy()
-        data.cam_xpos[cam] = self.pose[0]
-        data.cam_xmat[cam] = self.pose[1].reshape(-1)
+        pos, mat = self.pose
+        data.cam_xpos[cam] = pos
+        data.cam_xmat[cam] = mat.reshape(-1)
 
     def restore(self) -> None:
         data, cam = self.scene.data, self.camera_id

@@ -61,6 +61,8 @@ class ViewRenderer:
         # Pixel centres in [-1, 1], x to the right, y up, top row first.
         self._ndc_x = (2.0 * (np.arange(width) + 0.5) / width - 1.0)[None, :]
         self._ndc_y = (1.0 - 2.0 * (np.arange(height) + 0.5) / height)[:, None]
+        self._near_plane: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._last_camera: tuple | None = None
 
     def make_current(self) -> None:
         """Binds the GL context to the calling thread (needed once per thread switch)."""
@@ -78,6 +80,7 @@ class ViewRenderer:
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = int(skybox)
         mujoco.mjv_updateScene(self._model, data, self._option, None, self._camera,
                                mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        self._last_camera = None
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(self._rgb, self._depth if with_depth else None, self._rect, self._context)
         rgb = np.ascontiguousarray(self._rgb[::-1])
@@ -104,61 +107,82 @@ class ViewRenderer:
         return next(int(model.tex_width[i]) for i in range(model.ntex)
                     if int(model.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX))
 
-    def _camera_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
-        """The GL camera of the last render: position, forward, right, up, the near distance,
-        and each pixel column's x (1 x W) and row's y (H x 1) on the near plane. A pixel's ray
-        is near*forward + x*right + y*up."""
+    def _gl_camera(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+        """The GL camera of the last render: its position, its right, up and forward axes (rows
+        of a 3x3), the near distance, and each pixel column's x (W) and row's y (H) on the near
+        plane, float32. A pixel's ray is near*forward + x*right + y*up."""
+        if self._last_camera is not None:
+            return self._last_camera
         # Mono rendering uses the average of the two eye cameras (each is ipd/2 to the side).
         cam = mujoco.mjv_averageCamera(self._scene.camera[0], self._scene.camera[1])
-        forward = np.asarray(cam.forward, np.float64)
-        up = np.asarray(cam.up, np.float64)
         near, top, bottom = float(cam.frustum_near), float(cam.frustum_top), float(cam.frustum_bottom)
-        half_width = float(cam.frustum_width) or 0.5 * self.width / self.height * (top - bottom)
-        x = (float(cam.frustum_center) + half_width * self._ndc_x).astype(np.float32)     # 1 x W
-        y = (0.5 * (top + bottom) + 0.5 * (top - bottom) * self._ndc_y).astype(np.float32)  # H x 1
-        return np.asarray(cam.pos, np.float64), forward, np.cross(forward, up), up, near, x, y
+        key = (near, top, bottom, float(cam.frustum_width), float(cam.frustum_center))
+        xy = self._near_plane.get(key)
+        if xy is None:  # depends on the frustum only (the camera's fovy, the image size)
+            half_width = key[3] or 0.5 * self.width / self.height * (top - bottom)
+            xy = ((key[4] + half_width * self._ndc_x).astype(np.float32),
+                  (0.5 * (top + bottom) + 0.5 * (top - bottom) * self._ndc_y).astype(np.float32))
+            self._near_plane[key] = xy
+        (fx, fy, fz), (ux, uy, uz) = cam.forward.tolist(), cam.up.tolist()  # float32 -> float
+        right = (fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux)  # forward x up
+        axes = np.array([right, (ux, uy, uz), (fx, fy, fz)], np.float64)
+        self._last_camera = np.asarray(cam.pos, np.float64), axes, near, xy[0], xy[1]
+        return self._last_camera
+
+    def _rays(self, basis: np.ndarray | None = None) -> np.ndarray:
+        """Each pixel's ray in the last render, in world coordinates or, with ``basis`` (3x3,
+        rows: the axes of another frame in world coordinates), in that frame: ``3 x H x W``
+        float32. A ray is linear in the pixel's x and y, so each component is one sum of a row
+        and a column vector."""
+        _, axes, near, x, y = self._gl_camera()
+        right, up, forward = axes if basis is None else axes @ basis.T
+        out = np.empty((3, self.height, self.width), np.float32)
+        near32 = np.float32(near)
+        for c in range(3):
+            np.add(near32 * np.float32(forward[c]) + x * np.float32(right[c]), y * np.float32(up[c]), out=out[c])
+        return out
 
     def view_directions(self) -> np.ndarray:
         """World direction of each pixel's ray in the last render, ``H x W x 3`` float32 (not
-        normalized): what the skybox shows at that pixel."""
-        _, forward, right, up, near, x, y = self._camera_rays()
-        f, r, u = (v.astype(np.float32) for v in (forward, right, up))
-        return np.float32(near) * f + x[..., None] * r + y[..., None] * u
+        normalized): what the skybox shows at that pixel. A view of a ``3 x H x W`` array,
+        so that each component is contiguous."""
+        return np.moveaxis(self._rays(), 0, -1)
 
     def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
-                         directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                         directions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Where the skybox shows in the last render, made with the floor material translucent
         as DCS makes it (a translucent floor writes no depth): ``(sky, floor)`` boolean ``H x W``
         masks, ``floor`` where the skybox shows through a floor plane, ``sky`` where it shows
-        alone. With an opaque floor ``floor`` is empty. ``directions``: ``view_directions()``."""
+        alone. With an opaque floor ``floor`` is empty. (``directions`` is not needed: the
+        rays are made in each plane's frame from the last render's camera.)"""
         empty = raw_depth <= 0.0
-        floor = np.zeros_like(empty)
-        if floor_geoms and empty.any():
-            floor[empty] = self._plane_hits(floor_geoms, data, directions[empty])
+        if not floor_geoms or not empty.any():
+            return empty, np.zeros_like(empty)
+        floor = self._plane_hits(floor_geoms, data)
+        floor &= empty
         return empty & ~floor, floor
 
-    def _plane_hits(self, plane_geoms: list[int], data: mujoco.MjData, rays: np.ndarray) -> np.ndarray:
-        """Which ``rays [N, 3]`` from the camera of the last render meet one of the planes
-        within its extent (size 0: unbounded) from its front side; the renderer culls a plane
-        seen from behind."""
-        pos = self._camera_rays()[0]
-        hits = np.zeros(len(rays), bool)
+    def _plane_hits(self, plane_geoms: list[int], data: mujoco.MjData) -> np.ndarray:
+        """Which pixels' rays from the camera of the last render meet one of the planes within
+        its extent (size 0: unbounded) from its front side; the renderer culls a plane seen
+        from behind. ``H x W`` boolean."""
+        pos = self._gl_camera()[0]
+        hits = np.zeros((self.height, self.width), bool)
         for geom in plane_geoms:
             frame = data.geom_xmat[geom].reshape(3, 3)
             origin = data.geom_xpos[geom]
             height = float(frame[:, 2] @ (pos - origin))
             if height <= 1e-9:
                 continue  # behind the plane, or in it (edge-on)
-            local = rays @ frame.astype(np.float32)  # ray in the plane's frame, [N, 3]
-            down = local[:, 2] < 0
-            t = height / -local[down, 2]
+            local = self._rays(frame.T)  # the rays in the plane's frame
+            inside = local[2] < 0
+            t = np.divide(np.float32(height), -local[2], out=np.zeros_like(local[2]), where=inside)
             offset = (pos - origin) @ frame
-            inside = np.ones(len(t), bool)
             for axis in (0, 1):
                 half = float(self._model.geom_size[geom][axis])
                 if half > 0:
-                    inside &= np.abs(offset[axis] + t * local[down, axis]) <= half
-            hits[np.flatnonzero(down)[inside]] = True
+                    inside &= np.abs(np.float32(offset[axis]) + t * local[axis]) <= np.float32(half)
+            hits |= inside
         return hits
 
     def close(self) -> None:

@@ -29,22 +29,25 @@ def face_size(image_height: int, fovy_deg: float) -> int:
 
 def _cube_faces(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """OpenGL cube-map face index and in-face coordinates (s, t) in [0, 1] of world directions
-    ``[..., 3]`` under MuJoCo's skybox mapping (s, t, r) = (x, z, -y)."""
-    r = np.stack([directions[..., 0], directions[..., 2], -directions[..., 1]], axis=-1)
-    axis = np.abs(r).argmax(axis=-1)
-    major = np.take_along_axis(r, axis[..., None], axis=-1)[..., 0]
-    face = 2 * axis + (major < 0)
-    # (sc, tc) per face from the OpenGL specification's cube-map table, as
-    # (component, sign) pairs indexed by face: +X, -X, +Y, -Y, +Z, -Z.
-    sc = np.take_along_axis(r, _SC_AXIS[face][..., None], axis=-1)[..., 0] * _SC_SIGN[face]
-    tc = np.take_along_axis(r, _TC_AXIS[face][..., None], axis=-1)[..., 0] * _TC_SIGN[face]
+    ``[..., 3]`` float32 under MuJoCo's skybox mapping (s, t, r) = (x, z, -y)."""
+    r0, r1, r2 = directions[..., 0], directions[..., 2], -directions[..., 1]
+    a0, a1, a2 = np.abs(r0), np.abs(r1), np.abs(r2)
+    # The major axis, the first of the largest |r_i| on ties (as argmax).
+    on0 = (a0 >= a1) & (a0 >= a2)
+    on1 = ~on0 & (a1 >= a2)
+    major = np.where(on0, r0, np.where(on1, r1, r2))
+    face = np.where(on0, 0, np.where(on1, 2, 4)).astype(np.int8)
+    face += major < 0
+    # (sc, tc) per face from the OpenGL specification's cube-map table: sc is r2 on the X
+    # faces and r0 on the others, tc is r2 on the Y faces and r1 on the others; signs by face.
+    sc = np.where(on0, r2, r0) * _SC_SIGN[face]
+    tc = np.where(on1, r2, r1) * _TC_SIGN[face]
     magnitude = np.abs(major)
     return face, 0.5 * (sc / magnitude + 1.0), 0.5 * (tc / magnitude + 1.0)
 
 
-_SC_AXIS = np.array([2, 2, 0, 0, 0, 0])
+# Signs of sc and tc by face: +X, -X, +Y, -Y, +Z, -Z.
 _SC_SIGN = np.array([-1.0, 1.0, 1.0, 1.0, 1.0, -1.0], np.float32)
-_TC_AXIS = np.array([1, 1, 2, 2, 1, 1])
 _TC_SIGN = np.array([-1.0, -1.0, 1.0, -1.0, -1.0, -1.0], np.float32)
 
 
@@ -56,8 +59,9 @@ def frame_coordinates(directions: np.ndarray, frame_height: int, frame_width: in
     face, s, t = _cube_faces(directions)
     band = frame_height / 6.0
     x = np.clip(s * frame_width - 0.5, 0.0, frame_width - 1.0)
-    y = np.clip(t * band - 0.5, 0.0, band - 1.0) + face * band
-    return x.astype(np.float32), y.astype(np.float32)
+    y = np.clip(t * band - 0.5, 0.0, band - 1.0)
+    y += (np.arange(6, dtype=np.float32) * np.float32(band))[face]
+    return x.astype(np.float32, copy=False), y.astype(np.float32, copy=False)
 
 
 def sample(frame: np.ndarray, directions: np.ndarray) -> np.ndarray:

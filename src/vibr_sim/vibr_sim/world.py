@@ -164,19 +164,34 @@ class World:
         a = self.check_action(action)
         reward, discount, last = 0.0, 1.0, False
         for _ in range(self.action_repeat):
-            ts = self._env.step(a)
-            reward += float(ts.reward or 0.0)
-            discount = float(ts.discount)
+            step_reward, step_discount = self._control_step(a)
+            reward += float(step_reward or 0.0)
             # DCS's wrappers move colours, camera and video on every control step; under an
             # action repeat the views are rendered once, at its end.
             for observer in self._observers:
                 observer.step()
-            if ts.last():
-                last = True
+            if step_discount is not None:
+                last, discount = True, float(step_discount)
                 break
         self._step_index += 1
         self._last = last
         return self._make_step(reward=reward, discount=discount if last else 1.0, first=False, last=last)
+
+    def _control_step(self, action: np.ndarray) -> tuple[float | None, float | None]:
+        """One control step as dm_control's ``Environment.step`` takes it, without building the
+        observation (nothing here reads it: the views are the observation; it costs as much as
+        the physics step): the reward, and the discount at the episode's end, else None."""
+        env = self._env
+        task, physics = env.task, env.physics
+        task.before_step(action, physics)
+        physics.step(env._n_sub_steps)
+        task.after_step(physics)
+        reward = task.get_reward(physics)
+        env._step_count += 1
+        discount = 1.0 if env._step_count >= env._step_limit else task.get_termination(physics)
+        if discount is not None:
+            env._reset_next_step = True
+        return reward, discount
 
     def pose(self, joint_positions: Mapping[str, float]) -> WorldStep:
         """Puts the named joints at these positions (m or rad; the rest stay), every joint at
