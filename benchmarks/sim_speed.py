@@ -113,6 +113,56 @@ def skybox_cost(task: str, views: int = 200) -> dict:
             "skybox_texture": f"{width}x{6 * width}", "mujoco": mujoco.__version__}
 
 
+def c2_step_parts(task: str, steps: int = 300) -> dict[str, float]:
+    """Median ms of the parts of one agent step of a lone C2 observer (fast): the physics of
+    the action repeat, the distractions' control steps, each distraction's apply, the render
+    (skybox off, depth read), the background's rays and sky/floor masks, its cube-map lookup
+    and sampling, the composite, and the restore."""
+    from vibr_sim import skybox
+    from vibr_sim.observers import Background, RenderPass, _composite
+
+    with World(task, ["C2"], quality="fast") as world:
+        world.reset(seed=0)
+        observer, scene = world._observers[0], world._scene
+        renderer, background = scene.renderer, observer.distractions[Background]
+        laps: dict[str, list[float]] = {}
+        rng = np.random.default_rng(0)
+
+        def lap(name: str, start: float) -> float:
+            now = time.perf_counter()
+            laps.setdefault(name, []).append(now - start)
+            return now
+
+        for _ in range(steps):
+            action = rng.uniform(world.action_low, world.action_high)
+            t = time.perf_counter()
+            for _ in range(world.action_repeat):
+                if world._control_step(action)[1] is not None:
+                    world.reset()
+            t = lap("physics (action repeat)", t)
+            for _ in range(world.action_repeat):
+                observer.step()
+            t = lap("distraction steps", t)
+            render = RenderPass()
+            for d in observer.distractions.values():
+                d.apply(render)
+                t = lap(f"apply {type(d).__name__}", t)
+            image, depth = renderer.render(scene.data, observer.camera_id, skybox=render.skybox,
+                                           with_depth=render.with_depth)
+            t = lap("render + read", t)
+            directions = renderer.view_directions()
+            sky, floor = renderer.background_masks(depth, scene.floor_geoms, scene.data, directions)
+            t = lap("rays + sky/floor masks", t)
+            sampled = skybox.sample(background.playback.frame, directions)
+            t = lap("cube map + sampling", t)
+            _composite(image, sampled, sky, floor, scene.floor_alpha)
+            t = lap("composite", t)
+            for d in reversed(observer.distractions.values()):
+                d.restore()
+            lap("restore", t)
+    return {name: statistics.median(v) * 1e3 for name, v in laps.items()}
+
+
 def node_speed(task: str, observers: list[str], quality: str, seconds: float, mode: str) -> dict:
     """Steps per second a subscriber in this process receives from a `sim` node: free-running
     realtime (rate_hz 0) or lockstep answered by this process as fast as it can."""
@@ -253,8 +303,11 @@ def main() -> int:
     print(f"\nbackground on the skybox, one C2 view (fast): ray-sampled composite {sky['ours_ms']:.2f} ms, "
           f"DCS's texture upload ({sky['skybox_texture']}) + render {sky['dcs_upload_ms']:.2f} ms "
           f"({sky['dcs_upload_ms'] / sky['ours_ms']:.1f}x)")
+    parts = c2_step_parts(args.task)
+    print("\none agent step of a lone C2 observer (fast, 84x84), median ms per part: "
+          + ", ".join(f"{k} {v:.3f}" for k, v in parts.items()) + f"; sum {sum(parts.values()):.2f}")
     head = rows[0]
-    summary = {"skybox": sky, "task": args.task, "image_size": 84,
+    summary = {"skybox": sky, "c2_step_parts_ms": parts, "task": args.task, "image_size": 84,
                "headline": {"observers": head["observers"], "quality": "fast",
                             "core_steps_per_s": head["core"]["steps_per_s"],
                             "core_steps_per_s_best": head["core"]["steps_per_s_best"],

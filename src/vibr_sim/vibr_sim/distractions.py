@@ -23,8 +23,8 @@ class ColourWalk:
         self.rgb = self.low + rng.uniform(size=self.low.shape) * (self.high - self.low)
 
     def step(self) -> np.ndarray:
-        self.rgb = np.clip(self.rgb + self._rng.standard_normal(self.rgb.shape) * self.step_std,
-                           self.low, self.high)
+        rgb = self.rgb + self._rng.standard_normal(self.rgb.shape) * self.step_std
+        self.rgb = np.minimum(np.maximum(rgb, self.low, out=rgb), self.high, out=rgb)  # np.clip, cheaper
         return self.rgb
 
 
@@ -139,7 +139,7 @@ class CameraWalk:
         """Advances the walk one control step (its spherical coordinates and roll)."""
         self._vel = self._vel + self._rng.standard_normal(3) * self._vel_std
         self._roll_vel += float(self._rng.standard_normal()) * self._roll_std
-        speed = float(np.linalg.norm(self._vel))
+        speed = math.sqrt(self._vel.dot(self._vel))  # np.linalg.norm, cheaper
         if speed > self._max_vel:
             self._vel *= self._max_vel / speed
         self._roll_vel = _clip(self._roll_vel, -self._max_roll_vel, self._max_roll_vel)
