@@ -42,21 +42,23 @@ import yaml
 from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
+from vibr_sim.parameters import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
 EVALUATE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "evaluate"
 SECTION = "paper_grid"
 DOMAINS = ("C0", "C1", "C2", "C3", "C4")
 
-# The paper's table of appendix F, as train parameters (beta -1: the task's value from the table).
-PAPER = {"batch_size": 128, "replay_capacity": 100_000, "lr": 3e-4, "tau": 5e-3, "hidden_dim": 512,
-         "frame_stack": 3, "updates_per_step": 1.0, "initial_steps": 25_000, "n_step": 1, "beta": -1.0,
-         "critic_grad_clip": 0.0, "target_encoder": False, "observers": ["C0", "C2"], "split": "train",
-         "precision": "fp32", "quality": "standard"}
+# The paper's table of appendix F, as train parameters (dotted: agent.lr is agent: {lr: ...} of
+# the config file; beta -1: the task's value from the table). The agent's equal train's defaults.
+PAPER = {"batch_size": 128, "replay_capacity": 100_000, "agent.lr": 3e-4, "agent.tau": 5e-3,
+         "agent.hidden_dim": 512, "frame_stack": 3, "updates_per_step": 1.0, "initial_steps": 25_000, "n_step": 1,
+         "agent.beta": -1.0, "agent.critic_grad_clip": 0.0, "agent.target_encoder": False,
+         "observers": ["C0", "C2"], "split": "train", "agent.precision": "fp32", "quality": "standard"}
 
 
 # --smoke: the whole pipeline in minutes on a CPU (nothing it learns means anything).
-SMOKE = {"batch_size": 16, "updates_per_step": 0.25, "hidden_dim": 64, "replay_capacity": 10_000}
+SMOKE = {"batch_size": 16, "updates_per_step": 0.25, "agent.hidden_dim": 64, "replay_capacity": 10_000}
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ def train_command(run: Run, values: dict[str, object]) -> list[str]:
         shutil.rmtree(run.path)  # started but never checkpointed: nothing to keep
     config = run.path.parent / f"{run.path.name}.yaml"
     config.parent.mkdir(parents=True, exist_ok=True)
-    config.write_text(yaml.safe_dump({**values, "algo": run.algo, "seed": run.seed}, sort_keys=False))
+    config.write_text(yaml.safe_dump(nest({**values, "agent.algo": run.algo, "seed": run.seed}), sort_keys=False))
     return [str(TRAIN), "--config", str(config), "--run-dir", str(run.path)]
 
 

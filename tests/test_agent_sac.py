@@ -37,8 +37,10 @@ def test_task_defaults_follow_the_paper_table():
     with pytest.raises(ValueError, match="unknown task"):
         task_defaults("humanoid_run")
     config = AgentConfig()
-    assert (config.actor_lr, config.critic_lr, config.alpha_lr, config.init_temperature, config.tau,
-            config.hidden_dim, config.feature_dim) == (3e-4, 3e-4, 3e-4, 0.1, 5e-3, 512, 50)
+    assert (config.lr, config.init_temperature, config.tau, config.hidden_dim, config.feature_dim,
+            config.target_encoder, config.critic_grad_clip, config.precision) == (
+                3e-4, 0.1, 5e-3, 512, 50, False, 0.0, "fp32")
+    assert config.beta < 0 and VIBRSAC(OBS, 1, 2, small_config(), "cpu").config.beta == 1.0  # no task: the default
 
 
 def test_update_trains_critic_encoder_actor_and_moves_the_target_by_tau():
@@ -194,7 +196,7 @@ def test_with_two_views_every_objective_has_its_own_gradient_and_beta_matters():
 
 
 def test_unsupported_algo_and_bad_batches_are_clear_errors():
-    with pytest.raises(ValueError, match="unknown algo 'sac'"):
+    with pytest.raises(ValueError, match="algo='sac': expected one of vibr, erm"):
         VIBRSAC(OBS, 2, 2, small_config(algo="sac"), "cpu")
     with pytest.raises(ValueError, match="at least 2 views"):
         VIBRSAC(OBS, 2, 1, small_config(algo="fm"), "cpu")

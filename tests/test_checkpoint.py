@@ -105,6 +105,6 @@ def test_resume_from_checkpoint_continues_with_the_same_losses(tmp_path):
     state = load_checkpoint(tmp_path / "ckpt.pt")
     restore_rng_state(state["rng"])
     resumed = VIBRSAC.from_state_dict(state["agent"], "cpu")
-    assert resumed.update_count == 3 and resumed.config == config
+    assert resumed.update_count == 3 and resumed.config == config.for_task(None)  # beta < 0: the default's
     second_half = train(resumed, MultiViewReplay.load(tmp_path / "replay.npz"), 3)
     assert first_half + second_half == uninterrupted

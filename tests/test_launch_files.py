@@ -22,24 +22,18 @@ REQUIRED_ARG = "/path/to/value"  # stands in for an argument without a default
 
 
 def declared_parameters(pkg: str, exe: str) -> dict[str, type]:
-    """The parameters a node declares, with their types (from the node's own tables)."""
-    if (pkg, exe) == ("vibr_sim", "sim"):
-        from vibr_sim.node import default_parameters
+    """The parameters a node declares, with their types (from the node's parameter dataclass)."""
+    import importlib
 
-        return {name: type(value) for name, value in default_parameters().items()}
-    if (pkg, exe) == ("vibr_learner", "policy"):
-        from vibr_learner.nodes.policy import yaml_defaults
+    from vibr_sim import parameters
 
-        return {**{name: type(value) for name, value in yaml_defaults().items()}, "safe_action": list}
-    if (pkg, exe) == ("vibr_learner", "record"):
-        from vibr_learner.nodes.recorder import record_defaults
-
-        return {name: type(value) for name, value in record_defaults().items()}
-    if (pkg, exe) == ("vibr_learner", "train"):
-        from vibr_learner.config import FIELD_NAMES, field_kind
-
-        return {name: field_kind(name) for name in FIELD_NAMES}
-    raise AssertionError(f"no table of the parameters of {pkg} {exe}: add it to this test")
+    tables = {("vibr_sim", "sim"): "vibr_sim.node:SimParameters",
+              ("vibr_learner", "policy"): "vibr_learner.nodes.policy:PolicyParameters",
+              ("vibr_learner", "record"): "vibr_learner.nodes.recorder:RecordParameters",
+              ("vibr_learner", "train"): "vibr_learner.config:TrainConfig"}
+    assert (pkg, exe) in tables, f"no table of the parameters of {pkg} {exe}: add it to this test"
+    module, _, name = tables[pkg, exe].partition(":")
+    return {s.name: s.kind for s in parameters.specs(getattr(importlib.import_module(module), name))}
 
 
 def substitute(text: Any, args: dict[str, str]) -> Any:

@@ -18,12 +18,16 @@ def test_the_settings_are_the_papers_and_parse_back_into_train():
     args = _args("--runs", "/tmp/grid-test")
     values = paper_grid.train_values(args, "cartpole_swingup")
     config = parse_args(["--config", "/dev/null"] + [])  # defaults
-    assert (values["lr"], values["tau"], values["hidden_dim"], values["batch_size"]) == (3e-4, 5e-3, 512, 128)
-    assert (values["updates_per_step"], values["beta"], values["critic_grad_clip"]) == (1.0, -1.0, 0.0)
+    assert (values["agent.lr"], values["agent.tau"], values["agent.hidden_dim"], values["batch_size"]) == (
+        3e-4, 5e-3, 512, 128)
+    assert (values["updates_per_step"], values["agent.beta"], values["agent.critic_grad_clip"]) == (1.0, -1.0, 0.0)
     assert values["steps"] == 100_000 // 8 and values["initial_steps"] == 1000  # 25k > 12.5k steps
     assert paper_grid.train_values(_args("--frames", "500000"), "cartpole_swingup")["initial_steps"] == 25_000
     # the train defaults already are table F: the grid sets the same values
-    assert (config.lr, config.tau, config.hidden_dim) == (values["lr"], values["tau"], values["hidden_dim"])
+    agent = config.agent
+    assert (agent.lr, agent.tau, agent.hidden_dim, agent.beta, agent.critic_grad_clip, agent.target_encoder,
+            agent.precision) == tuple(values[f"agent.{name}"] for name in (
+                "lr", "tau", "hidden_dim", "beta", "critic_grad_clip", "target_encoder", "precision"))
 
 
 def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):
@@ -39,8 +43,9 @@ def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):
         config_file = words[words.index("--config") + 1]
         config = parse_args(["--config", config_file, "--run-dir", words[words.index("--run-dir") + 1]])
         assert (config.task, config.observers, config.steps) == ("cartpole_swingup", ["C0", "C2"], 12_500)
-        assert config.algo in ("vibr", "drq") and config.seed in (0, 1)
-        assert set(load_yaml(config_file)) >= {"lr", "tau", "batch_size", "algo", "seed"}
+        assert config.agent.algo in ("vibr", "drq") and config.seed in (0, 1)
+        assert set(load_yaml(config_file)) >= {"agent.lr", "agent.tau", "batch_size", "agent.algo", "seed"}
+        assert "agent:" in open(config_file).read()  # nested, as the ROS params file nests it
     assert len(domains) == 4  # every run on a DDS domain of its own
 
 

@@ -4,14 +4,13 @@ and the one configuration that flags, YAML files and ROS parameters share."""
 from __future__ import annotations
 
 import csv
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from vibr_learner.export import load_policy
-from vibr_learner.config import PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
+from vibr_learner.config import FIELD_NAMES, PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
 from vibr_learner.run_dir import CsvLog, RunDir
 from vibr_learner.training import StepTimeout, Trainer, TrainingError
 
@@ -33,7 +32,7 @@ def tiny(**overrides) -> TrainConfig:
                 eval_every=0, eval_episodes=1, checkpoint_every=60, eval_domains=["C0"], image_size=IMAGE,
                 progress=False, device="cpu")
     base.update(overrides)
-    return TrainConfig(**base).resolve(cuda_available=False)
+    return from_mapping(base).resolve(cuda_available=False)
 
 
 # --- rollout -----------------------------------------------------------------------------
@@ -83,7 +82,7 @@ def test_the_loop_acts_for_every_environment_then_updates_while_they_step(world,
     calls: list[str] = []
     with World("cartpole_swingup", ["C0", "C2"], image_size=IMAGE, seed=4) as other:
         envs = [SplitStepWorld(world, calls, "a"), SplitStepWorld(other, calls, "b")]
-        trainer = Trainer(tiny(steps=40, initial_steps=20, updates_per_step=0.5, hidden_dim=64, checkpoint_every=0,
+        trainer = Trainer(tiny(steps=40, initial_steps=20, updates_per_step=0.5, agent={"hidden_dim": 64}, checkpoint_every=0,
                                eval_domains=[]), envs, RunDir(tmp_path / "run"))
         update = trainer.agent.update
         trainer.agent.update = lambda batch: calls.append("update") or update(batch)
@@ -148,7 +147,7 @@ def test_a_streams_stacks_built_late_are_those_built_at_every_step():
 def test_batched_acting_is_the_agents_acting_rule_per_observation(world, tmp_path):
     from vibr_learner.collection import act_batch
 
-    agent = Trainer(tiny(hidden_dim=64), [world], RunDir(tmp_path / "run")).agent
+    agent = Trainer(tiny(agent={"hidden_dim": 64}), [world], RunDir(tmp_path / "run")).agent
     stacks = np.random.default_rng(0).integers(0, 255, size=(3, 2, 9, IMAGE, IMAGE), dtype=np.uint8)
     deterministic = act_batch(agent, stacks, explore=False)
     assert deterministic.shape == (3, 1)
@@ -201,10 +200,10 @@ def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
 
 def test_a_finished_run_continued_for_more_steps_does_not_evaluate_its_last_step_twice(world, tmp_path):
     run = RunDir(tmp_path / "run")
-    Trainer(tiny(eval_every=160, hidden_dim=64), [world], run).train()  # checkpoint, then the final evaluation, at 160
+    Trainer(tiny(eval_every=160, agent={"hidden_dim": 64}), [world], run).train()  # checkpoint, then the final evaluation, at 160
     run.close()
     run2 = RunDir(tmp_path / "run")
-    trainer = Trainer(tiny(steps=300, eval_every=160, hidden_dim=64), [world], run2)
+    trainer = Trainer(tiny(steps=300, eval_every=160, agent={"hidden_dim": 64}), [world], run2)
     assert trainer.agent.critic.q1[0].out_features == 64  # hidden_dim reaches the agent's heads
     assert trainer.restore() == 160
     trainer.train()  # its first episode ends at 285: past the checkpoint's next_eval (160), not a new one's
@@ -231,7 +230,7 @@ class StopDuringStep:
 
 @pytest.mark.parametrize("updates_per_step", [2.0, 0.5])
 def test_a_run_stopped_during_a_step_resumes_with_exactly_its_updates(world, tmp_path, updates_per_step):
-    config = dict(steps=60, initial_steps=20, hidden_dim=64, updates_per_step=updates_per_step)
+    config = dict(steps=60, initial_steps=20, agent={"hidden_dim": 64}, updates_per_step=updates_per_step)
     env = StopDuringStep(world, at=31)  # learning starts after step 20; step 31 never arrives
     trainer = env.trainer = Trainer(tiny(**config), [env], RunDir(tmp_path / "run"))
     summary = trainer.train()
@@ -247,13 +246,13 @@ def test_spr_trains_on_the_replays_sequences_and_its_learner_resumes_from_the_ch
     import torch
 
     run = RunDir(tmp_path / "run")
-    trainer = Trainer(tiny(algo="spr"), [world], run)
+    trainer = Trainer(tiny(agent={"algo": "spr"}), [world], run)
     summary = trainer.train()
     assert summary["updates"] == 6
     with open(run.path / "updates.csv") as f:
         assert "spr_loss" in f.readline().split(",")
     run.close()
-    resumed = Trainer(tiny(algo="spr"), [world], RunDir(tmp_path / "run"))
+    resumed = Trainer(tiny(agent={"algo": "spr"}), [world], RunDir(tmp_path / "run"))
     assert resumed.restore() == 160
     mine, theirs = resumed.agent.representation.state_dict(), trainer.agent.representation.state_dict()
     assert all(torch.equal(a, b) for a, b in zip(mine["nets"].values(), theirs["nets"].values()))
@@ -282,12 +281,15 @@ def test_views_must_match_the_configured_observers(world, tmp_path):
 
 def test_the_agent_takes_its_hyperparameters_from_the_train_config(world, tmp_path):
     overrides = dict(algo="drq", beta=0.1, lr=1e-3, tau=0.01, hidden_dim=64, critic_grad_clip=5.0, target_encoder=True)
-    agent = Trainer(tiny(**overrides), [world], RunDir(tmp_path / "run")).agent.config
-    assert (agent.algo, agent.beta, agent.actor_lr, agent.critic_lr, agent.alpha_lr, agent.tau, agent.hidden_dim,
-            agent.critic_grad_clip, agent.target_encoder) == ("drq", 0.1, 1e-3, 1e-3, 1e-3, 0.01, 64, 5.0, True)
+    trainer = Trainer(tiny(agent=overrides, seed=7), [world], RunDir(tmp_path / "run"))
+    agent = trainer.agent.config
+    assert (agent.algo, agent.beta, agent.lr, agent.tau, agent.hidden_dim, agent.critic_grad_clip,
+            agent.target_encoder, agent.seed) == ("drq", 0.1, 1e-3, 0.01, 64, 5.0, True, 7)
+    assert {group["lr"] for opt in (trainer.agent.actor_opt, trainer.agent.critic_opt, trainer.agent.alpha_opt)
+            for group in opt.param_groups} == {1e-3}
     assert Trainer(tiny(), [world], RunDir(tmp_path / "run2")).agent.config.beta == 1.0  # cartpole: the paper's default
-    with pytest.raises(ValueError, match="tau=0"):
-        tiny(tau=0.0)
+    with pytest.raises(ValueError, match="agent.tau=0"):
+        tiny(agent={"tau": 0.0})
 
 
 def test_csv_log_truncates_to_a_step(tmp_path):
@@ -303,9 +305,11 @@ def test_csv_log_truncates_to_a_step(tmp_path):
 # --- configuration -----------------------------------------------------------------------
 def test_flags_override_yaml_and_presets_fill_the_budget(tmp_path):
     cfg_file = tmp_path / "c.yaml"
-    cfg_file.write_text("steps: 50\nalgo: drq\nobservers: [C0, C3]\n")
-    config = parse_args(["--config", str(cfg_file), "--steps", "70", "--preset", "cpu", "--no-progress"])
-    assert (config.steps, config.algo, config.observers, config.progress) == (70, "drq", ["C0", "C3"], False)
+    cfg_file.write_text("steps: 50\nagent: {algo: drq, lr: 0.001}\nobservers: [C0, C3]\n")
+    config = parse_args(["--config", str(cfg_file), "--steps", "70", "--preset", "cpu", "--no-progress",
+                         "--agent.lr", "0.002"])
+    assert (config.steps, config.agent.algo, config.observers, config.progress) == (70, "drq", ["C0", "C3"], False)
+    assert config.agent.lr == 0.002  # the flag over the file, the file's algo kept
     resolved = config.resolve(cuda_available=False)
     assert resolved.steps == 70 and resolved.batch_size == PRESETS["cpu"]["batch_size"]
     assert TrainConfig().resolve(cuda_available=True).preset == "paper"
@@ -327,17 +331,11 @@ def test_bad_parameters_are_named(tmp_path):
 
 def test_help_lists_every_parameter_with_its_default():
     text = build_parser().format_help()
-    for f in dataclasses.fields(TrainConfig):
-        assert "--" + f.name.replace("_", "-") in text
+    for name in FIELD_NAMES:
+        assert "--" + name.replace("_", "-") in text
+    assert "(paper: 512; DrQ uses 1024) (default: 512)" in " ".join(text.split())  # under --agent.hidden-dim
     assert "cpu: 3000, paper: 525000" in " ".join(text.split())
     assert "cpu: 300.0, paper: 0.0" in " ".join(text.split())
-
-
-def test_package_yaml_holds_the_defaults():
-    values = load_yaml(REPO / "src/vibr_learner/config/train.yaml")
-    assert from_mapping(values) == TrainConfig()
-    commented = {f.name for f in dataclasses.fields(TrainConfig)} - set(values)
-    assert commented == {"attach", "dataset", *PRESETS["cpu"]}
 
 
 def test_the_time_limit_ends_training_with_its_results(world, tmp_path):

@@ -1,21 +1,22 @@
-# Defaults of the policy node (vibr_learner policy); the node reads them from this file and
-# declares every parameter with its description (see docs/deployment.md). Override any of
-# them with --ros-args -p name:=value or --params-file. Topic names are relative, so a
-# namespace (-r __ns:=/sim0) or remapping (-r camera_0/image_raw:=/camera/color/image_raw)
+# Defaults of the policy node (vibr_learner policy), written from vibr_learner.nodes.policy.PolicyParameters
+# by python -m vibr_sim.parameters vibr_learner.nodes.policy:PolicyParameters
+# src/vibr_learner/config/policy.yaml (tests/test_parameters.py checks it); see docs/deployment.md.
+# Override any of them with --ros-args -p name:=value or --params-file. Topic names are relative,
+# so a namespace (-r __ns:=/sim0) or remapping (-r camera_0/image_raw:=/camera/color/image_raw)
 # applies to them.
 /**:
   ros__parameters:
-    policy: ""                              # exported policy file (required)
-    image_topics: ["camera_0/image_raw"]    # one topic; several are joined by stamp and ensembled
-    image_transport: "raw"                  # raw (sensor_msgs/Image) | compressed (<topic>/compressed, JPEG/PNG)
-    control_period_s: 0.0                   # s between actions on camera frames; 0 = the period the policy was trained at
-    step_info_topic: "step_info"            # vibr_msgs/StepInfo of a simulator, used while it has a publisher; "" ignores it
-    action_topic: "action"                  # vibr_msgs/ActionCommand out
-    command_topic: "forward_command_controller/commands"  # std_msgs/Float64MultiArray out; "" disables
-    image_timeout_s: 0.5                    # watchdog: no image for this long -> the safe action
-    watchdog_period_s: 0.1                  # how often the watchdog checks, and republishes the safe action
-    gap_timeout_s: 0.5                      # the frame stack restarts after a longer gap between observations
-    # safe_action: [0.0]                    # one value per actuator, within the bounds; default: zeros
-    diagnostics_period_s: 1.0               # diagnostic_msgs/DiagnosticArray on /diagnostics
-    latency_window: 1000                    # observations the latency percentiles cover
-    num_threads: 1                          # torch intra-op threads for inference
+    policy: ''  # path of the exported policy file (vibr_learner.export); required
+    image_topics: [camera_0/image_raw]  # camera image topics (base names, as image_transport's), one per view; one normally, several are joined by header.stamp and ensembled as the learner acts
+    image_transport: raw  # raw: sensor_msgs/Image on each topic; compressed: sensor_msgs/CompressedImage (JPEG or PNG) on <topic>/compressed
+    control_period_s: 0.0  # seconds between two actions on camera frames; 0 takes the period the policy was trained at (its metadata), and acts on every frame for a policy that does not record one
+    step_info_topic: step_info  # vibr_msgs/StepInfo topic of a simulator; while it has a publisher, each image waits for the step info of its stamp (episode start, step index); empty to ignore
+    action_topic: action  # vibr_msgs/ActionCommand output (header.stamp copied from the image)
+    command_topic: forward_command_controller/commands  # std_msgs/Float64MultiArray output, as ros2_control forward command controllers take (<controller>/commands); empty to disable
+    image_timeout_s: 0.5  # watchdog: when no usable image arrived for this long (s), the safe action is published
+    watchdog_period_s: 0.1  # period (s) of the watchdog check; while the camera is silent the safe action is republished at this period
+    gap_timeout_s: 0.5  # the frame stack restarts when more than this (s) passed between two observations
+    # safe_action:  # action (task units, one value per actuator, within the bounds) published by the watchdog and instead of a non-finite policy output; empty: zeros
+    diagnostics_period_s: 1.0  # period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics
+    latency_window: 1000  # number of most recent observations the latency percentiles cover
+    num_threads: 1  # torch intra-op threads for inference

@@ -1,24 +1,35 @@
 # Defaults of the learner node (ros2 run vibr_learner train), one per parameter of
-# vibr_learner.config.TrainConfig (tests/test_training.py checks that they agree).
+# vibr_learner.config.TrainConfig, written by python -m vibr_sim.parameters
+# vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
 # Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
-# Budget parameters (steps .. checkpoint_every) left unset take the preset's value, and empty
+# Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
 # lists stay commented out (a ROS params file cannot give an empty array a type);
 # presets: cpu: steps=3000, initial_steps=1000, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=1000, eval_episodes=1, checkpoint_every=1000, time_limit_s=300.0; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
 /**:
   ros__parameters:
-    preset: auto  # budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), paper (appendix F budget), auto (paper on CUDA, cpu otherwise)
+    preset: auto  # budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), paper (appendix F budget), auto (paper on CUDA, cpu otherwise) (auto | cpu | paper)
     task: cartpole_swingup  # DCS task
     observers: [C0, C2]  # curriculum domain of each training observer (K = their number)
-    split: train  # curriculum split of the training observers
-    algo: vibr  # critic objective: vibr, erm, minmax, drq, fm, curl, spr, dbc
-    beta: -1.0  # VIBR variance weight; negative: the task's default from the paper
-    lr: 0.0003  # Adam learning rate of the actor, the critic (with its encoder) and the temperature (paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)
+    split: train  # curriculum split of the training observers (train | eval)
+    agent:
+      algo: vibr  # critic objective (vibr: the paper's method; erm: vibr at beta 0; drq: each view's own Bellman residual, no cross-view term; fm, curl, spr, dbc: drq plus the representation loss of feature matching, CURL, SPR, DBC between views of different observers) (vibr | erm | minmax | drq | fm | curl | spr | dbc)
+      beta: -1.0  # VIBR variance weight; negative: the task's value from the paper (walker 5, ball_in_cup 0.1, others 1)
+      fm_weight: 1.0  # weight of the feature-matching loss (algo fm)
+      gamma: 0.99  # discount of the critic's return
+      lr: 0.0003  # Adam learning rate of the actor, the critic (with its encoder) and the temperature (paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)
+      tau: 0.005  # EMA rate of the target critic (and of the target encoder); the paper's 5e-3, DrQ and DrQ-v2 use 0.01
+      target_encoder: false  # target critic on an EMA copy of the conv stack (DrQ); false: on the online conv stack (the paper, DrQ-v2)
+      init_temperature: 0.1  # initial SAC temperature alpha
+      hidden_dim: 512  # units of each of the two hidden layers of the actor and critic heads (paper: 512; DrQ uses 1024)
+      feature_dim: 50  # width of the trunk's output (LayerNorm, tanh) the heads read
+      num_filters: 32  # channels of each conv layer of the encoder
+      log_std_min: -10.0  # lower bound of the actor's log standard deviation
+      log_std_max: 2.0  # upper bound of the actor's log standard deviation
+      aug_pad: 4  # random shift of up to this many pixels, per view
+      critic_grad_clip: 0.0  # max global norm of the critic's and encoder's gradient per update; 0: no clipping (the paper)
+      precision: fp32  # agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears (heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16) (fp32 | bf16)
+      channels_last: true  # channels-last memory format of the conv stack (faster on CPU and GPU)
     n_step: 1  # steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)
-    critic_grad_clip: 0.0  # max global norm of the critic's and encoder's gradient per update; 0: no clipping (the paper)
-    tau: 0.005  # EMA rate of the target critic (and of the target encoder); the paper's 5e-3, DrQ and DrQ-v2 use 0.01
-    target_encoder: false  # target critic on an EMA copy of the conv stack (DrQ); false: on the online one (paper, DrQ-v2)
-    hidden_dim: 512  # units of each of the two hidden layers of the actor and critic heads (paper: 512; DrQ uses 1024)
-    precision: fp32  # agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears (heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16)
     threads: 0  # torch CPU threads (0: torch's default); 1 often wins on a loaded or 2-core machine
     # steps:  # agent steps in total (random ones included)
     # initial_steps:  # agent steps with uniform random actions before learning
@@ -36,12 +47,12 @@
     device: auto  # torch device: auto (cuda if available), cpu, cuda, cuda:1, ...
     run_dir: ''  # run directory; empty: runs/<task>-<algo>-seed<seed>-<time>
     resume: ''  # run directory to continue from its last checkpoint (its config is used)
-    # attach: []  # namespaces of running simulator nodes to train from ("/" for none); empty: start an own simulator node
+    # attach:  # namespaces of running simulator nodes to train from ("/" for none); empty: start an own simulator node
     sims: 1  # own simulator nodes to start when not attaching; each runs its own episodes and all are stepped at once (one batched forward pass for their actions)
-    sim_mode: lockstep  # simulator mode of the own simulator nodes
-    quality: fast  # render quality of the own simulator nodes
+    sim_mode: lockstep  # simulator mode of the own simulator nodes (lockstep)
+    quality: fast  # render quality of the own simulator nodes (fast | standard)
     step_timeout_s: 5.0  # seconds to wait for the next synced step before giving the episode up
     max_failures: 5  # consecutive failed episodes (timeouts) before training stops with an error
-    # dataset: []  # MCAP episode files that fill the replay before training
+    # dataset:  # MCAP episode files that fill the replay before training
     salvage: false  # read a truncated or corrupt dataset file up to where it breaks (its complete messages) instead of stopping with an error
     progress: true  # show a progress bar

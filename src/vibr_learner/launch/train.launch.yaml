@@ -25,5 +25,5 @@ launch:
     param:
     - {name: task, value: $(var task)}
     - {name: observers, value: $(var observers)}
-    - {name: algo, value: $(var algo)}
+    - {name: agent.algo, value: $(var algo)}
     - {name: preset, value: $(var preset)}

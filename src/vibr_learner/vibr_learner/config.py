@@ -1,7 +1,9 @@
 """TrainConfig: every parameter of ``train`` with its default and description, once.
 
 The same fields become command-line flags (``--help`` lists them), keys of a YAML file
-(``--config``) and ROS parameters of the learner node, so the three can never disagree.
+(``--config``) and ROS parameters of the learner node, so the three can never disagree. The
+agent's own (``vibr_learner.agent.config.AgentConfig``) nest under ``agent``, spelled as ROS 2
+spells a nested parameter: ``-p agent.lr:=1e-3``, ``--agent.lr 1e-3``, ``agent: {lr: 1e-3}``.
 Precedence, lowest first: field defaults, the budget preset, the YAML file, flags, ROS
 parameters (``--ros-args -p name:=value``).
 
@@ -13,14 +15,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import typing
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
-import yaml
-
-from vibr_learner.agent.objectives import OBJECTIVES
+from vibr_learner.agent.config import AgentConfig
+from vibr_sim import parameters
+from vibr_sim.parameters import param
 
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
@@ -41,14 +42,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def param(default: Any, help: str, choices: Sequence[str] | None = None) -> Any:
-    """A config field with its description (and allowed values), the one place both live."""
-    meta = {"help": help, "choices": tuple(choices) if choices else None}
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=meta)
-    return field(default=default, metadata=meta)
-
-
 def preset_param(help: str) -> Any:
     """A budget field whose default comes from the preset (None until resolved)."""
     return field(default=None, metadata={"help": help, "choices": None, "preset": True})
@@ -58,31 +51,16 @@ def preset_param(help: str) -> Any:
 class TrainConfig:
     """Parameters of one training run; ``resolve()`` fills the preset's budget fields."""
 
+    YAML_HEADER: ClassVar[str]  # of config/train.yaml, below
+
     preset: str = param("auto", "budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), "
                         "paper (appendix F budget), auto (paper on CUDA, cpu otherwise)",
                         choices=("auto", "cpu", "paper"))
     task: str = param("cartpole_swingup", "DCS task")
     observers: list[str] = param(["C0", "C2"], "curriculum domain of each training observer (K = their number)")
     split: str = param("train", "curriculum split of the training observers", choices=("train", "eval"))
-    algo: str = param("vibr", "critic objective (vibr: the paper's method; erm: vibr at beta 0; drq: each view's "
-                      "own Bellman residual, no cross-view term; fm, curl, spr, dbc: drq plus the representation "
-                      "loss of feature matching, CURL, SPR, DBC between views of different observers)",
-                      choices=tuple(OBJECTIVES))
-    beta: float = param(-1.0, "VIBR variance weight; negative: the task's default from the paper")
-    lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "
-                      "(paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)")
+    agent: AgentConfig = param(AgentConfig(), "the agent's hyperparameters")
     n_step: int = param(1, "steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)")
-    critic_grad_clip: float = param(0.0, "max global norm of the critic's and encoder's gradient per update; "
-                                    "0: no clipping (the paper)")
-    tau: float = param(5e-3, "EMA rate of the target critic (and of the target encoder); the paper's 5e-3, "
-                       "DrQ and DrQ-v2 use 0.01")
-    target_encoder: bool = param(False, "target critic on an EMA copy of the conv stack (DrQ); false: on the "
-                                 "online conv stack (the paper, DrQ-v2)")
-    hidden_dim: int = param(512, "units of each of the two hidden layers of the actor and critic heads "
-                            "(paper: 512; DrQ uses 1024)")
-    precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears "
-                           "(heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16)",
-                           choices=("fp32", "bf16"))
     threads: int = param(0, "torch CPU threads (0: torch's default); 1 often wins on a loaded or 2-core machine")
     steps: int = preset_param("agent steps in total (random ones included)")
     initial_steps: int = preset_param("agent steps with uniform random actions before learning")
@@ -127,121 +105,129 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raises ValueError naming the first bad field."""
-        for f in fields(self):
-            choices = f.metadata.get("choices")
-            if choices and getattr(self, f.name) not in choices:
-                raise ValueError(f"{f.name}={getattr(self, f.name)!r}: expected one of {', '.join(choices)}")
+        parameters.check_choices(self)
+        self.agent.validate()
         if not self.observers:
             raise ValueError("observers: at least one observer is needed")
         for name in ("steps", "batch_size", "replay_capacity", "eval_episodes", "frame_stack", "image_size",
-                     "max_failures", "n_step", "hidden_dim", "sims"):
+                     "max_failures", "n_step", "sims"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name}={value}: must be at least 1")
-        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s", "threads",
-                     "critic_grad_clip"):
+        for name in ("initial_steps", "eval_every", "checkpoint_every", "updates_per_step", "time_limit_s", "threads"):
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau={self.tau}: must be in (0, 1]")
-        if not self.lr > 0:
-            raise ValueError(f"lr={self.lr}: must be positive")
         if self.step_timeout_s <= 0:
             raise ValueError(f"step_timeout_s={self.step_timeout_s}: must be positive")
 
+    def agent_config(self) -> AgentConfig:
+        """The agent's config for this run: ``agent`` with the run's seed and the task's beta."""
+        return dataclasses.replace(self.agent, seed=self.seed).for_task(self.task)
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The parameters, the agent's nested under ``agent``: what a run's config.yaml holds."""
+        return parameters.to_mapping(self)
 
 
-FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(TrainConfig))
-_HINTS = typing.get_type_hints(TrainConfig)
+FIELD_NAMES: tuple[str, ...] = parameters.names(TrainConfig)
+# train parameters that moved under ``agent`` (``lr`` -> ``agent.lr``): a run directory written
+# before keeps resuming; a user's file, flag or ROS parameter of the old name gets told the new one.
+MOVED: dict[str, str] = {name: f"agent.{name}" for name in ("algo", "beta", "lr", "tau", "target_encoder",
+                                                              "hidden_dim", "critic_grad_clip", "precision")}
+TrainConfig.YAML_HEADER = """Defaults of the learner node (ros2 run vibr_learner train), one per parameter of
+vibr_learner.config.TrainConfig, written by python -m vibr_sim.parameters
+vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
+Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
+Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
+lists stay commented out (a ROS params file cannot give an empty array a type);
+presets: """ + "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.items())
+                         for name, values in PRESETS.items())
 
 
 def field_kind(name: str) -> type:
-    """The type of a field: int, float, str, bool or list (of str)."""
-    hint = _HINTS[name]
-    return list if typing.get_origin(hint) is list else hint
+    """The type of a parameter: int, float, str, bool or list."""
+    return parameters.spec(TrainConfig, name).kind
 
 
-def coerce(name: str, value: Any) -> Any:
-    """``value`` as field ``name``'s type, or ValueError naming the field."""
-    if name not in FIELD_NAMES:
-        raise ValueError(f"unknown parameter {name!r}; known: {', '.join(FIELD_NAMES)}")
-    kind = field_kind(name)
-    try:
-        if kind is list:
-            if isinstance(value, str):
-                value = value.split()
-            if not isinstance(value, (list, tuple)):
-                raise TypeError
-            return [str(v) for v in value]
-        if kind is bool:
-            if isinstance(value, str):
-                if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise TypeError
-                return value.lower() in ("true", "1", "yes")
-            return bool(value)
-        if kind is int and isinstance(value, float) and not value.is_integer():
-            raise TypeError
-        return kind(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name!r}: cannot read {value!r} as {kind.__name__}") from None
+def moved_error(names: Sequence[str], where: str) -> ValueError:
+    """The error for parameters of their old, flat names."""
+    moves = ", ".join(f"{n} -> {MOVED[n]}" for n in names)
+    return ValueError(f"{where}: the agent's parameters moved under agent ({moves}); in YAML: "
+                      f"agent: {{{', '.join(f'{n}: ...' for n in names)}}}, as flags: "
+                      f"{' '.join('--' + MOVED[n].replace('_', '-') for n in names)}")
+
+
+def upgrade(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Parameters of a run's config.yaml written before the agent's moved under ``agent``, renamed."""
+    return {MOVED.get(name, name): value for name, value in values.items()}
 
 
 def from_mapping(values: Mapping[str, Any], base: TrainConfig | None = None) -> TrainConfig:
-    """``base`` (defaults if None) with ``values`` applied; unknown keys are an error."""
-    base = base or TrainConfig()
-    return dataclasses.replace(base, **{k: coerce(k, v) for k, v in values.items()})
+    """``base`` (defaults if None) with ``values`` (dotted names or nested mappings) applied;
+    unknown names are an error."""
+    flat = parameters.flatten(values)
+    old = [name for name in flat if name in MOVED]
+    if old:
+        raise moved_error(old, "parameters")
+    return parameters.replace(base or TrainConfig(), flat)
 
 
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    """The parameters of a YAML file: a flat mapping, or a ROS params file (``node: ros__parameters:``)."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as err:
-        raise ValueError(f"cannot read config file {path}: {err}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"config file {path}: expected a mapping of parameters")
-    # A ROS 2 params file nests the parameters under <node name or /**>: ros__parameters:.
-    for value in data.values():
-        if isinstance(value, dict) and "ros__parameters" in value:
-            data = value["ros__parameters"]
-            break
-    unknown = sorted(set(data) - set(FIELD_NAMES))
+def load_yaml(path: str | Path, upgrade_flat: bool = False) -> dict[str, Any]:
+    """The parameters of a YAML file as dotted names: a (nested) mapping, or a ROS params file
+    (``node: ros__parameters:``). ``upgrade_flat``: a run's own config.yaml, whose old flat agent
+    names are renamed; elsewhere they are an error that names the new ones."""
+    values = parameters.read_params_file(path)
+    old = [name for name in values if name in MOVED]
+    if old and not upgrade_flat:
+        raise moved_error(old, f"config file {path}")
+    values = upgrade(values)
+    unknown = [name for name in values if name not in FIELD_NAMES]
     if unknown:
         raise ValueError(f"config file {path}: unknown parameters {', '.join(unknown)}")
-    return dict(data)
+    return values
 
 
-def default_text(f: dataclasses.Field) -> str:
-    if f.metadata.get("preset"):
-        return ", ".join(f"{name}: {values[f.name]}" for name, values in PRESETS.items())
-    default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-    if isinstance(default, list):
-        return " ".join(default) if default else "none"
-    return repr(default) if isinstance(default, str) else str(default)
+def default_text(s: parameters.Spec) -> str:
+    if s.metadata.get("preset"):
+        return ", ".join(f"{name}: {values[s.name]}" for name, values in PRESETS.items())
+    if isinstance(s.default, list):
+        return " ".join(map(str, s.default)) if s.default else "none"
+    return repr(s.default) if isinstance(s.default, str) else str(s.default)
+
+
+class _Moved(argparse.Action):
+    """An old flat flag (``--lr``): an error naming its new name."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        parser.error(str(moved_error([self.dest.removeprefix("moved:")], "flags")))
 
 
 def build_parser(prog: str = "train") -> argparse.ArgumentParser:
-    """Flags for every field; defaults are shown but not set, so only given flags override."""
+    """Flags for every parameter; defaults are shown but not set, so only given flags override."""
     parser = argparse.ArgumentParser(
-        prog=prog, argument_default=argparse.SUPPRESS,
+        prog=prog, argument_default=argparse.SUPPRESS, allow_abbrev=False,
         description="Train a VIBR-SAC policy from simulator nodes over ROS 2 (ros2 run vibr_learner train). "
-                    "Every flag is also a ROS parameter (--ros-args -p name:=value) and a key of --config.")
-    parser.add_argument("--config", metavar="FILE.yaml", help="YAML file of parameters (flat, or a ROS params file)")
-    for f in fields(TrainConfig):
-        flag = "--" + f.name.replace("_", "-")
-        kind = field_kind(f.name)
-        help_text = f"{f.metadata['help']} (default: {default_text(f)})"
-        if kind is bool:
-            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, help=help_text)
-        elif kind is list:
-            parser.add_argument(flag, dest=f.name, nargs="*", metavar=f.name.upper().rstrip("S"), help=help_text)
+                    "Every flag is also a ROS parameter (--ros-args -p name:=value) and a key of --config "
+                    "(--agent.lr is agent: {lr: ...} in YAML and -p agent.lr:=... in ROS).")
+    parser.add_argument("--config", metavar="FILE.yaml", help="YAML file of parameters (a mapping, or a ROS params "
+                                                              "file)")
+    for s in parameters.specs(TrainConfig):
+        flag = "--" + s.name.replace("_", "-")
+        metavar = s.name.rsplit(".", 1)[-1].upper()
+        help_text = f"{s.help} (default: {default_text(s)})"
+        if s.kind is bool:
+            parser.add_argument(flag, dest=s.name, action=argparse.BooleanOptionalAction, help=help_text)
+        elif s.kind is list:
+            parser.add_argument(flag, dest=s.name, nargs="*", metavar=metavar.rstrip("S"), help=help_text)
         else:
-            parser.add_argument(flag, dest=f.name, type=kind, choices=f.metadata.get("choices"),
-                                metavar=None if f.metadata.get("choices") else f.name.upper(), help=help_text)
+            parser.add_argument(flag, dest=s.name, type=s.kind, choices=s.choices,
+                                metavar=None if s.choices else metavar, help=help_text)
+    for name in MOVED:
+        flags = ["--" + name.replace("_", "-")]
+        if parameters.spec(TrainConfig, MOVED[name]).kind is bool:
+            flags.append("--no-" + name.replace("_", "-"))
+        parser.add_argument(*flags, dest=f"moved:{name}", nargs="?", action=_Moved, help=argparse.SUPPRESS)
     return parser
 
 

@@ -110,7 +110,7 @@ class RunDir:
     @staticmethod
     def default_path(config: TrainConfig, root: str | os.PathLike = "runs") -> Path:
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        return Path(root) / f"{config.task}-{config.algo}-seed{config.seed}-{stamp}"
+        return Path(root) / f"{config.task}-{config.agent.algo}-seed{config.seed}-{stamp}"
 
     # --- configuration -------------------------------------------------------------------
     @property
@@ -121,9 +121,11 @@ class RunDir:
         write_text_atomic(self.config_path, yaml.safe_dump(config.to_dict(), sort_keys=False))
 
     def load_config(self) -> TrainConfig:
+        """The run's config; one written before the agent's parameters nested under ``agent``
+        is read with their new names."""
         if not self.config_path.exists():
             raise FileNotFoundError(f"{self.path} is not a run directory: it has no config.yaml")
-        return from_mapping(load_yaml(self.config_path))
+        return from_mapping(load_yaml(self.config_path, upgrade_flat=True))
 
     # --- checkpoints ---------------------------------------------------------------------
     def checkpoint_path(self, step: int) -> Path:

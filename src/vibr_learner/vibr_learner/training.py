@@ -24,7 +24,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vibr_learner.agent.config import task_defaults
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from vibr_learner.collection import ReplayFeed, Sent, Stream, act_batch, split_step
@@ -102,12 +101,7 @@ class Trainer:
         self.device = resolve_device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)  # process-wide: the loop owns the process's compute
-        self.agent_config = task_defaults(config.task, algo=config.algo, seed=config.seed,
-                                          precision=config.precision, actor_lr=config.lr,
-                                          critic_lr=config.lr, alpha_lr=config.lr, hidden_dim=config.hidden_dim,
-                                          critic_grad_clip=config.critic_grad_clip,
-                                          target_encoder=config.target_encoder, tau=config.tau,
-                                          **({"beta": config.beta} if config.beta >= 0 else {}))
+        self.agent_config = config.agent_config()
         obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
         self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=self.action_dim, num_views=self.num_views,
                              config=self.agent_config, device=self.device)
@@ -161,7 +155,7 @@ class Trainer:
         start_step, self._started_updates = self.state.step, self.state.updates
         self.feed = ReplayFeed(self.replay, len(self.streams))
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
-                         disable=not cfg.progress, desc=f"{cfg.algo} {cfg.task}")
+                         disable=not cfg.progress, desc=f"{cfg.agent.algo} {cfg.task}")
         waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
         try:
             while not self._finished() or self._in_flight():
@@ -203,7 +197,7 @@ class Trainer:
             self._bar = None
         elapsed = time.monotonic() - self._started
         summary = {
-            "run_dir": str(self.run.path), "task": cfg.task, "algo": cfg.algo, "steps": self.state.step,
+            "run_dir": str(self.run.path), "task": cfg.task, "algo": cfg.agent.algo, "steps": self.state.step,
             "frames": self.state.step * self.action_repeat, "episodes": self.state.episode,
             "updates": self.state.updates, "failed_episodes": self.state.failed_episodes,
             "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2), "loop_cpu_s": round(loop_cpu_s, 2),
@@ -217,7 +211,7 @@ class Trainer:
                       if hasattr(s.env, "drop_stats")],
         }
         self.run.write_summary(summary)
-        self.run.plot_curve(f"{cfg.algo} on {cfg.task}, K={self.num_views} ({' + '.join(cfg.observers)})")
+        self.run.plot_curve(f"{cfg.agent.algo} on {cfg.task}, K={self.num_views} ({' + '.join(cfg.observers)})")
         self.run.flush()
         return summary
 
@@ -389,7 +383,7 @@ class Trainer:
             self.run.scalars(self.state.step, {f"eval/{d}": v for d, v in means.items()})
             self.log(f"eval at step {self.state.step}: "
                      + ", ".join(f"{d} {v:.1f}" for d, v in means.items()))
-            self.run.plot_curve(f"{cfg.algo} on {cfg.task}")
+            self.run.plot_curve(f"{cfg.agent.algo} on {cfg.task}")
         return means
 
     def load_dataset(self, paths: Sequence[str]) -> int:
@@ -464,7 +458,7 @@ class Trainer:
             "task": self.config.task, "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(), "image_size": self.config.image_size,
             "frame_stack": self.config.frame_stack, "observer": self.config.observers[0],
-            "algo": self.config.algo, "step": self.state.step, "control_period_s": self.control_period_s,
+            "algo": self.config.agent.algo, "step": self.state.step, "control_period_s": self.control_period_s,
         })
 
 

@@ -9,8 +9,8 @@ subscriber of the images or step_info (it joined after the step went out), and e
 ``republish_period_s`` while it waits. ``realtime`` mode steps on a timer with the last valid
 action. The ``reset`` service starts a new episode, describes the simulator in its response
 (task, action bounds, action repeat, control timestep) and publishes the episode's first step
-after it; after a last step the next episode starts by itself. Parameters: config/sim.yaml
-(defaults) and PARAMETERS (descriptions).
+after it; after a last step the next episode starts by itself. Parameters: ``SimParameters``
+(config/sim.yaml is written from it).
 """
 
 from __future__ import annotations
@@ -18,14 +18,12 @@ from __future__ import annotations
 import sys
 import time
 from collections import deque
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import rclpy
-import yaml
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -36,8 +34,9 @@ from std_msgs.msg import Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
 
-from .node_defaults import load_node_defaults
+from . import parameters
 from .observers import ObserverSpec
+from .parameters import param
 from .world import ActionError, World, WorldStep
 
 MODES = ("lockstep", "realtime")
@@ -46,29 +45,48 @@ _FREE_RUN_BATCH_S = 0.01
 # and a subscriber drops what comes from a publisher it does not know yet: wait this long.
 _MATCH_SETTLE_S = 0.2
 
-PARAMETERS: dict[str, str] = {
-    "task": "DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, reacher_easy, ball_in_cup_catch",
-    "observers": "one curriculum domain per view (C0..C4), or full observer names like C2-eval-cam1-seed7",
-    "split": "background video split of observers that do not name one: train or eval",
-    "cameras": "MuJoCo camera index per observer; a single value applies to all observers",
-    "seed": "world seed; episode e without a reset seed is seeded from (seed, e)",
-    "image_size": "width and height of every image, pixels",
-    "quality": "render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard (DMC look)",
-    "mode": "lockstep (wait for the action of each step) or realtime (fixed rate, hold the last action)",
-    "rate_hz": "realtime mode: steps per second; negative: the task's control rate (1 / (action repeat x control "
-               "timestep), what a policy trained on it acts at); 0 runs as fast as the simulator can",
-    "background_dir": "DAVIS-style folder <dir>/<video>/<frame>.jpg; empty uses the built-in offline set",
-    "wait_warning_period_s": "lockstep: log a warning every this many seconds while waiting for an action",
-    "republish_period_s": "lockstep: publish the step that waits for its action again (same stamp) every this "
-                          "many seconds while it waits, so that a subscriber that joined late gets it; 0: only "
-                          "when a new subscriber matches",
-    "frame_id_prefix": "header.frame_id of camera k is <prefix><k>",
-}
+@dataclass
+class SimParameters:
+    """The node's parameters (read-only): defaults and descriptions; config/sim.yaml is written from them."""
 
+    YAML_HEADER: ClassVar[str] = (
+        "Defaults of the vibr_sim `sim` node, written from vibr_sim.node.SimParameters by python -m\n"
+        "vibr_sim.parameters vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml (tests/test_parameters.py\n"
+        "checks it). Override with --ros-args -p name:=value or --params-file; ros2 param describe, or\n"
+        "docs/sim.md, describes each.")
 
-def default_parameters() -> dict[str, Any]:
-    """The defaults of config/sim.yaml."""
-    return load_node_defaults("vibr_sim", "sim.yaml", Path(__file__).resolve().parents[1] / "config", PARAMETERS)
+    task: str = param("cartpole_swingup", "DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, "
+                      "reacher_easy, ball_in_cup_catch")
+    observers: list[str] = param(["C0", "C2"], "one curriculum domain per view (C0..C4), or full observer names "
+                                 "like C2-eval-cam1-seed7")
+    split: str = param("train", "background video split of observers that do not name one: train or eval")
+    cameras: list[int] = param([0], "MuJoCo camera index per observer; a single value applies to all observers")
+    seed: int = param(0, "world seed; episode e without a reset seed is seeded from (seed, e)")
+    image_size: int = param(84, "width and height of every image, pixels")
+    quality: str = param("fast", "render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard "
+                         "(DMC look)")
+    mode: str = param("lockstep", "lockstep (wait for the action of each step) or realtime (fixed rate, hold the "
+                      "last action)")
+    rate_hz: float = param(-1.0, "realtime mode: steps per second; negative: the task's control rate (1 / (action "
+                           "repeat x control timestep), what a policy trained on it acts at); 0 runs as fast as the "
+                           "simulator can")
+    background_dir: str = param("", "DAVIS-style folder <dir>/<video>/<frame>.jpg; empty uses the built-in "
+                                "offline set")
+    wait_warning_period_s: float = param(10.0, "lockstep: log a warning every this many seconds while waiting for "
+                                         "an action")
+    republish_period_s: float = param(1.0, "lockstep: publish the step that waits for its action again (same "
+                                      "stamp) every this many seconds while it waits, so that a subscriber that "
+                                      "joined late gets it; 0: only when a new subscriber matches")
+    frame_id_prefix: str = param("camera_", "header.frame_id of camera k is <prefix><k>")
+
+    def validate(self) -> None:
+        """ValueError naming the first bad parameter (task, observers, cameras: the World checks them)."""
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        if not self.wait_warning_period_s > 0:
+            raise ValueError(f"wait_warning_period_s must be > 0, got {self.wait_warning_period_s}")
+        if not self.republish_period_s >= 0:
+            raise ValueError(f"republish_period_s must be >= 0, got {self.republish_period_s}")
 
 
 def observer_specs(observers: list[str], split: str, cameras: list[int]) -> list[ObserverSpec]:
@@ -100,23 +118,15 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__("sim")
-        defaults = default_parameters()
-        p = {name: self.declare_parameter(name, defaults[name],
-                                          ParameterDescriptor(description=text, read_only=True)).value
-             for name, text in PARAMETERS.items()}
-        if p["mode"] not in MODES:
-            raise ValueError(f"unknown mode {p['mode']!r}; valid modes: {', '.join(MODES)}")
-        if not p["wait_warning_period_s"] > 0:
-            raise ValueError(f"wait_warning_period_s must be > 0, got {p['wait_warning_period_s']}")
-        if not p["republish_period_s"] >= 0:
-            raise ValueError(f"republish_period_s must be >= 0, got {p['republish_period_s']}")
-        specs = observer_specs(list(p["observers"]), p["split"], [int(c) for c in p["cameras"]])
-        self.mode = p["mode"]
-        self.world = World(p["task"], specs, image_size=int(p["image_size"]), quality=p["quality"],
-                           seed=int(p["seed"]), background_dir=p["background_dir"] or None)
+        p = parameters.declare(self, SimParameters(), read_only=True)
+        p.validate()
+        specs = observer_specs(p.observers, p.split, p.cameras)
+        self.mode = p.mode
+        self.world = World(p.task, specs, image_size=p.image_size, quality=p.quality, seed=p.seed,
+                           background_dir=p.background_dir or None)
         height, width = self.world.image_size
         # Reused per step: only the stamp and the pixels change.
-        self._image_msgs = [Image(header=Header(frame_id=f"{p['frame_id_prefix']}{k}"), height=height, width=width,
+        self._image_msgs = [Image(header=Header(frame_id=f"{p.frame_id_prefix}{k}"), height=height, width=width,
                                   encoding="rgb8", is_bigendian=0, step=3 * width)
                             for k in range(self.world.num_views)]
         self._info_msg = StepInfo(task=self.world.task, action_repeat=self.world.action_repeat)
@@ -150,24 +160,22 @@ class SimNode(Node):
         self._current = self.world.reset()
         self._publish_pending.trigger()
         if self.mode == "realtime":
-            rate = float(p["rate_hz"])
-            if rate < 0:
-                rate = p["rate_hz"] = 1.0 / self.world.control_period_s
+            rate = p.rate_hz if p.rate_hz >= 0 else 1.0 / self.world.control_period_s
             if rate > 0:
                 self.create_timer(1.0 / rate, self._realtime_step)
             else:
                 self._free_run = self.create_guard_condition(self._free_run_batch)
                 self._free_run.trigger()
         else:
-            self._wait_warning_period = float(p["wait_warning_period_s"])
+            self._wait_warning_period = p.wait_warning_period_s
             self.create_timer(self._wait_warning_period / 4, self._warn_if_waiting)
-            self._republish_period = float(p["republish_period_s"])
+            self._republish_period = p.republish_period_s
             if self._republish_period > 0:
                 self.create_timer(self._republish_period / 4, self._republish_if_waiting)
         self.get_logger().info(
-            f"{p['task']} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
-            f"{p['image_size']} px, quality {p['quality']}, {self.mode}"
-            + (f" at {p['rate_hz']:g} Hz" if self.mode == "realtime" else ""))
+            f"{p.task} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
+            f"{p.image_size} px, quality {p.quality}, {self.mode}"
+            + (f" at {rate:g} Hz" if self.mode == "realtime" else ""))
 
     # --- publishing ------------------------------------------------------------------------
     def _publish_current(self) -> None:

@@ -1,4 +1,8 @@
-"""Hyperparameters of VIBR-SAC (the paper's appendix F) and the per-task defaults."""
+"""Hyperparameters of VIBR-SAC (the paper's appendix F) and the per-task defaults.
+
+Each field made with ``param`` is also a parameter of ``train`` (``agent.<field>``: a flag
+``--agent.<field>``, a key under ``agent:`` of ``--config`` and of the ROS params file).
+"""
 
 from __future__ import annotations
 
@@ -6,53 +10,87 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from vibr_learner.agent.objectives import OBJECTIVES
+from vibr_sim.parameters import check_choices, internal, param
+
 # beta of the VIBR variance penalty, per DCS domain (paper, table of appendix F).
 TASK_BETA: dict[str, float] = {"walker": 5.0, "ball_in_cup": 0.1}
 DEFAULT_BETA = 1.0
+LEARNING_RATES = ("actor_lr", "critic_lr", "alpha_lr")  # one lr each in agent configs saved before "lr"
 
 
 @dataclass
 class AgentConfig:
     """Everything the agent's update depends on; saved in every checkpoint."""
 
-    algo: str = "vibr"  # a name in agent.objectives.OBJECTIVES
-    beta: float = DEFAULT_BETA  # VIBR variance penalty (ignored by other objectives)
-    fm_weight: float = 1.0  # weight of the feature-matching loss (algo "fm")
-    gamma: float = 0.99
-    tau: float = 5e-3  # EMA rate of the target critic
-    target_encoder: bool = False  # the target critic on an EMA copy of the conv stack (DrQ); False: on the online one (paper, DrQ-v2)
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    init_temperature: float = 0.1
-    target_entropy: float | None = None  # None: -action_dim
-    hidden_dim: int = 512
-    feature_dim: int = 50
-    num_filters: int = 32
-    log_std_min: float = -10.0
-    log_std_max: float = 2.0
-    aug_pad: int = 4  # random shift of up to this many pixels, per view
-    critic_grad_clip: float = 0.0  # max global norm of the critic's and encoder's gradient; 0: none (paper)
-    precision: str = "fp32"  # "fp32" or "bf16" (autocast for the forward passes)
-    channels_last: bool = True  # memory format of the conv stack (faster on CPU and GPU)
-    seed: int = 0  # seeds the agent's own generator (augmentation, action noise)
+    algo: str = param("vibr", "critic objective (vibr: the paper's method; erm: vibr at beta 0; drq: each view's "
+                      "own Bellman residual, no cross-view term; fm, curl, spr, dbc: drq plus the representation "
+                      "loss of feature matching, CURL, SPR, DBC between views of different observers)",
+                      choices=tuple(OBJECTIVES))
+    beta: float = param(-1.0, "VIBR variance weight; negative: the task's value from the paper (walker 5, "
+                        "ball_in_cup 0.1, others 1)")
+    fm_weight: float = param(1.0, "weight of the feature-matching loss (algo fm)")
+    gamma: float = param(0.99, "discount of the critic's return")
+    lr: float = param(3e-4, "Adam learning rate of the actor, the critic (with its encoder) and the temperature "
+                      "(paper, appendix F: 3e-4; DrQ and RAD use 1e-3 for 100k-frame budgets)")
+    tau: float = param(5e-3, "EMA rate of the target critic (and of the target encoder); the paper's 5e-3, "
+                       "DrQ and DrQ-v2 use 0.01")
+    target_encoder: bool = param(False, "target critic on an EMA copy of the conv stack (DrQ); false: on the "
+                                 "online conv stack (the paper, DrQ-v2)")
+    init_temperature: float = param(0.1, "initial SAC temperature alpha")
+    target_entropy: float | None = internal(None, "None: -action_dim")
+    hidden_dim: int = param(512, "units of each of the two hidden layers of the actor and critic heads "
+                            "(paper: 512; DrQ uses 1024)")
+    feature_dim: int = param(50, "width of the trunk's output (LayerNorm, tanh) the heads read")
+    num_filters: int = param(32, "channels of each conv layer of the encoder")
+    log_std_min: float = param(-10.0, "lower bound of the actor's log standard deviation")
+    log_std_max: float = param(2.0, "upper bound of the actor's log standard deviation")
+    aug_pad: int = param(4, "random shift of up to this many pixels, per view")
+    critic_grad_clip: float = param(0.0, "max global norm of the critic's and encoder's gradient per update; "
+                                    "0: no clipping (the paper)")
+    precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears "
+                           "(heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16)",
+                           choices=("fp32", "bf16"))
+    channels_last: bool = param(True, "channels-last memory format of the conv stack (faster on CPU and GPU)")
+    seed: int = internal(0, "seeds the agent's own generator (augmentation, action noise); train sets the run's seed")
 
     def __post_init__(self) -> None:
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be 'fp32' or 'bf16', not {self.precision!r}")
-        if self.beta < 0:
-            raise ValueError(f"beta must be >= 0, not {self.beta}")
-        if self.critic_grad_clip < 0:
-            raise ValueError(f"critic_grad_clip must be >= 0 (0: no clipping), not {self.critic_grad_clip}")
+        self.validate()
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first bad field."""
+        check_choices(self)  # algo, precision
         if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], not {self.tau}")
+            raise ValueError(f"tau={self.tau}: must be in (0, 1]")
+        if not self.lr > 0:
+            raise ValueError(f"lr={self.lr}: must be positive")
+        if self.critic_grad_clip < 0:
+            raise ValueError(f"critic_grad_clip={self.critic_grad_clip}: must not be negative (0: no clipping)")
+        for name in ("hidden_dim", "feature_dim", "num_filters"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)}: must be at least 1")
+        if self.aug_pad < 0:
+            raise ValueError(f"aug_pad={self.aug_pad}: must not be negative")
+
+    def for_task(self, task: str | None) -> AgentConfig:
+        """This config with a negative beta replaced by the paper's value for ``task`` (without a
+        task: the table's default); an unknown task is an error."""
+        beta = TASK_BETA.get(task_domain(task), DEFAULT_BETA) if task is not None else DEFAULT_BETA
+        return self if self.beta >= 0 else dataclasses.replace(self, beta=beta)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "AgentConfig":
-        """Builds a config from a saved dict; unknown keys are an error, not silently dropped."""
+    def from_dict(cls, values: dict[str, Any]) -> AgentConfig:
+        """Builds a config from a saved dict; unknown keys are an error, not silently dropped. A
+        dict saved with one learning rate per optimizer takes them as ``lr`` when they agree."""
+        values = dict(values)
+        rates = {name: values.pop(name) for name in LEARNING_RATES if name in values}
+        if rates:
+            if len(set(rates.values())) != 1 or "lr" in values:
+                raise ValueError(f"this agent config has separate learning rates {rates}; the agent has one lr")
+            values["lr"] = next(iter(rates.values()))
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -70,5 +108,4 @@ def task_domain(task: str) -> str:
 
 def task_defaults(task: str, **overrides: Any) -> AgentConfig:
     """The paper's config for one task (its beta), with any field overridden by keyword."""
-    beta = TASK_BETA.get(task_domain(task), DEFAULT_BETA)
-    return AgentConfig(**{"beta": beta, **overrides})
+    return AgentConfig(**overrides).for_task(task)

@@ -134,7 +134,7 @@ class RepresentationLearner:
         from vibr_learner.agent.sac import adam  # the agent's module imports this one
 
         self.nets = nn.ModuleDict(nets).to(agent.device)
-        self.opt = adam(trained, agent.config.critic_lr, agent.device)
+        self.opt = adam(trained, agent.config.lr, agent.device)
 
     def joint_loss(self, agent: "VIBRSAC", inputs: AuxInputs) -> torch.Tensor | None:
         """The loss added to the critic's before its backward (None: nothing to add)."""

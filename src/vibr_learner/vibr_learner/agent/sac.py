@@ -72,7 +72,7 @@ class VIBRSAC:
                  device: str | torch.device | None = None) -> None:
         if action_dim is None or action_dim < 1:
             raise ValueError(f"action_dim must be a positive int, not {action_dim!r}")
-        self.config = config if config is not None else AgentConfig()
+        self.config = (config if config is not None else AgentConfig()).for_task(None)  # beta < 0: the default
         self.objective = get_objective(self.config.algo)
         if num_views < self.objective.min_views:
             raise ValueError(f"algo {self.config.algo!r} needs at least {self.objective.min_views} "
@@ -120,9 +120,9 @@ class VIBRSAC:
         self.target_entropy = float(cfg.target_entropy if cfg.target_entropy is not None else -self.action_dim)
 
         self._critic_params = [*self.encoder.parameters(), *self.critic.parameters()]
-        self.critic_opt = adam(self._critic_params, cfg.critic_lr, self.device)
-        self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr, self.device)
-        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr, self.device)
+        self.critic_opt = adam(self._critic_params, cfg.lr, self.device)
+        self.actor_opt = adam(self.actor.parameters(), cfg.lr, self.device)
+        self.alpha_opt = adam([self.log_alpha], cfg.lr, self.device)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(cfg.seed)
         self.update_count = 0

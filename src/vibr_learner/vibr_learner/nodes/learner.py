@@ -18,51 +18,39 @@ import threading
 from typing import Any, Callable, Sequence
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from vibr_learner.config import FIELD_NAMES, TrainConfig, build_parser, field_kind, from_mapping, load_yaml
+from vibr_learner.config import FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml, moved_error
 from vibr_learner.own_simulators import isolate_dds, start_simulators, stop_simulators
 from vibr_learner.ros_environment import RosEnvironment
+from vibr_sim import parameters
 
 # Fields a resumed run may change; the others define the run and come from its config.yaml.
 RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "eval_every", "eval_episodes", "eval_domains",
                        "checkpoint_every", "device", "attach", "sims", "step_timeout_s", "max_failures", "progress",
-                       "resume", "quality", "critic_grad_clip"})
+                       "resume", "quality", "agent.critic_grad_clip"})
 SIM_START_TIMEOUT_S = 120.0  # a simulator imports dm_control and sets up EGL before it serves
 
 
 # --- parameters ---------------------------------------------------------------------------
-def declare(node: Node, name: str, value: Any, description: str) -> Any:
-    """Declares one ROS parameter (its value from flags/YAML as the default) and returns its value."""
-    kind = field_kind(name)
-    descriptor = ParameterDescriptor(description=description, dynamic_typing=kind is float)
-    if kind is list and not value:
-        node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
-    else:
-        node.declare_parameter(name, list(value) if kind is list else value, descriptor)
-    got = node.get_parameter_or(name, Parameter(name, value=None)).value
-    return [] if got is None and kind is list else got
-
-
 def configure(node: Node, explicit: dict[str, Any], cuda_available: bool, load_run_config) -> TrainConfig:
     """Flags/YAML (``explicit``) and ROS parameters onto the defaults, or onto a resumed run's config."""
+    # rclpy ignores a parameter nobody declares: an old flat name (-p lr:=..., an old params file) would be lost.
+    moved = sorted(set(getattr(node, "_parameter_overrides", {})) & set(MOVED))
+    if moved:
+        raise moved_error(moved, "ROS parameters")
     resume = explicit.get("resume", "")
     base = load_run_config(resume) if resume else TrainConfig()
     config = from_mapping(explicit, base)
-    helps = {f.name: f.metadata["help"] for f in dataclasses.fields(TrainConfig)}
-    preset = declare(node, "preset", config.preset, helps["preset"])
-    config = dataclasses.replace(config, preset=preset).resolve(cuda_available)
-    values = {name: declare(node, name, getattr(config, name), helps[name]) for name in FIELD_NAMES
-              if name != "preset"}
-    config = from_mapping(values, config)
+    config = parameters.declare(node, config, only=["preset"]).resolve(cuda_available)
+    config = parameters.declare(node, config, only=[name for name in FIELD_NAMES if name != "preset"])
     config.validate()
     if resume:
-        changed = [n for n in FIELD_NAMES if n not in RESUMABLE and getattr(config, n) != getattr(base, n)]
+        changed = [n for n in FIELD_NAMES
+                   if n not in RESUMABLE and parameters.value(config, n) != parameters.value(base, n)]
         if changed:
             raise ValueError(f"cannot change {', '.join(changed)} when resuming {resume} "
                              f"(only {', '.join(sorted(RESUMABLE))} may change)")
@@ -157,7 +145,7 @@ def main(args: list[str] | None = None) -> int:
             trainer.restore()
         elif config.dataset:
             trainer.load_dataset(config.dataset)
-        log.info(f"training {config.algo} on {config.task} from {len(envs)} simulator(s) "
+        log.info(f"training {config.agent.algo} on {config.task} from {len(envs)} simulator(s) "
                  f"[{', '.join(env.name for env in envs)}], K={len(config.observers)}: "
                  f"{budget_text(config, envs[0].action_repeat)}; run dir {run.path}")
 

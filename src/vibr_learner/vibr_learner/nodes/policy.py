@@ -9,19 +9,16 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import rclpy
 import torch
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float64MultiArray, Header
@@ -30,43 +27,68 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
 from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
-from vibr_sim.node_defaults import load_node_defaults
-
-# Every parameter's description; the defaults live in config/policy.yaml.
-PARAMETERS: dict[str, str] = {
-    "policy": "path of the exported policy file (vibr_learner.export); required",
-    "image_topics": "camera image topics (base names, as image_transport's), one per view; one normally, "
-                    "several are joined by header.stamp and ensembled as the learner acts",
-    "image_transport": "raw: sensor_msgs/Image on each topic; compressed: sensor_msgs/CompressedImage (JPEG or "
-                       "PNG) on <topic>/compressed",
-    "control_period_s": "seconds between two actions on camera frames; 0 takes the period the policy was trained "
-                        "at (its metadata), and acts on every frame for a policy that does not record one",
-    "step_info_topic": "vibr_msgs/StepInfo topic of a simulator; while it has a publisher, each image waits "
-                       "for the step info of its stamp (episode start, step index); empty to ignore",
-    "action_topic": "vibr_msgs/ActionCommand output (header.stamp copied from the image)",
-    "command_topic": "std_msgs/Float64MultiArray output, as ros2_control forward command controllers take "
-                     "(<controller>/commands); empty to disable",
-    "image_timeout_s": "watchdog: when no usable image arrived for this long (s), the safe action is published",
-    "watchdog_period_s": "period (s) of the watchdog check; while the camera is silent the safe action is "
-                         "republished at this period",
-    "gap_timeout_s": "the frame stack restarts when more than this (s) passed between two observations",
-    "diagnostics_period_s": "period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics",
-    "latency_window": "number of most recent observations the latency percentiles cover",
-    "num_threads": "torch intra-op threads for inference",
-}
-SAFE_ACTION_DESCRIPTION = ("action (task units, one value per actuator, within the bounds) published by the "
-                           "watchdog and instead of a non-finite policy output; default zeros")
-
+from vibr_sim import parameters
+from vibr_sim.parameters import param
 
 TRANSPORTS = ("raw", "compressed")
-POSITIVE = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s", "diagnostics_period_s", "latency_window",
-            "num_threads")
 
 
-def yaml_defaults() -> dict[str, Any]:
-    """The defaults of config/policy.yaml."""
-    return load_node_defaults("vibr_learner", "policy.yaml", Path(__file__).resolve().parents[2] / "config",
-                              PARAMETERS)
+@dataclass
+class PolicyParameters:
+    """The node's parameters: defaults and descriptions; config/policy.yaml is written from them."""
+
+    YAML_HEADER: ClassVar[str] = (
+        "Defaults of the policy node (vibr_learner policy), written from vibr_learner.nodes.policy.PolicyParameters\n"
+        "by python -m vibr_sim.parameters vibr_learner.nodes.policy:PolicyParameters\n"
+        "src/vibr_learner/config/policy.yaml (tests/test_parameters.py checks it); see docs/deployment.md.\n"
+        "Override any of them with --ros-args -p name:=value or --params-file. Topic names are relative,\n"
+        "so a namespace (-r __ns:=/sim0) or remapping (-r camera_0/image_raw:=/camera/color/image_raw)\n"
+        "applies to them.")
+    POSITIVE: ClassVar[tuple[str, ...]] = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s",
+                                           "diagnostics_period_s", "latency_window", "num_threads")
+
+    policy: str = param("", "path of the exported policy file (vibr_learner.export); required")
+    image_topics: list[str] = param(["camera_0/image_raw"], "camera image topics (base names, as "
+                                    "image_transport's), one per view; one normally, several are joined by "
+                                    "header.stamp and ensembled as the learner acts")
+    image_transport: str = param("raw", "raw: sensor_msgs/Image on each topic; compressed: "
+                                 "sensor_msgs/CompressedImage (JPEG or PNG) on <topic>/compressed")
+    control_period_s: float = param(0.0, "seconds between two actions on camera frames; 0 takes the period the "
+                                    "policy was trained at (its metadata), and acts on every frame for a policy "
+                                    "that does not record one")
+    step_info_topic: str = param("step_info", "vibr_msgs/StepInfo topic of a simulator; while it has a publisher, "
+                                 "each image waits for the step info of its stamp (episode start, step index); "
+                                 "empty to ignore")
+    action_topic: str = param("action", "vibr_msgs/ActionCommand output (header.stamp copied from the image)")
+    command_topic: str = param("forward_command_controller/commands", "std_msgs/Float64MultiArray output, as "
+                               "ros2_control forward command controllers take (<controller>/commands); empty to "
+                               "disable")
+    image_timeout_s: float = param(0.5, "watchdog: when no usable image arrived for this long (s), the safe "
+                                   "action is published")
+    watchdog_period_s: float = param(0.1, "period (s) of the watchdog check; while the camera is silent the safe "
+                                     "action is republished at this period")
+    gap_timeout_s: float = param(0.5, "the frame stack restarts when more than this (s) passed between two "
+                                 "observations")
+    safe_action: list[float] = param([], "action (task units, one value per actuator, within the bounds) "
+                                     "published by the watchdog and instead of a non-finite policy output; "
+                                     "empty: zeros")
+    diagnostics_period_s: float = param(1.0, "period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics")
+    latency_window: int = param(1000, "number of most recent observations the latency percentiles cover")
+    num_threads: int = param(1, "torch intra-op threads for inference")
+
+    def validate(self) -> None:
+        """ValueError naming the first bad parameter."""
+        if not self.policy:
+            raise ValueError("parameter 'policy' (the exported policy file) is required: "
+                             "--ros-args -p policy:=<file>")
+        for name in self.POSITIVE:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"parameter {name!r} must be positive, got {getattr(self, name)!r}")
+        if not self.image_topics:
+            raise ValueError("parameter 'image_topics' must name at least one topic")
+        if self.image_transport not in TRANSPORTS:
+            raise ValueError(f"parameter 'image_transport' must be one of {', '.join(TRANSPORTS)}, "
+                             f"got {self.image_transport!r}")
 
 
 def stamp_ns(header: Header) -> int:
@@ -79,36 +101,19 @@ class PolicyNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
-        defaults = yaml_defaults()
-        for name, description in PARAMETERS.items():
-            self.declare_parameter(name, defaults[name], ParameterDescriptor(description=description))
-        self.declare_parameter("safe_action", Parameter.Type.DOUBLE_ARRAY,
-                               ParameterDescriptor(description=SAFE_ACTION_DESCRIPTION))
-        value = lambda name: self.get_parameter(name).value  # noqa: E731
+        p = parameters.declare(self, PolicyParameters())
+        p.validate()
+        torch.set_num_threads(p.num_threads)
 
-        policy_path = value("policy")
-        if not policy_path:
-            raise ValueError("parameter 'policy' (the exported policy file) is required: "
-                             "--ros-args -p policy:=<file>")
-        for name in POSITIVE:
-            if not value(name) > 0:
-                raise ValueError(f"parameter {name!r} must be positive, got {value(name)!r}")
-        torch.set_num_threads(int(value("num_threads")))
-
-        self.image_topics: list[str] = list(value("image_topics"))
-        if not self.image_topics:
-            raise ValueError("parameter 'image_topics' must name at least one topic")
-        transport = value("image_transport")
-        if transport not in TRANSPORTS:
-            raise ValueError(f"parameter 'image_transport' must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
-        self.image_timeout_s = float(value("image_timeout_s"))
-        policy = load_policy(policy_path)
-        self.server = PolicyServer(policy, gap_timeout_s=float(value("gap_timeout_s")),
-                                   safe_action=self._safe_action_parameter(),
+        self.image_topics: list[str] = list(p.image_topics)
+        transport = p.image_transport
+        self.image_timeout_s = p.image_timeout_s
+        policy = load_policy(p.policy)
+        self.server = PolicyServer(policy, gap_timeout_s=p.gap_timeout_s, safe_action=p.safe_action or None,
                                    control_period_s=self._control_period(policy.control_period_s,
-                                                                         float(value("control_period_s"))))
+                                                                         p.control_period_s))
         self.joiner = ObservationJoiner(len(self.image_topics))
-        self.latency = LatencyStats(int(value("latency_window")))
+        self.latency = LatencyStats(p.latency_window)
         self.counts = {"images": 0, "images_rejected": 0, "actions": 0, "safe_actions_watchdog": 0,
                        "answers_repeated": 0}
         self._rejected: set[tuple[str, str]] = set()
@@ -120,8 +125,8 @@ class PolicyNode(Node):
         self._beside_simulator = False  # an observation carried a simulator's step mark
         self._failures_reported = 0
 
-        self.action_pub = self.create_publisher(ActionCommand, value("action_topic"), 10)
-        command_topic = value("command_topic")
+        self.action_pub = self.create_publisher(ActionCommand, p.action_topic, 10)
+        command_topic = p.command_topic
         self.command_pub = self.create_publisher(Float64MultiArray, command_topic, 10) if command_topic else None
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for view, topic in enumerate(self.image_topics):
@@ -131,11 +136,11 @@ class PolicyNode(Node):
             self.create_subscription(msg_type, topic, lambda msg, v=view, t=topic: self._on_image(v, t, msg),
                                      qos_profile_sensor_data)
             self.image_topics[view] = topic
-        step_info_topic = value("step_info_topic")
+        step_info_topic = p.step_info_topic
         self.step_info_sub = (self.create_subscription(StepInfo, step_info_topic, self._on_step_info, 10)
                               if step_info_topic else None)
-        self.create_timer(float(value("watchdog_period_s")), self._watchdog)
-        self.create_timer(float(value("diagnostics_period_s")), self._publish_diagnostics)
+        self.create_timer(p.watchdog_period_s, self._watchdog)
+        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         meta = self.server.policy.metadata
         pacer = self.server.pacer
         pace = f"acting every {pacer.period_s * 1e3:g} ms on the newest frame" if pacer else "acting on every frame"
@@ -163,13 +168,6 @@ class PolicyNode(Node):
                 f"control_period_s {requested:g} s differs from the {trained:g} s the policy was trained at: its "
                 f"frame stack will hold frames {requested / trained:.2f}x as far apart as in training")
         return requested
-
-    def _safe_action_parameter(self) -> list[float] | None:
-        """The ``safe_action`` parameter, None when it was not given (zeros then)."""
-        try:
-            return list(self.get_parameter("safe_action").value)
-        except ParameterUninitializedException:
-            return None
 
     # --- inputs -------------------------------------------------------------------------------
 

@@ -13,12 +13,11 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import rclpy
-import yaml
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -28,31 +27,49 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_learner.episodes import (ACTION_TOPIC, IMAGE_CODECS, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder,
                                    camera_topic)
-from vibr_sim.node_defaults import load_node_defaults
+from vibr_sim import parameters
+from vibr_sim.parameters import param
 
-# Every parameter's description; the defaults live in config/record.yaml.
-PARAMETERS: dict[str, str] = {
-    "output": "folder the MCAP files are written to, one file per episode (created if missing)",
-    "cameras": "number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw",
-    "compression": "camera images as recorded: none (sensor_msgs/Image as sent), jpeg or png "
-                   "(sensor_msgs/CompressedImage on camera_<k>/image_raw/compressed, as image_transport sends them)",
-    "jpeg_quality": "JPEG quality 1..100 when compression is jpeg",
-    "record_action": "also record the action topic (vibr_msgs/ActionCommand); needed to train from the files",
-    "seed": "seed of the simulator, written to each file's metadata record; -1 when unknown",
-    "prefix": "file name prefix; empty for rec-<UTC start time>-",
-    "chunk_size": "bytes of messages per zstd-compressed chunk; a crash loses at most the open chunk",
-    "queue_depth": "depth of every subscription's queue (images keep sensor-data QoS: best effort)",
-    "max_buffered_stamps": "stamps whose messages wait for their step_info before being written anyway",
-    "linger_s": "an episode's file is finished this long (s) after its last step arrived (or when the next "
-                "episode starts), so messages still on their way get in",
-    "stats_period_s": "period (s) of the log line with what was written and what is missing; 0 disables",
-}
+@dataclass
+class RecordParameters:
+    """The node's parameters: defaults and descriptions; config/record.yaml is written from them."""
 
+    YAML_HEADER: ClassVar[str] = (
+        "Defaults of the recorder node (vibr_learner record), written from\n"
+        "vibr_learner.nodes.recorder.RecordParameters by python -m vibr_sim.parameters\n"
+        "vibr_learner.nodes.recorder:RecordParameters src/vibr_learner/config/record.yaml\n"
+        "(tests/test_parameters.py checks it); see docs/data.md. Override any of them with --ros-args\n"
+        "-p name:=value or --params-file. Topic names are relative, so a namespace (-r __ns:=/sim0)\n"
+        "applies to them.")
 
-def record_defaults() -> dict[str, Any]:
-    """The defaults of config/record.yaml."""
-    return load_node_defaults("vibr_learner", "record.yaml", Path(__file__).resolve().parents[2] / "config",
-                              PARAMETERS)
+    output: str = param("episodes", "folder the MCAP files are written to, one file per episode (created if "
+                        "missing)")
+    cameras: int = param(2, "number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw")
+    compression: str = param("none", "camera images as recorded: none (sensor_msgs/Image as sent), jpeg or png "
+                             "(sensor_msgs/CompressedImage on camera_<k>/image_raw/compressed, as image_transport "
+                             "sends them)")
+    jpeg_quality: int = param(90, "JPEG quality 1..100 when compression is jpeg")
+    record_action: bool = param(True, "also record the action topic (vibr_msgs/ActionCommand); needed to train "
+                                "from the files")
+    seed: int = param(-1, "seed of the simulator, written to each file's metadata record; -1 when unknown")
+    prefix: str = param("", "file name prefix; empty for rec-<UTC start time>-")
+    chunk_size: int = param(1_048_576, "bytes of messages per zstd-compressed chunk; a crash loses at most the "
+                            "open chunk")
+    queue_depth: int = param(100, "depth of every subscription's queue (images keep sensor-data QoS: best effort)")
+    max_buffered_stamps: int = param(64, "stamps whose messages wait for their step_info before being written "
+                                     "anyway")
+    linger_s: float = param(1.0, "an episode's file is finished this long (s) after its last step arrived (or "
+                            "when the next episode starts), so messages still on their way get in")
+    stats_period_s: float = param(5.0, "period (s) of the log line with what was written and what is missing; "
+                                  "0 disables")
+
+    def validate(self) -> None:
+        """ValueError naming the first bad parameter (the recorder checks the others)."""
+        if self.cameras < 1:
+            raise ValueError(f"parameter 'cameras' must be at least 1, got {self.cameras}")
+        if self.compression not in ("none", *IMAGE_CODECS):
+            raise ValueError(f"parameter 'compression' must be one of none, {', '.join(IMAGE_CODECS)}, "
+                             f"got {self.compression!r}")
 
 
 class RecorderNode(Node):
@@ -60,40 +77,30 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
-        defaults = record_defaults()
-        for name, description in PARAMETERS.items():
-            self.declare_parameter(name, defaults[name], ParameterDescriptor(description=description))
-        value = lambda name: self.get_parameter(name).value  # noqa: E731
-        cameras = int(value("cameras"))
-        if cameras < 1:
-            raise ValueError(f"parameter 'cameras' must be at least 1, got {cameras}")
-        seed = int(value("seed"))
-        compression = value("compression")
-        if compression not in ("none", *IMAGE_CODECS):
-            raise ValueError(f"parameter 'compression' must be one of none, {', '.join(IMAGE_CODECS)}, "
-                             f"got {compression!r}")
+        p = parameters.declare(self, RecordParameters())
+        p.validate()
+        cameras, compression = p.cameras, p.compression
         self.recorder = EpisodeRecorder(
-            Path(value("output")).expanduser(), num_views=cameras, namespace=self.get_namespace(),
-            seed=None if seed < 0 else seed, prefix=value("prefix") or None, chunk_size=int(value("chunk_size")),
-            max_buffered_stamps=int(value("max_buffered_stamps")), linger_s=float(value("linger_s")),
-            record_action=bool(value("record_action")),
-            image_codec=None if compression == "none" else compression, jpeg_quality=int(value("jpeg_quality")))
+            Path(p.output).expanduser(), num_views=cameras, namespace=self.get_namespace(),
+            seed=None if p.seed < 0 else p.seed, prefix=p.prefix or None, chunk_size=p.chunk_size,
+            max_buffered_stamps=p.max_buffered_stamps, linger_s=p.linger_s, record_action=p.record_action,
+            image_codec=None if compression == "none" else compression, jpeg_quality=p.jpeg_quality)
         self.rejected = 0
         self._files_reported = 0
-        depth = int(value("queue_depth"))
+        depth = p.queue_depth
         images_qos = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
                                 reliability=qos_profile_sensor_data.reliability,
                                 durability=qos_profile_sensor_data.durability)
         topics: list[tuple[str, type, QoSProfile | int]] = [
             (camera_topic(k), Image, images_qos) for k in range(cameras)]
         topics += [(JOINT_STATES_TOPIC, JointState, depth), (STEP_INFO_TOPIC, StepInfo, depth)]
-        if value("record_action"):
+        if p.record_action:
             topics.append((ACTION_TOPIC, ActionCommand, depth))
         for relative, msg_type, qos in topics:
             self.create_subscription(msg_type, relative, lambda data, info, r=relative: self._on_message(r, data, info),
                                      qos, raw=True)
         self.create_timer(0.1, self._poll)
-        period = float(value("stats_period_s"))
+        period = p.stats_period_s
         if period > 0:
             self.create_timer(period, self._log_stats)
         saved = {"none": "raw", "jpeg": f"as JPEG (quality {self.recorder.jpeg_quality})", "png": "as PNG"}

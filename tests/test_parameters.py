@@ -1,0 +1,141 @@
+"""Each node's parameters come from one dataclass: its installed YAML file is written from it,
+ROS declares exactly its fields with their descriptions, and train's nested agent parameters keep
+one spelling (``agent.lr``) as flag, YAML key and ROS parameter, while the old flat names are told
+their new ones and an old run directory still resumes."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from pathlib import Path
+
+import pytest
+import yaml
+
+from vibr_sim import parameters
+
+REPO = Path(__file__).resolve().parents[1]
+NODES = {  # dataclass -> the YAML file installed to share/<package>/config/
+    "vibr_sim.node:SimParameters": "src/vibr_sim/config/sim.yaml",
+    "vibr_learner.nodes.policy:PolicyParameters": "src/vibr_learner/config/policy.yaml",
+    "vibr_learner.nodes.recorder:RecordParameters": "src/vibr_learner/config/record.yaml",
+    "vibr_learner.config:TrainConfig": "src/vibr_learner/config/train.yaml",
+}
+
+
+def load(path: str) -> type:
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+@pytest.mark.parametrize("dataclass_path", NODES)
+def test_the_installed_yaml_is_written_from_the_dataclass(dataclass_path):
+    cls, path = load(dataclass_path), REPO / NODES[dataclass_path]
+    assert path.read_text() == parameters.render_yaml(cls(), cls.YAML_HEADER), (
+        f"{path} differs from {dataclass_path}: python -m vibr_sim.parameters {dataclass_path} {NODES[dataclass_path]}")
+    # What ROS reads from it (nested mappings as dotted names) is every default, nothing else.
+    values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
+    assert parameters.replace(cls(), values) == cls()
+    unset = {s.name for s in parameters.specs(cls) if s.default is None or s.default == []}
+    assert set(parameters.flatten(values)) == set(parameters.names(cls)) - unset
+
+
+def test_a_nested_dataclass_is_dotted_parameters():
+    from vibr_learner.config import TrainConfig
+
+    config = parameters.replace(TrainConfig(), {"agent": {"lr": 1e-3}, "agent.tau": "0.01", "steps": 4.0})
+    assert (config.agent.lr, config.agent.tau, config.steps) == (1e-3, 0.01, 4)
+    assert parameters.to_mapping(config)["agent"]["lr"] == 1e-3
+    assert "seed" not in parameters.to_mapping(config)["agent"]  # internal: train sets it from the run's seed
+    with pytest.raises(ValueError, match="unknown parameter 'agent.lrr'"):
+        parameters.replace(TrainConfig(), {"agent.lrr": 1})
+    with pytest.raises(ValueError, match="'agent.hidden_dim': cannot read 2.5 as int"):
+        parameters.replace(TrainConfig(), {"agent.hidden_dim": 2.5})
+    with pytest.raises(ValueError, match=r"agent.tau=2.0: must be in \(0, 1\]"):
+        parameters.replace(TrainConfig(), {"agent.tau": 2.0})
+
+
+def test_ros_declares_every_field_with_its_description_and_takes_overrides():
+    import rclpy
+    from rclpy.node import Node
+
+    from vibr_learner.config import TrainConfig
+    from vibr_sim.node import SimParameters
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["--ros-args", "-p", "agent.lr:=0.001", "-p", "agent.hidden_dim:=64",
+                                      "-p", "rate_hz:=10", "-p", "cameras:=[1, 0]"])
+    try:
+        node = Node("parameters_test", context=context)
+        own = set(node.list_parameters([], 0).names)  # rclpy's (use_sim_time, ...)
+        config = parameters.declare(node, TrainConfig())
+        sim = parameters.declare(node, SimParameters(), only=["rate_hz", "cameras"], read_only=True)
+        assert (config.agent.lr, config.agent.hidden_dim, config.steps, config.attach) == (1e-3, 64, None, [])
+        assert (sim.rate_hz, sim.cameras) == (10.0, [1, 0])  # an integer given for a float parameter
+        declared = set(node.list_parameters([], 0).names) - own
+        assert declared == set(parameters.names(TrainConfig)) | {"rate_hz", "cameras"}
+        described = node.describe_parameter("agent.lr")
+        assert described.description.startswith("Adam learning rate") and not described.read_only
+        assert node.describe_parameter("rate_hz").read_only
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_old_flat_agent_names_are_told_their_new_ones(tmp_path, capsys):
+    from vibr_learner.config import load_yaml, parse_args
+
+    old = tmp_path / "old.yaml"
+    old.write_text("lr: 0.001\nhidden_dim: 64\nsteps: 10\n")
+    with pytest.raises(ValueError, match=r"lr -> agent.lr, hidden_dim -> agent.hidden_dim.*agent: \{lr: \.\.\."):
+        load_yaml(old)
+    for flag in (["--algo", "drq"], ["--lr", "0.001"], ["--no-target-encoder"]):
+        with pytest.raises(SystemExit):
+            parse_args(flag)
+        err = capsys.readouterr().err
+        name = flag[0].removeprefix("--").removeprefix("no-").replace("-", "_")
+        assert f"{name} -> agent.{name}" in err and f"--agent.{name.replace('_', '-')}" in err, err
+
+
+def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_path):
+    """A run written before the agent's parameters nested: its config.yaml is flat and its
+    checkpoint's agent config has one learning rate per optimizer."""
+    from vibr_learner.agent import VIBRSAC
+    from vibr_learner.checkpoint import load_checkpoint, save_checkpoint
+    from vibr_learner.config import from_mapping
+    from vibr_learner.run_dir import RunDir
+    from vibr_learner.training import Trainer
+    from vibr_sim.world import World
+
+    values = dict(steps=40, initial_steps=20, updates_per_step=0.1, batch_size=4, replay_capacity=200, eval_every=0,
+                  eval_episodes=1, checkpoint_every=20, eval_domains=[], image_size=32, progress=False, device="cpu",
+                  seed=3, agent={"algo": "drq", "hidden_dim": 16, "lr": 1e-3})
+    config = from_mapping(values).resolve(False)
+    run = RunDir(tmp_path / "run")
+    with World("cartpole_swingup", ["C0", "C2"], image_size=32, seed=3) as world:
+        Trainer(dataclasses.replace(config, steps=20), [world], run).train()
+        run.save_config(config)
+        run.close()
+        # Rewrite both into the layout of before: flat names, actor/critic/alpha learning rates.
+        flat = {**{k: v for k, v in config.to_dict().items() if k != "agent"},
+                "algo": "drq", "hidden_dim": 16, "lr": 1e-3, "beta": -1.0, "tau": 5e-3}
+        run.config_path.write_text(yaml.safe_dump(flat))
+        path = run.checkpoint_path(run.checkpoint_steps()[0])
+        state = load_checkpoint(path)
+        for holder in (state["agent"]["config"], state["agent_config"]):
+            lr = holder.pop("lr")
+            holder.update(actor_lr=lr, critic_lr=lr, alpha_lr=lr)
+        save_checkpoint(path, state)
+
+        resumed_config = RunDir(tmp_path / "run").load_config()
+        assert (resumed_config.agent.algo, resumed_config.agent.hidden_dim, resumed_config.agent.lr) == (
+            "drq", 16, 1e-3)
+        assert resumed_config == config
+        resumed = Trainer(resumed_config, [world], RunDir(tmp_path / "run"))
+        assert resumed.restore() == 20
+        assert VIBRSAC.from_state_dict(load_checkpoint(path)["agent"]).config.lr == 1e-3
+        assert resumed.train()["steps"] == 40
+
+    state["agent"]["config"]["critic_lr"] = 3e-4
+    with pytest.raises(ValueError, match="separate learning rates"):
+        VIBRSAC.from_state_dict(state["agent"])
