@@ -41,7 +41,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from vibr_learner.config import PRESETS, TrainConfig
+from vibr_learner.config import PRESETS, from_mapping
 from vibr_learner.run_dir import RunDir
 from vibr_learner.training import Trainer  # before the World renders (see training.py on triton)
 
@@ -52,11 +52,11 @@ TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / 
 # steps, initial random steps, updates per step after them, batch, precision of each regime.
 REGIMES: dict[str, dict[str, object]] = {
     "train": {"steps": 600, "initial_steps": 200, "updates_per_step": PRESETS["cpu"]["updates_per_step"],
-              "batch_size": PRESETS["cpu"]["batch_size"], "precision": "fp32"},
+              "batch_size": PRESETS["cpu"]["batch_size"], "agent.precision": "fp32"},
     "paper": {"steps": 100, "initial_steps": 40, "updates_per_step": PRESETS["paper"]["updates_per_step"],
-              "batch_size": PRESETS["paper"]["batch_size"], "precision": "bf16"},
-    "light": {"steps": 500, "initial_steps": 250, "updates_per_step": 0.1, "batch_size": 32, "precision": "fp32"},
-    "collect": {"steps": 500, "initial_steps": 500, "updates_per_step": 0.0, "batch_size": 32, "precision": "fp32"},
+              "batch_size": PRESETS["paper"]["batch_size"], "agent.precision": "bf16"},
+    "light": {"steps": 500, "initial_steps": 250, "updates_per_step": 0.1, "batch_size": 32, "agent.precision": "fp32"},
+    "collect": {"steps": 500, "initial_steps": 500, "updates_per_step": 0.0, "batch_size": 32, "agent.precision": "fp32"},
 }
 SIMS = (1, 2, 4)  # own simulators of the sims regime
 SIM_STEPS = 1000  # its steps per simulator
@@ -74,7 +74,7 @@ def settings(args: argparse.Namespace, regime: str) -> dict:
 def run_inprocess(values: dict, out: Path) -> dict:
     from vibr_sim.world import World
 
-    config = TrainConfig(**values).resolve(cuda_available=False)
+    config = from_mapping(values).resolve(cuda_available=False)
     with World(config.task, config.observers, image_size=config.image_size, seed=config.seed) as world:
         return Trainer(config, [world], RunDir(out), log=lambda m: None).train()
 

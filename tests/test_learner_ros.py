@@ -146,7 +146,7 @@ def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_impor
     start_sim(processes, ros_env, ["-r", "__ns:=/reacher", "-p", "task:=reacher_easy", "-p", "observers:=[C0, C1]"])
     run = tmp_path / "run"
     proc = processes.python([str(PEERS / "learner_modules.py"), *COMMON, "--attach", "reacher", "--run-dir", str(run),
-                             "--steps", "30", "--initial-steps", "20", "--hidden-dim", "32", "--eval-domains"],
+                             "--steps", "30", "--initial-steps", "20", "--agent.hidden-dim", "32", "--eval-domains"],
                             env=ros_env)  # no evaluation: the last flag leaves eval_domains empty
     out, _ = proc.communicate(timeout=120)
     result = json.loads(out.strip().splitlines()[-1])
@@ -265,13 +265,13 @@ def test_ros_parameters_override_flags_and_the_params_file(ros_env):
 
 
 def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):
-    from vibr_learner.config import TrainConfig
+    from vibr_learner.config import from_mapping
     from vibr_learner.run_dir import RunDir
 
-    RunDir(tmp_path).save_config(TrainConfig(algo="drq").resolve(False))
+    RunDir(tmp_path).save_config(from_mapping({"agent.algo": "drq"}).resolve(False))
     assert _configure(["--resume", str(tmp_path), "--steps", "99"]).steps == 99
-    assert _configure(["--resume", str(tmp_path)]).algo == "drq"
-    with pytest.raises(ValueError, match="cannot change algo"):
-        _configure(["--resume", str(tmp_path), "--algo", "vibr"])
+    assert _configure(["--resume", str(tmp_path)]).agent.algo == "drq"
+    with pytest.raises(ValueError, match="cannot change agent.algo"):
+        _configure(["--resume", str(tmp_path), "--agent.algo", "vibr"])
     with pytest.raises(ValueError, match="cannot change batch_size"):
         _configure(["--resume", str(tmp_path), "--ros-args", "-p", "batch_size:=3"])

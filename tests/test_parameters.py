@@ -139,3 +139,30 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
     state["agent"]["config"]["critic_lr"] = 3e-4
     with pytest.raises(ValueError, match="separate learning rates"):
         VIBRSAC.from_state_dict(state["agent"])
+
+
+def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones():
+    import rclpy
+    from rclpy.node import Node
+
+    from vibr_learner.nodes.learner import configure, split_argv
+    from vibr_learner.run_dir import RunDir
+
+    def configured(argv: list[str]):
+        explicit, full = split_argv(argv)
+        context = rclpy.Context()
+        rclpy.init(args=full, context=context)
+        node = Node("learner", context=context)
+        try:
+            return configure(node, explicit, False, lambda d: RunDir(d).load_config())
+        finally:
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+
+    config = configured(["--agent.tau", "0.01", "--ros-args", "--params-file", str(REPO / NODES[
+        "vibr_learner.config:TrainConfig"]), "-p", "agent.lr:=0.001", "-p", "agent.algo:=drq"])
+    # ROS parameters, the params file's nested agent: mapping among them, come after the flags.
+    assert (config.agent.lr, config.agent.algo, config.agent.tau, config.agent.hidden_dim) == (1e-3, "drq", 5e-3, 512)
+    assert configured(["--agent.tau", "0.01"]).agent.tau == 0.01
+    with pytest.raises(ValueError, match="ROS parameters: .*lr -> agent.lr"):
+        configured(["--ros-args", "-p", "lr:=0.001"])

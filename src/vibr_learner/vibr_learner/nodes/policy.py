@@ -145,7 +145,7 @@ class PolicyNode(Node):
         pacer = self.server.pacer
         pace = f"acting every {pacer.period_s * 1e3:g} ms on the newest frame" if pacer else "acting on every frame"
         self.get_logger().info(
-            f"serving {policy_path} (task {meta.get('task')}, image {self.server.policy.image_size}, "
+            f"serving {p.policy} (task {meta.get('task')}, image {self.server.policy.image_size}, "
             f"frame stack {self.server.policy.frame_stack}) from {', '.join(self.image_topics)} ({transport}); "
             f"{pace} (every step beside a simulator)")
 
