@@ -32,7 +32,7 @@ import json
 import math
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,7 @@ from tqdm import tqdm
 
 from experiments.results_doc import REPO, RESULTS_MD, update_section
 from vibr_learner import evaluation as ev
+from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, init_weights, sample_action
 from vibr_learner.agent.objectives import CriticTerms, get_objective
 from vibr_learner.run_dir import write_text_atomic
@@ -59,21 +60,21 @@ TRAIN_DOMAINS = ("C0", "C2")
 ALGOS = ("vibr", "erm", "drq")
 
 
+def vector_agent() -> AgentConfig:
+    """The image agent's hyperparameters, sized for 2-D control from 10-D vectors (its own values
+    of the image agent's settings, not new settings); ``algo`` comes per run."""
+    return AgentConfig(gamma=0.95, lr=1e-3, tau=0.01, hidden_dim=64, feature_dim=16, init_temperature=0.1, beta=1.0)
+
+
 @dataclass(frozen=True)
 class Config:
-    """Budget and hyperparameters of one training run."""
+    """Budget of one training run, the agent's hyperparameters and the MLP encoder's width."""
 
     steps: int = 1500  # environment steps (37.5 episodes)
     initial_steps: int = 300  # random actions before the first update
     batch_size: int = 128
-    gamma: float = 0.95
-    lr: float = 1e-3
-    tau: float = 0.01
-    hidden_dim: int = 64
-    repr_dim: int = 64
-    feature_dim: int = 16
-    init_temperature: float = 0.1
-    beta: float = 1.0  # VIBR's variance penalty (ignored by erm and drq)
+    agent: AgentConfig = field(default_factory=vector_agent)
+    repr_dim: int = 64  # the MLP encoder's output (the image agent's conv stack has its own)
     eval_every: int = 300
     eval_episodes: int = 20  # per domain, each with its own held-out observer
 
@@ -127,17 +128,17 @@ class VectorVIBRSAC(nn.Module):
     def __init__(self, obs_dim: int, algo: str, cfg: Config, seed: int) -> None:
         super().__init__()
         torch.manual_seed(seed)
-        self.cfg = cfg
+        self.cfg = a = cfg.agent
         self.objective = get_objective(algo)
         self.encoder = nn.Sequential(nn.Linear(obs_dim, cfg.repr_dim), nn.ReLU())
         self.encoder.apply(init_weights)
-        self.actor = Actor(cfg.repr_dim, ACTION_DIM, cfg.feature_dim, cfg.hidden_dim, -10.0, 2.0)
-        self.critic = Critic(cfg.repr_dim, ACTION_DIM, cfg.feature_dim, cfg.hidden_dim)
+        self.actor = Actor(cfg.repr_dim, ACTION_DIM, a.feature_dim, a.hidden_dim, a.log_std_min, a.log_std_max)
+        self.critic = Critic(cfg.repr_dim, ACTION_DIM, a.feature_dim, a.hidden_dim)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature)))
-        self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(a.init_temperature)))
+        self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=a.lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=a.lr)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=a.lr)
         self.heads = [*self.critic.q1.parameters(), *self.critic.q2.parameters()]
 
     def sample(self, rep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -170,7 +171,7 @@ class VectorVIBRSAC(nn.Module):
         q = self.critic.heads(features, action.repeat_interleave(k, dim=0))
         terms = CriticTerms(q=q.view(2, b, k).transpose(1, 2), target=target.t(),
                             features=features.view(b, k, -1).transpose(0, 1))
-        critic_loss = self.objective.loss(terms, self.cfg.beta, 1.0)
+        critic_loss = self.objective.loss(terms, self.cfg.beta, self.cfg.fm_weight)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
