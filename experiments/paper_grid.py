@@ -42,7 +42,7 @@ import yaml
 from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
-from vibr_sim.parameters import nest
+from vibr_params import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
 EVALUATE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "evaluate"

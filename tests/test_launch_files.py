@@ -25,7 +25,7 @@ def declared_parameters(pkg: str, exe: str) -> dict[str, type]:
     """The parameters a node declares, with their types (from the node's parameter dataclass)."""
     import importlib
 
-    from vibr_sim import parameters
+    import vibr_params
 
     tables = {("vibr_sim", "sim"): "vibr_sim.node:SimParameters",
               ("vibr_learner", "policy"): "vibr_learner.nodes.policy:PolicyParameters",
@@ -33,7 +33,7 @@ def declared_parameters(pkg: str, exe: str) -> dict[str, type]:
               ("vibr_learner", "train"): "vibr_learner.config:TrainConfig"}
     assert (pkg, exe) in tables, f"no table of the parameters of {pkg} {exe}: add it to this test"
     module, _, name = tables[pkg, exe].partition(":")
-    return {s.name: s.kind for s in parameters.specs(getattr(importlib.import_module(module), name))}
+    return {s.name: s.kind for s in vibr_params.specs(getattr(importlib.import_module(module), name))}
 
 
 def substitute(text: Any, args: dict[str, str]) -> Any:

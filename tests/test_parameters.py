@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from vibr_sim import parameters
+import vibr_params
 
 REPO = Path(__file__).resolve().parents[1]
 NODES = {  # dataclass -> the YAML file installed to share/<package>/config/
@@ -31,28 +31,28 @@ def load(path: str) -> type:
 @pytest.mark.parametrize("dataclass_path", NODES)
 def test_the_installed_yaml_is_written_from_the_dataclass(dataclass_path):
     cls, path = load(dataclass_path), REPO / NODES[dataclass_path]
-    assert path.read_text() == parameters.render_yaml(cls(), cls.YAML_HEADER), (
-        f"{path} differs from {dataclass_path}: python -m vibr_sim.parameters {dataclass_path} {NODES[dataclass_path]}")
+    assert path.read_text() == vibr_params.render_yaml(cls(), cls.YAML_HEADER), (
+        f"{path} differs from {dataclass_path}: python -m vibr_params {dataclass_path} {NODES[dataclass_path]}")
     # What ROS reads from it (nested mappings as dotted names) is every default, nothing else.
     values = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
-    assert parameters.replace(cls(), values) == cls()
-    unset = {s.name for s in parameters.specs(cls) if s.default is None or s.default == []}
-    assert set(parameters.flatten(values)) == set(parameters.names(cls)) - unset
+    assert vibr_params.replace(cls(), values) == cls()
+    unset = {s.name for s in vibr_params.specs(cls) if s.default is None or s.default == []}
+    assert set(vibr_params.flatten(values)) == set(vibr_params.names(cls)) - unset
 
 
 def test_a_nested_dataclass_is_dotted_parameters():
     from vibr_learner.config import TrainConfig
 
-    config = parameters.replace(TrainConfig(), {"agent": {"lr": 1e-3}, "agent.tau": "0.01", "steps": 4.0})
+    config = vibr_params.replace(TrainConfig(), {"agent": {"lr": 1e-3}, "agent.tau": "0.01", "steps": 4.0})
     assert (config.agent.lr, config.agent.tau, config.steps) == (1e-3, 0.01, 4)
-    assert parameters.to_mapping(config)["agent"]["lr"] == 1e-3
-    assert "seed" not in parameters.to_mapping(config)["agent"]  # internal: train sets it from the run's seed
+    assert vibr_params.to_mapping(config)["agent"]["lr"] == 1e-3
+    assert "seed" not in vibr_params.to_mapping(config)["agent"]  # internal: train sets it from the run's seed
     with pytest.raises(ValueError, match="unknown parameter 'agent.lrr'"):
-        parameters.replace(TrainConfig(), {"agent.lrr": 1})
+        vibr_params.replace(TrainConfig(), {"agent.lrr": 1})
     with pytest.raises(ValueError, match="'agent.hidden_dim': cannot read 2.5 as int"):
-        parameters.replace(TrainConfig(), {"agent.hidden_dim": 2.5})
+        vibr_params.replace(TrainConfig(), {"agent.hidden_dim": 2.5})
     with pytest.raises(ValueError, match=r"agent.tau=2.0: must be in \(0, 1\]"):
-        parameters.replace(TrainConfig(), {"agent.tau": 2.0})
+        vibr_params.replace(TrainConfig(), {"agent.tau": 2.0})
 
 
 def test_ros_declares_every_field_with_its_description_and_takes_overrides():
@@ -64,16 +64,21 @@ def test_ros_declares_every_field_with_its_description_and_takes_overrides():
 
     context = rclpy.Context()
     rclpy.init(context=context, args=["--ros-args", "-p", "agent.lr:=0.001", "-p", "agent.hidden_dim:=64",
-                                      "-p", "rate_hz:=10", "-p", "cameras:=[1, 0]"])
+                                      "-p", "agent.tau:=1", "-p", "rate_hz:=10.0", "-p", "cameras:=[1, 0]",
+                                      "-p", "republish_period_s:=2"])
     try:
         node = Node("parameters_test", context=context)
         own = set(node.list_parameters([], 0).names)  # rclpy's (use_sim_time, ...)
-        config = parameters.declare(node, TrainConfig())
-        sim = parameters.declare(node, SimParameters(), only=["rate_hz", "cameras"], read_only=True)
+        config = vibr_params.declare(node, TrainConfig(), int_as_float=True)
+        sim = vibr_params.declare(node, SimParameters(), only=["rate_hz", "cameras"], read_only=True)
         assert (config.agent.lr, config.agent.hidden_dim, config.steps, config.attach) == (1e-3, 64, None, [])
-        assert (sim.rate_hz, sim.cameras) == (10.0, [1, 0])  # an integer given for a float parameter
+        assert config.agent.tau == 1.0 and isinstance(config.agent.tau, float)  # an integer for a float
+        assert (sim.rate_hz, sim.cameras) == (10.0, [1, 0])
+        with pytest.raises(Exception, match="republish_period_s"):  # ROS's own typing: no integer for a double
+            vibr_params.declare(node, SimParameters(), only=["republish_period_s"])
         declared = set(node.list_parameters([], 0).names) - own
-        assert declared == set(parameters.names(TrainConfig)) | {"rate_hz", "cameras"}
+        assert declared >= set(vibr_params.names(TrainConfig)) | {"rate_hz", "cameras"}
+        assert declared - set(vibr_params.names(TrainConfig)) <= {"rate_hz", "cameras", "republish_period_s"}
         described = node.describe_parameter("agent.lr")
         assert described.description.startswith("Adam learning rate") and not described.read_only
         assert node.describe_parameter("rate_hz").read_only

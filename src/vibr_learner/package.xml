@@ -15,6 +15,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>vibr_msgs</exec_depend>
+  <exec_depend>vibr_params</exec_depend>
   <exec_depend>vibr_sim</exec_depend>
   <!-- Python dependencies (torch, mcap, mcap-ros2-support, rliable, matplotlib, tensorboard, tqdm)
        come pinned from ros_ws/requirements.txt. -->

@@ -14,6 +14,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>vibr_msgs</exec_depend>
+  <exec_depend>vibr_params</exec_depend>
   <!-- Python dependencies (dm_control, mujoco, numpy, opencv, scikit-video, scikit-image)
        come pinned from ros_ws/requirements.txt. -->
 

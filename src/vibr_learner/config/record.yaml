@@ -1,5 +1,5 @@
 # Defaults of the recorder node (vibr_learner record), written from
-# vibr_learner.nodes.recorder.RecordParameters by python -m vibr_sim.parameters
+# vibr_learner.nodes.recorder.RecordParameters by python -m vibr_params
 # vibr_learner.nodes.recorder:RecordParameters src/vibr_learner/config/record.yaml
 # (tests/test_parameters.py checks it); see docs/data.md. Override any of them with --ros-args
 # -p name:=value or --params-file. Topic names are relative, so a namespace (-r __ns:=/sim0)

@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
 from vibr_learner.agent.config import AgentConfig
-from vibr_sim import parameters
-from vibr_sim.parameters import param
+import vibr_params
+from vibr_params import param
 
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
@@ -105,7 +105,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raises ValueError naming the first bad field."""
-        parameters.check_choices(self)
+        vibr_params.check_choices(self)
         self.agent.validate()
         if not self.observers:
             raise ValueError("observers: at least one observer is needed")
@@ -127,16 +127,16 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The parameters, the agent's nested under ``agent``: what a run's config.yaml holds."""
-        return parameters.to_mapping(self)
+        return vibr_params.to_mapping(self)
 
 
-FIELD_NAMES: tuple[str, ...] = parameters.names(TrainConfig)
+FIELD_NAMES: tuple[str, ...] = vibr_params.names(TrainConfig)
 # train parameters that moved under ``agent`` (``lr`` -> ``agent.lr``): a run directory written
 # before keeps resuming; a user's file, flag or ROS parameter of the old name gets told the new one.
 MOVED: dict[str, str] = {name: f"agent.{name}" for name in ("algo", "beta", "lr", "tau", "target_encoder",
                                                               "hidden_dim", "critic_grad_clip", "precision")}
 TrainConfig.YAML_HEADER = """Defaults of the learner node (ros2 run vibr_learner train), one per parameter of
-vibr_learner.config.TrainConfig, written by python -m vibr_sim.parameters
+vibr_learner.config.TrainConfig, written by python -m vibr_params
 vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
 Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
 Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
@@ -147,7 +147,7 @@ presets: """ + "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.i
 
 def field_kind(name: str) -> type:
     """The type of a parameter: int, float, str, bool or list."""
-    return parameters.spec(TrainConfig, name).kind
+    return vibr_params.spec(TrainConfig, name).kind
 
 
 def moved_error(names: Sequence[str], where: str) -> ValueError:
@@ -166,18 +166,18 @@ def upgrade(values: Mapping[str, Any]) -> dict[str, Any]:
 def from_mapping(values: Mapping[str, Any], base: TrainConfig | None = None) -> TrainConfig:
     """``base`` (defaults if None) with ``values`` (dotted names or nested mappings) applied;
     unknown names are an error."""
-    flat = parameters.flatten(values)
+    flat = vibr_params.flatten(values)
     old = [name for name in flat if name in MOVED]
     if old:
         raise moved_error(old, "parameters")
-    return parameters.replace(base or TrainConfig(), flat)
+    return vibr_params.replace(base or TrainConfig(), flat)
 
 
 def load_yaml(path: str | Path, upgrade_flat: bool = False) -> dict[str, Any]:
     """The parameters of a YAML file as dotted names: a (nested) mapping, or a ROS params file
     (``node: ros__parameters:``). ``upgrade_flat``: a run's own config.yaml, whose old flat agent
     names are renamed; elsewhere they are an error that names the new ones."""
-    values = parameters.read_params_file(path)
+    values = vibr_params.read_params_file(path)
     old = [name for name in values if name in MOVED]
     if old and not upgrade_flat:
         raise moved_error(old, f"config file {path}")
@@ -188,7 +188,7 @@ def load_yaml(path: str | Path, upgrade_flat: bool = False) -> dict[str, Any]:
     return values
 
 
-def default_text(s: parameters.Spec) -> str:
+def default_text(s: vibr_params.Spec) -> str:
     if s.metadata.get("preset"):
         return ", ".join(f"{name}: {values[s.name]}" for name, values in PRESETS.items())
     if isinstance(s.default, list):
@@ -212,7 +212,7 @@ def build_parser(prog: str = "train") -> argparse.ArgumentParser:
                     "(--agent.lr is agent: {lr: ...} in YAML and -p agent.lr:=... in ROS).")
     parser.add_argument("--config", metavar="FILE.yaml", help="YAML file of parameters (a mapping, or a ROS params "
                                                               "file)")
-    for s in parameters.specs(TrainConfig):
+    for s in vibr_params.specs(TrainConfig):
         flag = "--" + s.name.replace("_", "-")
         metavar = s.name.rsplit(".", 1)[-1].upper()
         help_text = f"{s.help} (default: {default_text(s)})"
@@ -225,7 +225,7 @@ def build_parser(prog: str = "train") -> argparse.ArgumentParser:
                                 metavar=None if s.choices else metavar, help=help_text)
     for name in MOVED:
         flags = ["--" + name.replace("_", "-")]
-        if parameters.spec(TrainConfig, MOVED[name]).kind is bool:
+        if vibr_params.spec(TrainConfig, MOVED[name]).kind is bool:
             flags.append("--no-" + name.replace("_", "-"))
         parser.add_argument(*flags, dest=f"moved:{name}", nargs="?", action=_Moved, help=argparse.SUPPRESS)
     return parser

@@ -1,5 +1,5 @@
 # Defaults of the vibr_sim `sim` node, written from vibr_sim.node.SimParameters by python -m
-# vibr_sim.parameters vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml (tests/test_parameters.py
+# vibr_params vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml (tests/test_parameters.py
 # checks it). Override with --ros-args -p name:=value or --params-file; ros2 param describe, or
 # docs/sim.md, describes each.
 /**:

@@ -34,9 +34,9 @@ from std_msgs.msg import Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
 
-from . import parameters
+import vibr_params
 from .observers import ObserverSpec
-from .parameters import param
+from vibr_params import param
 from .world import ActionError, World, WorldStep
 
 MODES = ("lockstep", "realtime")
@@ -51,7 +51,7 @@ class SimParameters:
 
     YAML_HEADER: ClassVar[str] = (
         "Defaults of the vibr_sim `sim` node, written from vibr_sim.node.SimParameters by python -m\n"
-        "vibr_sim.parameters vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml (tests/test_parameters.py\n"
+        "vibr_params vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml (tests/test_parameters.py\n"
         "checks it). Override with --ros-args -p name:=value or --params-file; ros2 param describe, or\n"
         "docs/sim.md, describes each.")
 
@@ -118,7 +118,7 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__("sim")
-        p = parameters.declare(self, SimParameters(), read_only=True)
+        p = vibr_params.declare(self, SimParameters(), read_only=True)
         p.validate()
         specs = observer_specs(p.observers, p.split, p.cameras)
         self.mode = p.mode

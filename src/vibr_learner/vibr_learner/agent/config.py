@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from vibr_learner.agent.objectives import OBJECTIVES
-from vibr_sim.parameters import check_choices, internal, param
+from vibr_params import check_choices, internal, param
 
 # beta of the VIBR variance penalty, per DCS domain (paper, table of appendix F).
 TASK_BETA: dict[str, float] = {"walker": 5.0, "ball_in_cup": 0.1}

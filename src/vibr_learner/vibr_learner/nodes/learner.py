@@ -26,7 +26,7 @@ from rclpy.utilities import remove_ros_args
 from vibr_learner.config import FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml, moved_error
 from vibr_learner.own_simulators import isolate_dds, start_simulators, stop_simulators
 from vibr_learner.ros_environment import RosEnvironment
-from vibr_sim import parameters
+import vibr_params
 
 # Fields a resumed run may change; the others define the run and come from its config.yaml.
 RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "eval_every", "eval_episodes", "eval_domains",
@@ -45,12 +45,13 @@ def configure(node: Node, explicit: dict[str, Any], cuda_available: bool, load_r
     resume = explicit.get("resume", "")
     base = load_run_config(resume) if resume else TrainConfig()
     config = from_mapping(explicit, base)
-    config = parameters.declare(node, config, only=["preset"]).resolve(cuda_available)
-    config = parameters.declare(node, config, only=[name for name in FIELD_NAMES if name != "preset"])
+    config = vibr_params.declare(node, config, only=["preset"]).resolve(cuda_available)
+    config = vibr_params.declare(node, config, only=[name for name in FIELD_NAMES if name != "preset"],
+                                 int_as_float=True)
     config.validate()
     if resume:
         changed = [n for n in FIELD_NAMES
-                   if n not in RESUMABLE and parameters.value(config, n) != parameters.value(base, n)]
+                   if n not in RESUMABLE and vibr_params.value(config, n) != vibr_params.value(base, n)]
         if changed:
             raise ValueError(f"cannot change {', '.join(changed)} when resuming {resume} "
                              f"(only {', '.join(sorted(RESUMABLE))} may change)")

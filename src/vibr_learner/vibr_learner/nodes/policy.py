@@ -27,8 +27,8 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
 from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
-from vibr_sim import parameters
-from vibr_sim.parameters import param
+import vibr_params
+from vibr_params import param
 
 TRANSPORTS = ("raw", "compressed")
 
@@ -39,7 +39,7 @@ class PolicyParameters:
 
     YAML_HEADER: ClassVar[str] = (
         "Defaults of the policy node (vibr_learner policy), written from vibr_learner.nodes.policy.PolicyParameters\n"
-        "by python -m vibr_sim.parameters vibr_learner.nodes.policy:PolicyParameters\n"
+        "by python -m vibr_params vibr_learner.nodes.policy:PolicyParameters\n"
         "src/vibr_learner/config/policy.yaml (tests/test_parameters.py checks it); see docs/deployment.md.\n"
         "Override any of them with --ros-args -p name:=value or --params-file. Topic names are relative,\n"
         "so a namespace (-r __ns:=/sim0) or remapping (-r camera_0/image_raw:=/camera/color/image_raw)\n"
@@ -101,7 +101,7 @@ class PolicyNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
-        p = parameters.declare(self, PolicyParameters())
+        p = vibr_params.declare(self, PolicyParameters())
         p.validate()
         torch.set_num_threads(p.num_threads)
 

@@ -27,8 +27,8 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_learner.episodes import (ACTION_TOPIC, IMAGE_CODECS, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, EpisodeRecorder,
                                    camera_topic)
-from vibr_sim import parameters
-from vibr_sim.parameters import param
+import vibr_params
+from vibr_params import param
 
 @dataclass
 class RecordParameters:
@@ -36,7 +36,7 @@ class RecordParameters:
 
     YAML_HEADER: ClassVar[str] = (
         "Defaults of the recorder node (vibr_learner record), written from\n"
-        "vibr_learner.nodes.recorder.RecordParameters by python -m vibr_sim.parameters\n"
+        "vibr_learner.nodes.recorder.RecordParameters by python -m vibr_params\n"
         "vibr_learner.nodes.recorder:RecordParameters src/vibr_learner/config/record.yaml\n"
         "(tests/test_parameters.py checks it); see docs/data.md. Override any of them with --ros-args\n"
         "-p name:=value or --params-file. Topic names are relative, so a namespace (-r __ns:=/sim0)\n"
@@ -77,7 +77,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
-        p = parameters.declare(self, RecordParameters())
+        p = vibr_params.declare(self, RecordParameters())
         p.validate()
         cameras, compression = p.cameras, p.compression
         self.recorder = EpisodeRecorder(

@@ -5,9 +5,11 @@ nests its parameters under its name and a dot (``agent.lr``), as a ROS 2 params 
 mappings (``agent: {lr: ...}``). From the dataclass come the ROS parameter declarations with
 their descriptions (``declare``), the YAML defaults installed to ``share/<package>/config/``
 (``render_yaml``; tests keep each file equal to it) and, for ``train``, the flags and the keys
-of ``--config``. ROS is imported only by ``declare``, so the cores use the rest without it.
+of ``--config``. ROS is imported only by ``declare``, so the cores use the rest without it. A
+package of its own: the simulator's nodes and the learner's share it, and the learner imports no
+simulator code.
 
-    python -m vibr_sim.parameters vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml
+    python -m vibr_params vibr_sim.node:SimParameters src/vibr_sim/config/sim.yaml
 
 writes a package's YAML file from its dataclass.
 """
@@ -202,10 +204,12 @@ def check_choices(obj: Any) -> None:
             raise ValueError(f"{s.name}={got!r}: expected one of {', '.join(s.choices)}")
 
 
-def declare(node: Any, obj: Any, only: Iterable[str] | None = None, read_only: bool = False) -> Any:
+def declare(node: Any, obj: Any, only: Iterable[str] | None = None, read_only: bool = False,
+            int_as_float: bool = False) -> Any:
     """Declares the parameters of ``obj`` (or those in ``only``) on ``node``, each with its
     description and ``obj``'s value as its default; returns ``obj`` with what ROS holds (the
-    defaults, or what ``--ros-args -p`` / ``--params-file`` gave)."""
+    defaults, or what ``--ros-args -p`` / ``--params-file`` gave). ROS refuses an integer for a
+    float parameter unless ``int_as_float`` (train's, whose flags and YAML take one)."""
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.parameter import Parameter
 
@@ -226,8 +230,8 @@ def declare(node: Any, obj: Any, only: Iterable[str] | None = None, read_only: b
         elif current is None:
             node.declare_parameter(s.name, types[s.kind], descriptor)  # unset (a budget left to its preset)
         else:
-            # A float parameter also takes an integer (-p rate_hz:=10); coerce() makes it a float.
-            descriptor.dynamic_typing = s.kind is float
+            # int_as_float: a float parameter also takes -p x:=10, which coerce() makes 10.0.
+            descriptor.dynamic_typing = int_as_float and s.kind is float
             node.declare_parameter(s.name, _copy(current), descriptor)
         held = node.get_parameter_or(s.name, Parameter(s.name, value=None)).value
         got[s.name] = [] if held is None and s.kind is list else held
@@ -276,7 +280,7 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vibr_sim.parameters",
+    parser = argparse.ArgumentParser(prog="python -m vibr_params",
                                      description="Write a node's YAML defaults from its parameter dataclass.")
     parser.add_argument("dataclass", help="module:Class, e.g. vibr_sim.node:SimParameters")
     parser.add_argument("path", type=Path, help="the YAML file to write")
