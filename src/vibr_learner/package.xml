@@ -16,6 +16,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>vibr_interface</exec_depend>
   <exec_depend>vibr_msgs</exec_depend>
+  <exec_depend>vibr_params</exec_depend>
   <exec_depend>vibr_sim</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
