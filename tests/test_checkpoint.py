@@ -1,7 +1,11 @@
 """Atomic checkpoints, clear errors for damaged files, and an exact resume."""
 
+import json
 import os
 import random
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -71,6 +75,39 @@ def test_rng_state_round_trip(tmp_path):
     assert torch.equal(torch.randn(3), expected[2])
 
 
+def assert_same_state(mine: Any, theirs: Any, where: str = "state") -> None:
+    """Asserts that two nested states (mappings, sequences, tensors, arrays, plain values) are
+    equal bit for bit, dtypes included; the message names the first entry that differs."""
+    if isinstance(mine, Mapping):
+        assert isinstance(theirs, Mapping) and set(mine) == set(theirs), \
+            f"{where}: keys {sorted(map(str, mine))} != {sorted(map(str, theirs))}"
+        for key in mine:
+            assert_same_state(mine[key], theirs[key], f"{where}[{key!r}]")
+    elif isinstance(mine, (list, tuple)):
+        assert isinstance(theirs, (list, tuple)) and len(mine) == len(theirs), f"{where}: {mine!r} != {theirs!r}"
+        for i, (a, b) in enumerate(zip(mine, theirs)):
+            assert_same_state(a, b, f"{where}[{i}]")
+    elif isinstance(mine, torch.Tensor):
+        assert isinstance(theirs, torch.Tensor) and (mine.dtype, mine.shape) == (theirs.dtype, theirs.shape), \
+            f"{where}: {mine.dtype} {tuple(mine.shape)} != {getattr(theirs, 'dtype', type(theirs))}"
+        assert torch.equal(mine, theirs), f"{where} differs (max abs difference " \
+            f"{(mine.double() - theirs.double()).abs().max().item():.3g})"
+    elif isinstance(mine, np.ndarray):
+        assert isinstance(theirs, np.ndarray) and mine.dtype == theirs.dtype, f"{where}: dtype differs"
+        np.testing.assert_array_equal(mine, theirs, err_msg=where, strict=True)
+    else:
+        assert mine == theirs, f"{where}: {mine!r} != {theirs!r}"
+
+
+def saved_replay(path: Path) -> dict[str, Any]:
+    """A replay snapshot written by ``MultiViewReplay.save``: its arrays, and its metadata (the
+    sampling generator's state among them) parsed."""
+    with np.load(path, allow_pickle=False) as data:
+        state = {key: data[key] for key in data.files}
+    state["meta"] = json.loads(str(state["meta"]))
+    return state
+
+
 def filled_replay(seed: int) -> MultiViewReplay:
     rng = np.random.default_rng(seed)
     buffer = MultiViewReplay(64, 2, (32, 32, 3), action_dim=2, seed=seed)
@@ -94,6 +131,8 @@ def test_resume_from_checkpoint_continues_with_the_same_losses(tmp_path):
 
     agent, buffer = fresh()
     uninterrupted = train(agent, buffer, 6)
+    agent_state = agent.state_dict()
+    buffer.save(tmp_path / "uninterrupted.npz")
 
     agent, buffer = fresh()
     first_half = train(agent, buffer, 3)
@@ -106,5 +145,11 @@ def test_resume_from_checkpoint_continues_with_the_same_losses(tmp_path):
     restore_rng_state(state["rng"])
     resumed = VIBRSAC.from_state_dict(state["agent"], "cpu")
     assert resumed.update_count == 3 and resumed.config == config
-    second_half = train(resumed, MultiViewReplay.load(tmp_path / "replay.npz"), 3)
+    resumed_buffer = MultiViewReplay.load(tmp_path / "replay.npz")
+    second_half = train(resumed, resumed_buffer, 3)
     assert first_half + second_half == uninterrupted
+    # Not only the losses: every parameter, Adam moment, counter and generator, and the replay
+    # with its sampling generator, are those of the uninterrupted run.
+    assert_same_state(resumed.state_dict(), agent_state)
+    resumed_buffer.save(tmp_path / "resumed.npz")
+    assert_same_state(saved_replay(tmp_path / "resumed.npz"), saved_replay(tmp_path / "uninterrupted.npz"))

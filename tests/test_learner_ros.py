@@ -47,42 +47,82 @@ def train_steps(run: Path) -> list[int]:
     return [int(line.split(",")[0]) for line in lines]
 
 
-def test_a_run_killed_with_kill_9_resumes_from_its_last_checkpoint(processes, ros_env, tmp_path):
-    run = tmp_path / "run"
-    log = tmp_path / "first.log"
-    proc = start_train(processes, ros_env, log, ["--steps", "220", "--initial-steps", "100",
-                                                 "--checkpoint-every", "50", "--run-dir", str(run)])
-    deadline = time.monotonic() + 150  # a ceiling for a loaded machine; the loop waits on the file
-    while not (run.exists() and checkpoint_steps(run) and checkpoint_steps(run)[-1] >= 100):
-        assert proc.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, "no checkpoint of step 100 in time:\n" + log.read_text()
+def wait_until(predicate, timeout: float, what: str, proc=None, log: Path | None = None) -> None:
+    """Polls ``predicate`` until it holds; fails after ``timeout`` s (a ceiling for a loaded machine)
+    or as soon as ``proc`` ends, with the end of ``log``."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        tail = log.read_text()[-3000:] if log is not None and log.exists() else ""
+        assert proc is None or proc.poll() is None, f"the process ended (rc {proc.returncode}) before {what}:\n{tail}"
+        assert time.monotonic() < deadline, f"no {what} within {timeout:.0f} s:\n{tail}"
         time.sleep(0.1)
+
+
+def csv_rows(path: Path, drop: tuple[str, ...] = ("wall_s",)) -> list[dict[str, str]]:
+    """A run's CSV log as rows, without the columns that time the run."""
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    return [{k: v for k, v in zip(header, line.split(",")) if k not in drop} for line in lines[1:]]
+
+
+def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(processes, ros_env, tmp_path):
+    """``kill -9`` of ``train`` after its checkpoint at step 125, resumed to step 140, ends in the state
+    of an uninterrupted run of the same seed at step 140, bit for bit: agent parameters, Adam
+    moments, temperature, update counter and the agent's generator; the loop's counters and
+    generator; the replay's transitions and its sampling generator; the losses logged and the
+    evaluation return at step 140.
+
+    The checkpoint lands at an episode's end (cartpole_swingup: 125 steps), because a resumed run
+    starts a new episode from the reset seed (the simulator's physics and distraction state are
+    not in the checkpoint): mid-episode, the uninterrupted run would go on with its episode and
+    the two could not be compared exactly. Both runs take learning steps before and after it.
+    Over ROS the runs are exact because the simulator is in lockstep: each step is computed from
+    the action that answers it, whenever it arrives (a lost image is sent again), so no timing
+    decides what is trained on; a step timeout would (it gives the episode up), hence its
+    generous value. The killed run is given far more steps than it is let to take, so the kill
+    cannot race with its end; steps is the one setting a resume may change."""
+    from tests.test_checkpoint import assert_same_state, saved_replay
+    from vibr_learner.checkpoint import load_checkpoint
+
+    budget = ["--initial-steps", "100", "--checkpoint-every", "125", "--eval-every", "1000", "--time-limit-s", "0",
+              "--step-timeout-s", "60"]
+    reference, run = tmp_path / "reference", tmp_path / "run"
+    ref_log, log = tmp_path / "reference.log", tmp_path / "first.log"
+    ref_proc = start_train(processes, ros_env, ref_log, ["--steps", "140", "--run-dir", str(reference), *budget])
+    proc = start_train(processes, ros_env, log, ["--steps", "100000", "--run-dir", str(run), *budget])
+    wait_until(lambda: run.exists() and 125 in checkpoint_steps(run), 240, "checkpoint of step 125", proc, log)
     sim_pid = int(log.read_text().split("started own simulator (pid ")[1].split(",")[0])
     os.kill(proc.pid, signal.SIGKILL)  # the learner only; its simulator must follow by itself
     proc.wait(timeout=5)
-    last = checkpoint_steps(run)[-1]
-    deadline = time.monotonic() + 10
-    while _alive(sim_pid):
-        assert time.monotonic() < deadline, "the own simulator outlived its learner"
-        time.sleep(0.1)
+    assert checkpoint_steps(run) == [125] and not (run / "summary.json").exists()
+    wait_until(lambda: not _alive(sim_pid), 30, "end of the own simulator after its learner's")
 
     log2 = tmp_path / "resume.log"
-    proc2 = start_train(processes, ros_env, log2, ["--resume", str(run)])
-    out = wait_exit(proc2, log2, 180)
+    proc2 = start_train(processes, ros_env, log2, ["--resume", str(run), "--steps", "140"])
+    out = wait_exit(proc2, log2, 240)
     assert proc2.returncode == 0, out
-    assert f"resumed from step {last}" in out
+    assert "resumed from step 125 (2 updates" in out and "done: 140 steps" in out
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["resumed_from"] == last and summary["steps"] == 220 and not summary["stopped"]
-    steps = train_steps(run)
-    assert steps == sorted(set(steps)) and steps[-1] == 220
+    assert summary["resumed_from"] == 125 and summary["steps"] == 140 and not summary["stopped"]
     for name in ("policy.pt", "curve.png", "eval.csv", "updates.csv", "config.yaml"):
         assert (run / name).stat().st_size > 0
     assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]  # no temp file left
-    assert "done: 220 steps" in out
     # Exported with the period it was trained at (cartpole: action repeat 8 x 10 ms), which the policy node acts at.
     from vibr_learner.export import load_policy
 
     assert load_policy(run / "policy.pt", "cpu").control_period_s == pytest.approx(0.08)
+
+    ref_out = wait_exit(ref_proc, ref_log, 240)
+    assert ref_proc.returncode == 0, ref_out
+    theirs, mine = (load_checkpoint(r / "checkpoints" / "step_000000140.pt") for r in (reference, run))
+    assert mine["agent"]["update_count"] == 4 and mine["loop"]["failed_episodes"] == 0
+    for key in ("agent", "agent_config", "loop", "rng", "last_eval"):  # "config" holds the run's own paths
+        assert_same_state(mine[key], theirs[key], key)
+    assert_same_state(saved_replay(run / "checkpoints" / mine["replay"]),
+                      saved_replay(reference / "checkpoints" / theirs["replay"]), "replay")
+    for name in ("train.csv", "updates.csv", "eval.csv"):
+        assert csv_rows(run / name) == csv_rows(reference / name), name
+    assert [row["step"] for row in csv_rows(run / "eval.csv")] == ["140"]  # the evaluation after the resume
 
 
 def _alive(pid: int) -> bool:
