@@ -90,8 +90,8 @@ def assert_same_state(mine: Any, theirs: Any, where: str = "state") -> None:
     elif isinstance(mine, torch.Tensor):
         assert isinstance(theirs, torch.Tensor) and (mine.dtype, mine.shape) == (theirs.dtype, theirs.shape), \
             f"{where}: {mine.dtype} {tuple(mine.shape)} != {getattr(theirs, 'dtype', type(theirs))}"
-        assert torch.equal(mine, theirs), f"{where} differs (max abs difference " \
-            f"{(mine.double() - theirs.double()).abs().max().item():.3g})"
+        same = torch.equal(mine, theirs)
+        assert same, f"{where} differs (max abs difference {(mine.double() - theirs.double()).abs().max().item():.3g})"
     elif isinstance(mine, np.ndarray):
         assert isinstance(theirs, np.ndarray) and mine.dtype == theirs.dtype, f"{where}: dtype differs"
         np.testing.assert_array_equal(mine, theirs, err_msg=where, strict=True)

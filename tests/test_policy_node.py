@@ -13,6 +13,7 @@ both cameras), action for action what the core computes.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from pathlib import Path
@@ -25,7 +26,7 @@ from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.export import export_policy, load_policy
 from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import ControlPacer, Observation, ObservationJoiner, PolicyServer, StepMark
+from vibr_learner.serving import ControlPacer, Observation, ObservationJoiner, PolicyServer, StepMark, Watchdog
 
 IMAGE_SIZE = 32
 ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
@@ -271,6 +272,47 @@ def test_a_repeated_step_is_answered_again_with_the_same_action(policy_file):
     assert server.answer_again(100, now_s=10.55) is None and server.answer_again(100, now_s=10.7) is first
 
 
+def watch(watchdog: Watchdog, period_s: float, phase_s: float, until_s: float,
+          images: list[float]) -> tuple[list[float], list[float]]:
+    """Runs ``watchdog`` as the node does, checked every ``period_s`` from ``phase_s`` and told of
+    an image at each of ``images``; returns the check times that sent the safe action and the
+    image times that ended a silence."""
+    checks = [phase_s + k * period_s for k in range(int((until_s - phase_s) / period_s) + 1)]
+    events = sorted([(t, "image") for t in images] + [(t, "check") for t in checks])
+    safe, resumed = [], []
+    for t, kind in events:
+        if kind == "image":
+            if watchdog.image(t):
+                resumed.append(t)
+        elif watchdog.check(t) is not None:
+            assert watchdog.silent
+            safe.append(t)
+    return safe, resumed
+
+
+@pytest.mark.parametrize("phase_s", [0.0, 0.013, 0.049])
+def test_the_watchdog_sends_the_safe_action_each_period_of_a_silence_and_stops_when_images_return(phase_s):
+    """Before the first image (silence counts from the start), and after the camera stops: the
+    first safe action within the timeout plus one period, then one at every period, none once an
+    image comes again (which ends the silence once), none while images come."""
+    timeout, period = 0.3, 0.05
+    camera = [1.0 + i / 30 for i in range(30)] + [3.0 + i / 30 for i in range(15)]  # silent 0-1 s and ~2-3 s
+    watchdog = Watchdog(timeout, now_s=0.0)
+    safe, resumed = watch(watchdog, period, phase_s, 3.6, camera)
+    last = camera[29]
+    before, after = [t for t in safe if t <= 1.0], [t for t in safe if last < t <= 3.0]
+    assert before and after, safe
+    assert timeout < before[0] <= timeout + period and timeout < after[0] - last <= timeout + period
+    for silence in (before, after):  # one safe action at every check while silent
+        assert len(silence) >= 10
+        np.testing.assert_allclose(np.diff(silence), period)
+    assert before[-1] > 1.0 - period and after[-1] > 3.0 - period  # until the image comes
+    assert len(safe) == len(before) + len(after)  # none while the camera sends, nor after it resumes
+    assert resumed == [1.0, 3.0] and not watchdog.silent
+    with pytest.raises(ValueError, match="must be positive"):
+        Watchdog(0.0, now_s=0.0)
+
+
 def test_latency_stats_report_percentiles_of_the_window():
     stats = LatencyStats(window=100)
     assert math.isnan(stats.summary().p50_ms)
@@ -313,9 +355,9 @@ class Rig:
         self.actions: list[ActionCommand] = []
         self.commands: list[Float64MultiArray] = []
         self.diagnostics: list[DiagnosticArray] = []
-        self.node.create_subscription(ActionCommand, "action", self.actions.append, 50)
-        self.node.create_subscription(Float64MultiArray, "forward_command_controller/commands",
-                                      self.commands.append, 50)
+        self.action_sub = self.node.create_subscription(ActionCommand, "action", self.actions.append, 50)
+        self.command_sub = self.node.create_subscription(Float64MultiArray, "forward_command_controller/commands",
+                                                         self.commands.append, 50)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
         self.camera = self.node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
         self.compressed = self.node.create_publisher(CompressedImage, "camera_0/image_raw/compressed",
@@ -335,12 +377,13 @@ class Rig:
 
         def matched() -> bool:
             assert proc.poll() is None, f"the policy node exited: {proc.stdout.read()}"
-            return (camera.get_subscription_count() > 0 and self.node.count_publishers("action") > 0
-                    and self.node.count_publishers("forward_command_controller/commands") > 0
+            # Matched (not merely seen in the graph) both ways: its subscription to our camera, our
+            # subscriptions to its outputs.
+            return (camera.get_subscription_count() > 0 and self.action_sub.get_publisher_count() > 0
+                    and self.command_sub.get_publisher_count() > 0
                     and (self.step_info is None or self.step_info.get_subscription_count() > 0))
 
         wait_for(matched, 30, "the policy node's topics to match")
-        time.sleep(0.3)  # the node's publishers have matched our subscriptions too
 
     def send(self, encoding: str, height: int, width: int, step: int, data: bytes, stamp_ns: int) -> None:
         msg = Image(height=height, width=width, encoding=encoding, step=step, data=data)
@@ -433,27 +476,66 @@ def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encoding
     assert "unsupported image encoding 'yuv422'" in log
 
 
-def test_watchdog_publishes_the_safe_action_when_the_camera_stops(policy_file, rig, processes, ros_env):
-    proc = start_policy_node(processes, ros_env, policy_file, "safe_action:=[0.5, 0.25]",
-                             "image_timeout_s:=0.3", "watchdog_period_s:=0.05")
+def test_node_sends_the_safe_action_at_the_watchdog_period_while_the_camera_is_silent(policy_file, rig, processes,
+                                                                                     ros_env):
+    """Over DDS, timed by the node's own stamps (images are stamped when sent, the watchdog's
+    actions when published): before the first image the safe action goes to the command topic
+    only (an ActionCommand would answer an observation there is none of); once the camera stops,
+    the first safe ActionCommand is stamped more than the timeout and at most the timeout plus
+    two periods after the last image it served (one period for the check, one for delivery and
+    scheduling on a loaded machine), and the next ones one period apart on average; when images
+    return they are served again and no safe action comes between them."""
+    timeout, period, safe = 1.0, 0.2, [0.5, 0.25]
+    proc = start_policy_node(processes, ros_env, policy_file, f"safe_action:={safe}",
+                             f"image_timeout_s:={timeout}", f"watchdog_period_s:={period}")
     rig.wait_for_node(proc)
-    stamp = 5_000_000_000
-    frame = camera_frames(1, 48, 64)[0]
-    for i in range(5):
-        served = rig.exchange("rgb8", 48, 64, 64 * 3, frame.tobytes(), stamp + i)
-        assert served.data.tolist() != [0.5, 0.25]
-        time.sleep(0.05)
-    stopped = time.monotonic()
-    start = len(rig.actions)
-    wait_for(lambda: len(rig.actions) >= start + 3, 5, "the safe action after the camera stopped")
-    assert time.monotonic() - stopped >= 0.3
-    for action in rig.actions[start:]:
-        assert action.data.tolist() == [0.5, 0.25]
-        assert (action.episode_index, action.step_index) == (served.episode_index, served.step_index)
+    wait_for(lambda: sum(c.data.tolist() == safe for c in list(rig.commands)) >= 3, 30,
+             "the safe action before the first image")
+    assert not rig.actions
+    frame = camera_frames(1, 48, 64)[0].tobytes()
+
+    def camera(seconds: float) -> set[int]:
+        """Sends the frame at 20 Hz for ``seconds``, stamped when sent; returns the stamps."""
+        stamps, end = set(), time.monotonic() + seconds
+        while time.monotonic() < end:
+            stamps.add(time.time_ns())
+            rig.send("rgb8", 48, 64, 64 * 3, frame, max(stamps))
+            time.sleep(0.05)
+        return stamps
+
+    def served(stamps: set[int]) -> list[int]:
+        """Indices in ``rig.actions`` of the actions that answer images of ``stamps``."""
+        return [i for i, a in enumerate(list(rig.actions)) if stamp_of(a) in stamps]
+
+    first_images = camera(1.0)
+    wait_for(lambda: served(first_images), 10, "the node to serve the camera")
+    wait_for(lambda: sum(a.data.tolist() == safe for a in list(rig.actions)) >= 7, 30,
+             "seven safe actions after the camera stopped")
+    actions = list(rig.actions)
+    answered = served(first_images)
+    last = actions[answered[-1]]
+    assert all(a.data.tolist() != safe for a in actions[answered[0]:answered[-1] + 1])  # none while served
+    silence = actions[answered[-1] + 1:]
+    assert all(a.data.tolist() == safe for a in silence)
+    assert all((a.episode_index, a.step_index) == (last.episode_index, last.step_index) for a in silence)
+    stamps = np.array([stamp_of(a) for a in silence], np.int64) / 1e9
+    assert timeout < stamps[0] - stamp_of(last) / 1e9 <= timeout + 2 * period, stamps[0] - stamp_of(last) / 1e9
+    spacing = np.diff(stamps)
+    print(f"watchdog (timeout {timeout} s, period {period} s): first safe action {stamps[0] - stamp_of(last) / 1e9:.3f} s "
+          f"after the last image served, spacing median {np.median(spacing):.3f} s, range "
+          f"{spacing.min():.3f}-{spacing.max():.3f} s", file=sys.stderr)
+    assert abs(stamps[-1] - stamps[0] - len(spacing) * period) <= 1.5 * period, spacing  # one per period
+    assert np.median(spacing) == pytest.approx(period, rel=0.25), spacing
+
+    later_images = camera(1.0)  # images return
+    wait_for(lambda: served(later_images), 10, "the node to serve the camera again")
+    answered = served(later_images)
+    assert len(answered) >= 5 and all(a.data.tolist() != safe for a in list(rig.actions)[answered[0]:answered[-1] + 1])
     assert [0.5, 0.25] in [c.data.tolist() for c in rig.commands]
     processes.stop(proc)
     log = proc.stdout.read()
-    assert "publishing the safe action [0.5, 0.25]" in log, log
+    assert log.count("publishing the safe action [0.5, 0.25]") == 2, log  # before the first image, and once here
+    assert log.count("images arrive again") == 2, log
 
 
 def stamp_of(msg) -> int:

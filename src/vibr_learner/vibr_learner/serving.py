@@ -1,6 +1,7 @@
 """What the policy node does with each observation, without ROS: camera image -> policy input,
 views of one stamp joined, frames picked at the trained control period, frame stack kept (and
-restarted), action computed and guarded, a simulator's repeated step answered again.
+restarted), action computed and guarded, a simulator's repeated step answered again, the
+safe action sent while the camera is silent.
 
 The node (``vibr_learner.nodes.policy``) only maps topics and parameters onto this, so the
 behaviour a robot sees is tested here directly: every accepted encoding gives the action of
@@ -185,6 +186,34 @@ class ControlPacer:
             due = stamp_ns + self.period_ns
         self._due = due
         return True
+
+
+class Watchdog:
+    """When the safe action goes out instead of the policy's: at every check (the node checks
+    every watchdog period) once no usable image came for more than ``timeout_s``, counted from
+    the start before the first image, until an image comes again. Checked every period, the
+    first safe action comes within the timeout plus one period and then one per period."""
+
+    def __init__(self, timeout_s: float, now_s: float) -> None:
+        if not timeout_s > 0:
+            raise ValueError(f"the image timeout must be positive, got {timeout_s!r} s")
+        self.timeout_s = float(timeout_s)
+        self.silent = False  # the safe action is going out
+        self._last_image_s = now_s
+
+    def image(self, now_s: float) -> bool:
+        """A usable image came at ``now_s`` (monotonic seconds); True when it ends a silence."""
+        self._last_image_s = now_s
+        ended, self.silent = self.silent, False
+        return ended
+
+    def check(self, now_s: float) -> float | None:
+        """The seconds without an image when the safe action is due at ``now_s``, else None."""
+        silent_s = now_s - self._last_image_s
+        if silent_s <= self.timeout_s:
+            return None
+        self.silent = True
+        return silent_s
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark
+from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark, Watchdog
 from vibr_sim.node_defaults import load_node_defaults
 
 # Every parameter's description; the defaults live in config/policy.yaml.
@@ -112,8 +112,7 @@ class PolicyNode(Node):
         self.counts = {"images": 0, "images_rejected": 0, "actions": 0, "safe_actions_watchdog": 0,
                        "answers_repeated": 0}
         self._rejected: set[tuple[str, str]] = set()
-        self._last_image_s = time.monotonic()
-        self._silent = False
+        self.watchdog = Watchdog(self.image_timeout_s, time.monotonic())
         self._camera_slower = False
         self._last_decision: Decision | None = None
         self._answer_header = Header()
@@ -189,9 +188,7 @@ class PolicyNode(Node):
                 self.get_logger().error(f"rejecting images on {self.resolve_topic_name(topic)}: {err}")
             return
         self.counts["images"] += 1
-        self._last_image_s = time.monotonic()
-        if self._silent:
-            self._silent = False
+        if self.watchdog.image(time.monotonic()):
             self.get_logger().info("images arrive again; serving the policy")
         need_step = self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0
         observation = self.joiner.add_frame(view, stamp_ns(msg.header), frame, need_step)
@@ -258,15 +255,15 @@ class PolicyNode(Node):
             self.command_pub.publish(Float64MultiArray(data=data))
 
     def _watchdog(self) -> None:
-        silent_s = time.monotonic() - self._last_image_s
-        if silent_s <= self.image_timeout_s:
+        was_silent = self.watchdog.silent
+        silent_s = self.watchdog.check(time.monotonic())
+        if silent_s is None:
             return
         # Beside a simulator an ActionCommand answers a step: the safe action would advance a
         # lockstep simulator on a step the policy never saw, so it goes to the command topic only.
         beside_simulator = self._beside_simulator or (
             self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0)
-        if not self._silent:
-            self._silent = True
+        if not was_silent:
             self.get_logger().warn(f"no usable image for {silent_s:.2f} s (timeout {self.image_timeout_s} s); "
                                    f"publishing the safe action {self.server.safe_action.tolist()}"
                                    + (" on the command topic only (beside a simulator an ActionCommand would "
@@ -288,7 +285,7 @@ class PolicyNode(Node):
 
     def _publish_diagnostics(self) -> None:
         summary = self.latency.summary()
-        if self._silent:
+        if self.watchdog.silent:
             level, message = DiagnosticStatus.WARN, "no image within the timeout: publishing the safe action"
         elif self.server.failures > self._failures_reported:
             level = DiagnosticStatus.ERROR
