@@ -10,6 +10,7 @@ import ast
 import re
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -35,6 +36,35 @@ def wait_for(predicate, timeout: float, what: str, proc=None) -> None:
         time.sleep(0.05)
 
 
+class LiveLog:
+    """A process's output read as it comes, so that a test can wait on what it logs, and kept whole."""
+
+    def __init__(self, proc) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(proc.stdout.readline, "")),
+                                        daemon=True)
+        self._reader.start()
+
+    def text(self) -> str:
+        """Everything logged so far; once the process has ended, all of it."""
+        if self.proc.poll() is not None:
+            self._reader.join(timeout=10)
+        return "".join(self.lines)
+
+    def stats(self) -> list[dict]:
+        """The recorder's periodic counts (stats_period_s), oldest first."""
+        return [ast.literal_eval(m[1]) for line in list(self.lines)
+                if (m := re.search(r"recorded (\{.*\}), rejected \d+", line))]
+
+    def latest(self) -> dict:
+        counts = self.stats()
+        return counts[-1] if counts else {"messages": 0, "steps": 0, "step_gaps": 0}
+
+
+STATS_PERIOD_S = 0.2  # the recorder logs its counts this often: what the tests wait on
+
+
 @pytest.fixture
 def rig(ros_env, processes, tmp_path):
     """A sim node, a recorder and a client, all under /sim0; yields a starter."""
@@ -47,17 +77,18 @@ def rig(ros_env, processes, tmp_path):
             *[a for p in sim_params for a in ("-p", p)]], env=ros_env)
         recorder = processes.executable("vibr_learner", "record", [
             "--ros-args", *NS, "-p", f"output:={out}", "-p", "cameras:=2", "-p", "seed:=3", "-p", "prefix:=test-",
-            "-p", "chunk_size:=65536", "-p", "linger_s:=0.5", *[a for p in recorder_params for a in ("-p", p)]],
-            env=ros_env)
+            "-p", "chunk_size:=65536", "-p", "linger_s:=0.5", "-p", f"stats_period_s:={STATS_PERIOD_S}",
+            *[a for p in recorder_params for a in ("-p", p)]], env=ros_env)
+        log = LiveLog(recorder)
         client = SimClient("sim0", num_views=2, name="recorder_test_client")
         made.append(client)
         client.wait_ready(alive=lambda: sim.poll() is None)
-        # The recorder must be subscribed to every topic before anything worth keeping is sent.
-        topics = ["/sim0/camera_0/image_raw", "/sim0/camera_1/image_raw", "/sim0/joint_states", "/sim0/step_info"]
-        wait_for(lambda: all(client.node.count_subscribers(t) >= 2 for t in topics)
-                 and client.node.count_subscribers("/sim0/action") >= 2, 60, "the recorder's subscriptions", recorder)
-        time.sleep(0.5)
-        return sim, recorder, client, out
+        # The recorder must be subscribed to every topic before anything worth keeping is sent: it
+        # has recorded the simulator's first step (all four messages; a waiting lockstep simulator
+        # publishes it again every second) and our action publisher has matched it.
+        wait_for(lambda: log.latest()["messages"] >= 4 and client.action_pub.get_subscription_count() >= 2, 60,
+                 "the recorder to record the simulator's first step", recorder)
+        return sim, recorder, client, out, log
 
     yield start
     for client in made:
@@ -70,10 +101,11 @@ def final_stats(log: str, files: int) -> dict:
     return ast.literal_eval(summary[1])
 
 
-def drive(client, lengths: tuple[int, ...]):
-    """Drives episodes of ``lengths`` steps with random actions; (steps received, actions sent),
-    keyed by (episode, step)."""
+def drive(client, lengths: tuple[int, ...], log: LiveLog):
+    """Drives episodes of ``lengths`` steps with random actions and waits until the recorder has
+    written all of their messages; (steps received, actions sent), keyed by (episode, step)."""
     rng = np.random.default_rng(0)
+    written = log.latest()["messages"]
     sent: dict[tuple[int, int], np.ndarray] = {}
     received = {}
     for length in lengths:  # each reset ends the episode before
@@ -87,16 +119,19 @@ def drive(client, lengths: tuple[int, ...]):
             client.act(step, action)
             sent[(step.info.episode_index, t)] = action
             step = client.wait_step(step.info.episode_index, t + 1)
-    time.sleep(0.5)  # the last messages reach the recorder
+    # Two images, the joint state and step_info of every step, and the action answering each but the last.
+    expected = written + sum(4 * n + n - 1 for n in lengths)
+    wait_for(lambda: log.latest()["messages"] >= expected, 60,
+             f"the recorder to write {expected} messages (it wrote {log.latest()['messages']})", log.proc)
     return received, sent
 
 
 def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(rig, processes):
-    sim, recorder, client, out = rig()
+    sim, recorder, client, out, live = rig()
     lengths = (12, 8)
-    received, sent = drive(client, lengths)  # SIGTERM ends the second episode
+    received, sent = drive(client, lengths, live)  # SIGTERM ends the second episode
     assert processes.stop(recorder, signal.SIGTERM) == 0
-    log = recorder.stdout.read()
+    log = live.text()
     assert not list(out.glob("*.part"))
     episodes = {e.episode_index: e for e in read_episodes(sorted(out.glob("*.mcap")))}
     acted = sorted({e for e, _ in received})
@@ -125,28 +160,39 @@ def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(r
     assert stats["repeated"] <= 4 * copies
 
 
-def test_recorder_keeps_up_with_the_simulator_at_full_speed(rig, processes):
-    sim, recorder, client, out = rig("mode:=realtime", "rate_hz:=0.0")
-    start = client.count()
-    time.sleep(4.0)
+@pytest.mark.parametrize("rate_hz, least", [(50.0, 0.95), (0.0, 0.5)], ids=["50_hz", "full_speed"])
+def test_recorder_keeps_up_with_the_simulator_and_counts_what_it_misses(rig, processes, rate_hz, least):
+    """The loss bounds this 2-core machine, shared with other jobs, holds (K = 2, 84 px, 300 steps):
+    beside a simulator at 50 Hz (which reaches 35-44 steps/s at load ~11) the recorder writes at
+    least 95% of the steps it knows of complete (measured: 100% in 3 of 3 runs); beside one
+    running as fast as it goes (70-105 steps/s), which outpaces this Python recorder, at least
+    half (measured: 69-93%). Whatever it misses is counted, never lost silently."""
+    sim, recorder, client, out, live = rig("mode:=realtime", f"rate_hz:={rate_hz}")
+    start, started = client.produced(), time.monotonic()
+    wait_for(lambda: client.produced() - start >= 300, 120, "300 steps of the simulator", sim)
     assert processes.stop(sim, signal.SIGINT) == 0
-    elapsed_steps = client.count() - start
-    time.sleep(1.0)
+    rate = (client.produced() - start) / (time.monotonic() - started)
+
+    def drained() -> bool:  # three counts in a row with nothing new: its queues are empty
+        counts = live.stats()
+        return len(counts) >= 3 and counts[-1]["messages"] == counts[-2]["messages"] == counts[-3]["messages"]
+
+    wait_for(drained, 30, "the recorder to write what it received", recorder)
     assert processes.stop(recorder, signal.SIGINT) == 0
-    log = recorder.stdout.read()
+    log = live.text()
     files = sorted(out.glob("*.mcap"))
     stats = final_stats(log, len(files))
     complete = sum(len(e.steps) for e in read_episodes(files))
     # Nobody acts in realtime mode, so "action" is missing from every step; that is no loss.
-    images_missing = max((n for topic, n in stats["missing"].items() if topic != "action"), default=0)
-    missed = stats["step_gaps"] + images_missing
-    print(f"sim published ~{elapsed_steps / 4.0:.0f} steps/s to the client; recorder: {stats['steps']} step_info, "
-          f"{complete} complete steps in {len(files)} files, counted missing {stats['missing']}, "
-          f"gaps {stats['step_gaps']} (machine shared)", file=sys.stderr)
+    parts_missing = sum(n for topic, n in stats["missing"].items() if topic != "action")  # >= steps missing any
+    known = stats["steps"] + stats["step_gaps"]  # every step the recorder saw, or saw it missed
+    print(f"sim at {rate_hz:g} Hz published ~{rate:.0f} steps/s; recorder: {stats['steps']} step_info, {complete} "
+          f"complete steps of {known} ({complete / known:.1%}) in {len(files)} files, counted missing "
+          f"{stats['missing']}, gaps {stats['step_gaps']} (machine shared)", file=sys.stderr)
     assert stats["steps"] > 0 and complete > 0
     # Nothing vanishes silently: every step_info received is a complete step or counted.
-    assert complete + images_missing >= stats["steps"] - 1
-    assert complete >= 0.5 * (stats["steps"] + missed)
+    assert complete + parts_missing >= stats["steps"] - 1
+    assert complete >= least * known
 
 
 def test_bad_parameter_is_a_clear_error(ros_env, processes, tmp_path):
@@ -158,10 +204,10 @@ def test_bad_parameter_is_a_clear_error(ros_env, processes, tmp_path):
 
 def test_episodes_recorded_as_jpeg_train_with_train_dataset(rig, processes, ros_env, tmp_path):
     """Real robots' recordings often hold only compressed camera streams: recorded so, they train."""
-    sim, recorder, client, out = rig(recorder_params=("compression:=jpeg", "jpeg_quality:=90"))
-    received, sent = drive(client, (30, 30))
+    sim, recorder, client, out, live = rig(recorder_params=("compression:=jpeg", "jpeg_quality:=90"))
+    received, sent = drive(client, (30, 30), live)
     assert processes.stop(recorder, signal.SIGINT) == 0
-    log = recorder.stdout.read()
+    log = live.text()
     assert "camera images saved as JPEG (quality 90) on /sim0/camera_0/image_raw/compressed" in log, log
     files = sorted(out.glob("*.mcap"))
     episodes = read_episodes(files)
