@@ -519,11 +519,11 @@ def test_node_sends_the_safe_action_at_the_watchdog_period_while_the_camera_is_s
     assert all(a.data.tolist() == safe for a in silence)
     assert all((a.episode_index, a.step_index) == (last.episode_index, last.step_index) for a in silence)
     stamps = np.array([stamp_of(a) for a in silence], np.int64) / 1e9
-    assert timeout < stamps[0] - stamp_of(last) / 1e9 <= timeout + 2 * period, stamps[0] - stamp_of(last) / 1e9
-    spacing = np.diff(stamps)
-    print(f"watchdog (timeout {timeout} s, period {period} s): first safe action {stamps[0] - stamp_of(last) / 1e9:.3f} s "
-          f"after the last image served, spacing median {np.median(spacing):.3f} s, range "
-          f"{spacing.min():.3f}-{spacing.max():.3f} s", file=sys.stderr)
+    first, spacing = stamps[0] - stamp_of(last) / 1e9, np.diff(stamps)
+    print(f"watchdog (timeout {timeout} s, period {period} s): first safe action {first:.3f} s after the last "
+          f"image served, spacing median {np.median(spacing):.3f} s, range {spacing.min():.3f}-{spacing.max():.3f} s",
+          file=sys.stderr)
+    assert timeout < first <= timeout + 2 * period, first
     assert abs(stamps[-1] - stamps[0] - len(spacing) * period) <= 1.5 * period, spacing  # one per period
     assert np.median(spacing) == pytest.approx(period, rel=0.25), spacing
 

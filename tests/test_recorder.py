@@ -10,7 +10,6 @@ import ast
 import re
 import signal
 import sys
-import threading
 import time
 
 import numpy as np
@@ -36,30 +35,16 @@ def wait_for(predicate, timeout: float, what: str, proc=None) -> None:
         time.sleep(0.05)
 
 
-class LiveLog:
-    """A process's output read as it comes, so that a test can wait on what it logs, and kept whole."""
+def counts(log) -> list[dict]:
+    """The recorder's periodic counts (stats_period_s) in ``log``, oldest first."""
+    return [ast.literal_eval(m[1]) for line in list(log.lines)
+            if (m := re.search(r"recorded (\{.*\}), rejected \d+", line))]
 
-    def __init__(self, proc) -> None:
-        self.proc = proc
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(proc.stdout.readline, "")),
-                                        daemon=True)
-        self._reader.start()
 
-    def text(self) -> str:
-        """Everything logged so far; once the process has ended, all of it."""
-        if self.proc.poll() is not None:
-            self._reader.join(timeout=10)
-        return "".join(self.lines)
-
-    def stats(self) -> list[dict]:
-        """The recorder's periodic counts (stats_period_s), oldest first."""
-        return [ast.literal_eval(m[1]) for line in list(self.lines)
-                if (m := re.search(r"recorded (\{.*\}), rejected \d+", line))]
-
-    def latest(self) -> dict:
-        counts = self.stats()
-        return counts[-1] if counts else {"messages": 0, "steps": 0, "step_gaps": 0}
+def latest(log) -> dict:
+    """The recorder's newest counts in ``log``."""
+    found = counts(log)
+    return found[-1] if found else {"messages": 0, "steps": 0, "step_gaps": 0}
 
 
 STATS_PERIOD_S = 0.2  # the recorder logs its counts this often: what the tests wait on
@@ -79,14 +64,14 @@ def rig(ros_env, processes, tmp_path):
             "--ros-args", *NS, "-p", f"output:={out}", "-p", "cameras:=2", "-p", "seed:=3", "-p", "prefix:=test-",
             "-p", "chunk_size:=65536", "-p", "linger_s:=0.5", "-p", f"stats_period_s:={STATS_PERIOD_S}",
             *[a for p in recorder_params for a in ("-p", p)]], env=ros_env)
-        log = LiveLog(recorder)
+        log = processes.follow(recorder)
         client = SimClient("sim0", num_views=2, name="recorder_test_client")
         made.append(client)
         client.wait_ready(alive=lambda: sim.poll() is None)
         # The recorder must be subscribed to every topic before anything worth keeping is sent: it
         # has recorded the simulator's first step (all four messages; a waiting lockstep simulator
         # publishes it again every second) and our action publisher has matched it.
-        wait_for(lambda: log.latest()["messages"] >= 4 and client.action_pub.get_subscription_count() >= 2, 60,
+        wait_for(lambda: latest(log)["messages"] >= 4 and client.action_pub.get_subscription_count() >= 2, 60,
                  "the recorder to record the simulator's first step", recorder)
         return sim, recorder, client, out, log
 
@@ -101,11 +86,11 @@ def final_stats(log: str, files: int) -> dict:
     return ast.literal_eval(summary[1])
 
 
-def drive(client, lengths: tuple[int, ...], log: LiveLog):
+def drive(client, lengths: tuple[int, ...], log):
     """Drives episodes of ``lengths`` steps with random actions and waits until the recorder has
     written all of their messages; (steps received, actions sent), keyed by (episode, step)."""
     rng = np.random.default_rng(0)
-    written = log.latest()["messages"]
+    written = latest(log)["messages"]
     sent: dict[tuple[int, int], np.ndarray] = {}
     received = {}
     for length in lengths:  # each reset ends the episode before
@@ -121,8 +106,8 @@ def drive(client, lengths: tuple[int, ...], log: LiveLog):
             step = client.wait_step(step.info.episode_index, t + 1)
     # Two images, the joint state and step_info of every step, and the action answering each but the last.
     expected = written + sum(4 * n + n - 1 for n in lengths)
-    wait_for(lambda: log.latest()["messages"] >= expected, 60,
-             f"the recorder to write {expected} messages (it wrote {log.latest()['messages']})", log.proc)
+    wait_for(lambda: latest(log)["messages"] >= expected, 60,
+             f"the recorder to write {expected} messages", log.proc)
     return received, sent
 
 
@@ -174,8 +159,8 @@ def test_recorder_keeps_up_with_the_simulator_and_counts_what_it_misses(rig, pro
     rate = (client.produced() - start) / (time.monotonic() - started)
 
     def drained() -> bool:  # three counts in a row with nothing new: its queues are empty
-        counts = live.stats()
-        return len(counts) >= 3 and counts[-1]["messages"] == counts[-2]["messages"] == counts[-3]["messages"]
+        found = counts(live)
+        return len(found) >= 3 and found[-1]["messages"] == found[-2]["messages"] == found[-3]["messages"]
 
     wait_for(drained, 30, "the recorder to write what it received", recorder)
     assert processes.stop(recorder, signal.SIGINT) == 0

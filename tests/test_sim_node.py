@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-from vibr_sim.client import SimClient  # noqa: E402
+import rclpy  # noqa: F401 - a missing rclpy fails the DDS tier loudly, never skips it
+from vibr_sim.client import SimClient
 
 PEERS = Path(__file__).resolve().parent / "ros_peers"
 
@@ -40,6 +40,7 @@ def client_factory(ros_env):
 def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env, client_factory) -> None:
     proc = _start(processes, ros_env, "observers:=[C0, C2]", "image_size:=32", "wait_warning_period_s:=1.0",
                   "republish_period_s:=0.0")  # every step below is counted: no periodic copies
+    log = processes.follow(proc)
     client = client_factory()
     client.wait_ready(alive=lambda: proc.poll() is None)
     response, first = client.reset(seed=7)
@@ -64,8 +65,10 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     def stamps() -> int:
         return len({s.stamp_ns for s in client.steps})
 
-    before = stamps()
-    time.sleep(1.5)
+    before, since = stamps(), len(log.lines)
+    # The node says it has waited a second for the action of this step (it checks every 0.25 s).
+    log.wait_for(lambda line: f"for the action of episode {first.info.episode_index} step 0" in line, 30,
+                 "warning of the wait for the first action", since)
     assert stamps() == before
     step = first
     for i in range(1, 6):
@@ -80,15 +83,13 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     client.act(step, [float("nan")])
     client.act(step, [float("inf")])
     client.act(step, [0.3], step_index=step.info.step_index - 2)
-    time.sleep(1.0)
-    assert stamps() == before + 5
     # The action of the step before (its sender lacks the current step) gets the current step
-    # again, under its own stamp, and does not step.
+    # again, under its own stamp, and does not step. The node takes actions in order, so by the
+    # time that copy comes it has handled (and not stepped on) every action above.
     copies = sum(s.stamp_ns == step.stamp_ns for s in client.steps)
     client.act(step, [0.3], step_index=step.info.step_index - 1)
-    deadline = time.monotonic() + 5
-    while sum(s.stamp_ns == step.stamp_ns for s in client.steps) == copies and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_until(lambda: sum(s.stamp_ns == step.stamp_ns for s in client.steps) > copies, 20,
+               "the current step again")
     again = client.steps[-1]
     assert stamps() == before + 5 and again is not step
     assert again.info.header.stamp == step.info.header.stamp and again.info.step_index == step.info.step_index
@@ -105,11 +106,19 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     assert list(first2.info.observer_names) == ["C3-eval-cam0-seed1", "C4-eval-cam0-seed2"]
 
     assert processes.stop(proc) == 0
-    log = proc.stdout.read()
+    log = log.text()
     assert log.count("refused an action") == 2, log  # once per kind: length, nonfinite
     assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
     assert re.search(r"\d+ steps re-published \(1 for a repeated action, \d+ for a new subscriber, 0 while "
                      r"waiting\); refused actions 1 wrong length, 2 NaN/inf", log), log  # reported at shutdown
+
+
+def wait_until(predicate, timeout: float, what: str) -> None:
+    """Polls ``predicate`` until it holds; fails after ``timeout`` s (a ceiling for a loaded machine)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f"no {what} within {timeout:.0f} s"
+        time.sleep(0.05)
 
 
 def _wait_line(proc, pattern: str, timeout: float) -> tuple[re.Match, float]:
@@ -132,13 +141,13 @@ def test_a_client_that_joins_a_waiting_lockstep_simulator_late_moves_it(processe
     sim = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", f"republish_period_s:={period}",
                  namespace="sim0")
     _wait_line(sim, r"cartpole_swingup with 1 views", 60)  # up: its first step went out to nobody
-    time.sleep(2.0)  # the first step has waited a while when the client joins
-    started = time.monotonic()
+    time.sleep(2.0)  # the first step has waited a while when the client joins (a set-up, not a wait)
     client = processes.python([str(PEERS / "late_answerer.py"), "/sim0", "1"], env=ros_env)
+    _, started = _wait_line(client, r"^up$", 60)  # its node exists (Python and rclpy start slowly when loaded)
     first, _ = _wait_line(client, r"answered (\d+) (\d+)", 20)
     assert first.groups() == ("0", "0")  # the step published before the client existed
     _, moved_at = _wait_line(client, r"answered 0 5", 20)  # the episode advances
-    assert moved_at - started < 5.0, f"the episode advanced {moved_at - started:.1f} s after the client started"
+    assert moved_at - started < 5.0, f"the episode advanced {moved_at - started:.1f} s after the client's node was up"
 
 
 def test_a_waiting_step_goes_out_again_under_its_stamp_at_the_set_period(processes, ros_env, client_factory) -> None:
@@ -148,9 +157,7 @@ def test_a_waiting_step_goes_out_again_under_its_stamp_at_the_set_period(process
     response, first = client.reset(seed=4)
     def copies():
         return [s for s in client.steps if s.info.episode_index == response.episode_index]
-    deadline = time.monotonic() + 20
-    while len(copies()) < 4 and time.monotonic() < deadline:  # the first and three copies
-        time.sleep(0.05)
+    wait_until(lambda: len(copies()) >= 4, 20, "the first step and three copies")
     copies = copies()
     assert len(copies) >= 4, len(copies)
     assert {(s.stamp_ns, s.info.step_index) for s in copies} == {(first.stamp_ns, 0)}  # nothing moved
@@ -200,13 +207,16 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
-    time.sleep(2.0)
-    got = client.produced() - start
-    assert 20 <= got <= 45, got
+    wait_until(lambda: client.produced() - start >= 40, 60, "40 steps")
+    # The rate by the node's own stamps of the steps received (the test's timing does not enter).
+    steps = list(client.steps)
+    rate = (len(steps) - 1) / ((steps[-1].stamp_ns - steps[0].stamp_ns) / 1e9)
+    assert 10.0 <= rate <= 22.0, rate  # never faster than 20 Hz; a loaded machine may slow it
     last = client.steps[-1]
     client.act(last, [1.0])
-    time.sleep(1.0)
-    # The held push drives the cart far to the right (until its rail stops it).
+    held = client.produced()
+    wait_until(lambda: client.produced() - held >= 20, 30, "20 steps after the action")
+    # Held for those 20 steps (1.6 s of simulated time), the push drives the cart far to the right.
     assert client.steps[-1].joint_state.position[0] - last.joint_state.position[0] > 0.5
 
 
@@ -234,17 +244,21 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
-    time.sleep(1.0)
-    produced = client.produced() - start
-    assert produced > 20, produced  # as fast as it goes (batches of ~10 ms; ~300/s when idle)
+    wait_until(lambda: client.produced() - start >= 100, 60, "100 steps")
+    # As fast as it goes (batches of ~10 ms; ~300/s when idle), by the node's own step indices
+    # and stamps: far above any rate it would be held to (the task's 12.5 Hz).
+    by_episode: dict[int, list] = {}
+    for step in list(client.steps):
+        by_episode.setdefault(step.info.episode_index, []).append(step)
+    steps = max(by_episode.values(), key=len)  # the episode of which this subscriber got the most
+    assert len(steps) >= 2, {e: len(v) for e, v in by_episode.items()}
+    rate = (steps[-1].info.step_index - steps[0].info.step_index) / ((steps[-1].stamp_ns - steps[0].stamp_ns) / 1e9)
+    assert rate > 25.0, rate
     # Running free, the node outpaces this Python subscriber, which drops best-effort images:
     # check the new episode through step_info.
     response, _ = client.reset(seed=2, wait_first=False)
     assert response.success
-    deadline = time.monotonic() + 20
-    while client.last_step_index(response.episode_index) < 5 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert client.last_step_index(response.episode_index) >= 5
+    wait_until(lambda: client.last_step_index(response.episode_index) >= 5, 20, "step 5 of the new episode")
     code = processes.stop(proc)
     log = proc.stdout.read()
     assert code == 0 and "stats: " in log, log

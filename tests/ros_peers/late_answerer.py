@@ -3,7 +3,7 @@
 It subscribes to ``camera_0/image_raw`` and ``step_info`` under NAMESPACE and answers every
 step_info it receives with an ActionCommand of zeros (ACTION_DIM entries) carrying that step's
 stamp, episode and step index. It never calls ``reset`` and never waits for anything: it
-only reacts. Prints "answered <episode> <step>" for every answer.
+only reacts. Prints "up" once its node exists, then "answered <episode> <step>" for every answer.
 
 Usage: late_answerer.py NAMESPACE ACTION_DIM
 """
@@ -34,6 +34,7 @@ class Answerer(Node):
 def main() -> None:
     rclpy.init()
     node = Answerer(sys.argv[1], int(sys.argv[2]))
+    print("up", flush=True)
     try:
         rclpy.spin(node)
     except KeyboardInterrupt:
