@@ -393,12 +393,17 @@ class Rig:
 
     def exchange(self, encoding: str, height: int, width: int, step: int, data: bytes, stamp_ns: int,
                  timeout: float = 15.0) -> ActionCommand:
-        """Sends an image and returns its action, sending it again each second it is not answered:
-        images are best effort, and a loaded machine does lose one now and then (the node ignores
-        a copy of a stamp it has answered)."""
+        """Sends an image and returns its action (see ``answer``)."""
+        return self.answer(lambda: self.send(encoding, height, width, step, data, stamp_ns), stamp_ns, timeout)
+
+    def answer(self, publish, stamp_ns: int, timeout: float = 15.0) -> ActionCommand:
+        """Calls ``publish``, which sends an image stamped ``stamp_ns``, and returns its action,
+        sending it again each second it is not answered: images are best effort, and a loaded
+        machine does lose one now and then (the node ignores a copy of a stamp it has answered).
+        The node takes images in order, so once it is answered every image before it was handled."""
         deadline = time.monotonic() + timeout
         while True:
-            self.send(encoding, height, width, step, data, stamp_ns)
+            publish()
             try:
                 return self.action_for(stamp_ns, timeout=1.0)
             except AssertionError:
@@ -578,8 +583,9 @@ def test_node_acts_at_the_trained_control_period_whatever_the_camera_rate(rate_h
     frames = camera_frames(len(stamps), 48, 64)
     by_stamp = dict(zip(stamps, frames))
     stream(lambda f, s: rig.send("rgb8", 48, 64, 64 * 3, f.tobytes(), s), stamps, frames)
-    time.sleep(0.5)
-    acted = sorted(stamp_of(a) for a in list(rig.actions))
+    # One more frame a second later, which the node acts on: once answered, all before it were handled.
+    rig.exchange("rgb8", 48, 64, 64 * 3, frames[-1].tobytes(), stamps[-1] + 1_000_000_000)
+    acted = sorted(stamp_of(a) for a in list(rig.actions) if stamp_of(a) <= stamps[-1])
     assert acted and acted[0] == stamps[0] and set(acted) <= set(stamps)
     rate = (len(acted) - 1) / ((acted[-1] - acted[0]) / 1e9)
     gaps = spacings_ms(acted)
@@ -619,8 +625,9 @@ def test_node_decodes_jpeg_compressed_images_and_answers_at_the_trained_period(p
         rig.compressed.publish(msg)
 
     stream(publish, stamps, compressed)
-    time.sleep(0.5)
-    acted = sorted(stamp_of(a) for a in list(rig.actions))
+    last = stamps[-1] + 1_000_000_000  # one more frame, acted on once all before it were handled
+    rig.answer(lambda: publish(compressed[-1], last), last)
+    acted = sorted(stamp_of(a) for a in list(rig.actions) if stamp_of(a) <= stamps[-1])
     rate = (len(acted) - 1) / ((acted[-1] - acted[0]) / 1e9)
     assert rate == pytest.approx(12.5, abs=1.0), (rate, spacings_ms(acted))
     # The node acted on the decoded JPEG frames, as the core does.
@@ -656,6 +663,7 @@ def test_beside_a_simulator_a_repeated_step_is_answered_again_and_the_watchdog_a
         assert time.monotonic() < deadline, "no answer to the step"
         publish_step()
         time.sleep(0.2)
+    # A spacing, not a wait for an event: a copy is answered again at most every 0.1 s after the last answer.
     time.sleep(0.3)
     answered = len(rig.actions)
     publish_step()  # the simulator publishes its step again: it did not get the answer
@@ -665,8 +673,9 @@ def test_beside_a_simulator_a_repeated_step_is_answered_again_and_the_watchdog_a
     assert again.data.tolist() == first.data.tolist() and stamp_of(again) == stamp_of(first) == stamp
     # The camera stops: the safe action goes out on the command topic, never as an ActionCommand.
     count, commands = len(rig.actions), len(rig.commands)
-    wait_for(lambda: [0.5, 0.25] in [c.data.tolist() for c in list(rig.commands)[commands:]], 10, "the safe action")
-    time.sleep(0.5)
+    # Five times (the watchdog's every 50 ms), each of which would have sent an ActionCommand too.
+    wait_for(lambda: [c.data.tolist() for c in list(rig.commands)[commands:]].count([0.5, 0.25]) >= 5, 10,
+             "the safe action five times")
     assert len(rig.actions) == count and all(a.data.tolist() != [0.5, 0.25] for a in rig.actions)
     processes.stop(proc)
     log = proc.stdout.read()
