@@ -14,7 +14,6 @@ import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Iterator
@@ -43,37 +42,6 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     return dict(os.environ)
 
 
-class LiveLog:
-    """A child's output read as it comes, so that a test can wait on what it logs, and kept whole."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.proc = proc
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(proc.stdout.readline, "")),
-                                        daemon=True)
-        self._reader.start()
-
-    def text(self) -> str:
-        """Everything logged so far; once the process has ended, all of it."""
-        if self.proc.poll() is not None:
-            self._reader.join(timeout=10)
-        return "".join(self.lines)
-
-    def wait_for(self, predicate, timeout: float, what: str, since: int = 0) -> str:
-        """The first line from line ``since`` on for which ``predicate`` holds; fails after
-        ``timeout`` s (a ceiling) or when the process ends first, with the log."""
-        deadline = time.monotonic() + timeout
-        while True:
-            lines = list(self.lines)
-            found = next((line for line in lines[since:] if predicate(line)), None)
-            if found is not None:
-                return found
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise AssertionError(f"no {what} within {timeout:.0f} s (rc {self.proc.poll()}):\n"
-                                     f"{self.text()[-3000:]}")
-            time.sleep(0.05)
-
-
 class Processes:
     """Starts child processes in their own process groups and ends every one of them."""
 
@@ -98,11 +66,6 @@ class Processes:
         path = WS / "install" / pkg / "lib" / pkg / exe
         assert path.exists(), f"{path} is not built; run ros_ws/setup"
         return self.start([str(path), *args], env=env, **kwargs)
-
-    @staticmethod
-    def follow(proc: subprocess.Popen) -> LiveLog:
-        """Reads ``proc``'s output (text, piped) as it comes; read it through the LiveLog only."""
-        return LiveLog(proc)
 
     @staticmethod
     def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:

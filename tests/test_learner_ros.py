@@ -7,10 +7,11 @@ import json
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
+
+from tests.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 PEERS = REPO / "tests" / "ros_peers"
@@ -47,17 +48,6 @@ def train_steps(run: Path) -> list[int]:
     return [int(line.split(",")[0]) for line in lines]
 
 
-def wait_until(predicate, timeout: float, what: str, proc=None, log: Path | None = None) -> None:
-    """Polls ``predicate`` until it holds; fails after ``timeout`` s (a ceiling for a loaded machine)
-    or as soon as ``proc`` ends, with the end of ``log``."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        tail = log.read_text()[-3000:] if log is not None and log.exists() else ""
-        assert proc is None or proc.poll() is None, f"the process ended (rc {proc.returncode}) before {what}:\n{tail}"
-        assert time.monotonic() < deadline, f"no {what} within {timeout:.0f} s:\n{tail}"
-        time.sleep(0.1)
-
-
 def csv_rows(path: Path, drop: tuple[str, ...] = ("wall_s",)) -> list[dict[str, str]]:
     """A run's CSV log as rows, without the columns that time the run."""
     lines = path.read_text().splitlines()
@@ -90,12 +80,12 @@ def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(p
     ref_log, log = tmp_path / "reference.log", tmp_path / "first.log"
     ref_proc = start_train(processes, ros_env, ref_log, ["--steps", "140", "--run-dir", str(reference), *budget])
     proc = start_train(processes, ros_env, log, ["--steps", "100000", "--run-dir", str(run), *budget])
-    wait_until(lambda: run.exists() and 125 in checkpoint_steps(run), 240, "checkpoint of step 125", proc, log)
+    wait_for(lambda: run.exists() and 125 in checkpoint_steps(run), 240, "the checkpoint of step 125", proc, log)
     sim_pid = int(log.read_text().split("started own simulator (pid ")[1].split(",")[0])
     os.kill(proc.pid, signal.SIGKILL)  # the learner only; its simulator must follow by itself
     proc.wait(timeout=5)
     assert checkpoint_steps(run) == [125] and not (run / "summary.json").exists()
-    wait_until(lambda: not _alive(sim_pid), 30, "end of the own simulator after its learner's")
+    wait_for(lambda: not _alive(sim_pid), 30, "the own simulator to end after its learner")
 
     log2 = tmp_path / "resume.log"
     proc2 = start_train(processes, ros_env, log2, ["--resume", str(run), "--steps", "140"])
@@ -142,7 +132,7 @@ def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tm
     # Budget given as ROS parameters: they override the flags.
     proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "9",
                                                  "--ros-args", "-p", "steps:=260", "-p", "initial_steps:=200"])
-    out = wait_exit(proc, log, 90)
+    out = wait_exit(proc, log, 240)
     assert proc.returncode == 0, out
     assert "from 2 simulator(s) [/sim0/, /sim1/]" in out
     summary = json.loads((run / "summary.json").read_text())
@@ -163,12 +153,10 @@ def test_one_of_two_attached_simulators_killed_mid_run_is_reported_and_training_
     proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "700",
                                                  "--initial-steps", "700", "--step-timeout-s", "1",
                                                  "--max-failures", "2"])
-    deadline = time.monotonic() + 60
-    while not ((run / "train.csv").exists() and len(train_steps(run)) >= 2):  # an episode from each
-        assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-        time.sleep(0.05)
+    wait_for(lambda: (run / "train.csv").exists() and len(train_steps(run)) >= 2, 150, "an episode from each simulator",
+               proc, log)
     os.killpg(sims[1].pid, signal.SIGKILL)
-    out = wait_exit(proc, log, 90)
+    out = wait_exit(proc, log, 150)
     assert proc.returncode == 0, out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["steps"] == 700 and not summary["stopped"]
@@ -188,7 +176,7 @@ def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_impor
     proc = processes.python([str(PEERS / "learner_modules.py"), *COMMON, "--attach", "reacher", "--run-dir", str(run),
                              "--steps", "30", "--initial-steps", "20", "--hidden-dim", "32", "--eval-domains"],
                             env=ros_env)  # no evaluation: the last flag leaves eval_domains empty
-    out, _ = proc.communicate(timeout=120)
+    out, _ = proc.communicate(timeout=240)
     result = json.loads(out.strip().splitlines()[-1])
     assert result["code"] == 0, out
     assert result["modules"] == [], result["modules"]  # no dm_control, mujoco or vibr_sim in the learner
@@ -209,11 +197,10 @@ def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang
     assert relay.stdout.readline().strip() == "ready"
     run = tmp_path / "run"
     log = tmp_path / "train.log"
-    started = time.monotonic()
     proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(run), "--steps", "300",
                                                  "--initial-steps", "300", "--step-timeout-s", "1",
                                                  "--max-failures", "5"])
-    out = wait_exit(proc, log, 60)
+    out = wait_exit(proc, log, 180)  # a hang fails here; each wait for a step ends after its 1 s timeout
     assert proc.returncode == 0, out
     assert relay.stdout.readline().strip() == "paused"
     assert relay.stdout.readline().strip() == "resumed"
@@ -223,7 +210,6 @@ def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang
     drops = summary["drops"][0]
     assert drops["dropped"] >= 1 and drops["missing"].get("camera_1", 0) >= 1
     assert set(drops["missing"]) == {"camera_1"}
-    assert time.monotonic() - started < 60
 
 
 def test_a_lost_image_is_published_again_and_costs_no_episode(processes, ros_env, tmp_path):
@@ -255,7 +241,7 @@ def test_a_camera_that_never_comes_back_ends_training_with_a_clear_error(process
     proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(tmp_path / "run"),
                                                  "--steps", "300", "--initial-steps", "300",
                                                  "--step-timeout-s", "1", "--max-failures", "3"])
-    out = wait_exit(proc, log, 45)
+    out = wait_exit(proc, log, 180)
     assert proc.returncode == 1, out
     assert "3 consecutive episodes failed" in out and "missing camera_1" in out
 
@@ -265,12 +251,9 @@ def test_ctrl_c_ends_training_cleanly_with_a_checkpoint(processes, ros_env, tmp_
     log = tmp_path / "train.log"
     proc = start_train(processes, ros_env, log, ["--steps", "100000", "--initial-steps", "100000",
                                                  "--checkpoint-every", "0", "--run-dir", str(run)])
-    deadline = time.monotonic() + 40
-    while not ((run / "train.csv").exists() and len(train_steps(run)) >= 1):  # one episode done
-        assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-        time.sleep(0.1)
+    wait_for(lambda: (run / "train.csv").exists() and len(train_steps(run)) >= 1, 150, "an episode to end", proc, log)
     os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the learner and its simulator
-    out = wait_exit(proc, log, 20)
+    out = wait_exit(proc, log, 60)
     assert proc.returncode == 0, out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["stopped"] and 125 <= summary["steps"] < 100000

@@ -13,15 +13,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 from vibr_msgs.srv import ResetEpisode  # noqa: E402
 
+from tests.waiting import wait_for  # noqa: E402
+
 PEER = Path(__file__).parent / "ros_peers" / "msgs_echo.py"
-
-
-def _wait_for(predicate, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.02)
 
 
 @pytest.fixture
@@ -51,12 +45,12 @@ def _round_trip(node, msg_type, msg, topic_in: str, topic_out: str):
     received = []
     node.create_subscription(msg_type, topic_out, received.append, 10)
     pub = node.create_publisher(msg_type, topic_in, 10)
-    _wait_for(lambda: pub.get_subscription_count() > 0, 20, f"the peer to subscribe to {topic_in}")
+    wait_for(lambda: pub.get_subscription_count() > 0, 20, f"the peer to subscribe to {topic_in}")
     # The peer's publisher must match our subscription too before anything is echoed.
-    _wait_for(lambda: node.count_publishers(topic_out) > 0, 20, f"the peer to publish {topic_out}")
+    wait_for(lambda: node.count_publishers(topic_out) > 0, 20, f"the peer to publish {topic_out}")
     time.sleep(0.2)
     pub.publish(msg)
-    _wait_for(lambda: received, 10, f"the echo on {topic_out}")
+    wait_for(lambda: received, 10, f"the echo on {topic_out}")
     return received[0]
 
 

@@ -334,15 +334,8 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 
 from tests.test_images import photo, psnr  # noqa: E402
+from tests.waiting import wait_for  # noqa: E402
 from vibr_learner.images import decode_compressed, encode_compressed  # noqa: E402
-
-
-def wait_for(predicate, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.01)
 
 
 class Rig:

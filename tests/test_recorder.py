@@ -19,20 +19,10 @@ import rclpy  # noqa: E402,F401 - a missing rclpy fails the DDS tier loudly, nev
 from vibr_sim.client import SimClient  # noqa: E402
 
 from tests.test_images import psnr  # noqa: E402
+from tests.waiting import LiveLog, wait_for  # noqa: E402
 from vibr_learner.episodes import read_episodes  # noqa: E402
 
 NS = ["-r", "__ns:=/sim0"]
-
-
-def wait_for(predicate, timeout: float, what: str, proc=None) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"process ended (rc {proc.returncode}) while waiting for {what}:\n"
-                                 f"{proc.stdout.read()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.05)
 
 
 def counts(log) -> list[dict]:
@@ -64,7 +54,7 @@ def rig(ros_env, processes, tmp_path):
             "--ros-args", *NS, "-p", f"output:={out}", "-p", "cameras:=2", "-p", "seed:=3", "-p", "prefix:=test-",
             "-p", "chunk_size:=65536", "-p", "linger_s:=0.5", "-p", f"stats_period_s:={STATS_PERIOD_S}",
             *[a for p in recorder_params for a in ("-p", p)]], env=ros_env)
-        log = processes.follow(recorder)
+        log = LiveLog(recorder)
         client = SimClient("sim0", num_views=2, name="recorder_test_client")
         made.append(client)
         client.wait_ready(alive=lambda: sim.poll() is None)
@@ -72,7 +62,7 @@ def rig(ros_env, processes, tmp_path):
         # has recorded the simulator's first step (all four messages; a waiting lockstep simulator
         # publishes it again every second) and our action publisher has matched it.
         wait_for(lambda: latest(log)["messages"] >= 4 and client.action_pub.get_subscription_count() >= 2, 60,
-                 "the recorder to record the simulator's first step", recorder)
+                 "the recorder to record the simulator's first step", recorder, log)
         return sim, recorder, client, out, log
 
     yield start
@@ -107,7 +97,7 @@ def drive(client, lengths: tuple[int, ...], log):
     # Two images, the joint state and step_info of every step, and the action answering each but the last.
     expected = written + sum(4 * n + n - 1 for n in lengths)
     wait_for(lambda: latest(log)["messages"] >= expected, 60,
-             f"the recorder to write {expected} messages", log.proc)
+             f"the recorder to write {expected} messages", log.proc, log)
     return received, sent
 
 
@@ -154,7 +144,7 @@ def test_recorder_keeps_up_with_the_simulator_and_counts_what_it_misses(rig, pro
     half (measured: 69-93%). Whatever it misses is counted, never lost silently."""
     sim, recorder, client, out, live = rig("mode:=realtime", f"rate_hz:={rate_hz}")
     start, started = client.produced(), time.monotonic()
-    wait_for(lambda: client.produced() - start >= 300, 120, "300 steps of the simulator", sim)
+    wait_for(lambda: client.produced() - start >= 300, 120, "300 steps of the simulator")
     assert processes.stop(sim, signal.SIGINT) == 0
     rate = (client.produced() - start) / (time.monotonic() - started)
 
@@ -162,7 +152,7 @@ def test_recorder_keeps_up_with_the_simulator_and_counts_what_it_misses(rig, pro
         found = counts(live)
         return len(found) >= 3 and found[-1]["messages"] == found[-2]["messages"] == found[-3]["messages"]
 
-    wait_for(drained, 30, "the recorder to write what it received", recorder)
+    wait_for(drained, 30, "the recorder to write what it received", recorder, live)
     assert processes.stop(recorder, signal.SIGINT) == 0
     log = live.text()
     files = sorted(out.glob("*.mcap"))

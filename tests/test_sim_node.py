@@ -13,6 +13,8 @@ import pytest
 import rclpy  # noqa: F401 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_sim.client import SimClient
 
+from tests.waiting import LiveLog, wait_for
+
 PEERS = Path(__file__).resolve().parent / "ros_peers"
 
 
@@ -40,7 +42,7 @@ def client_factory(ros_env):
 def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env, client_factory) -> None:
     proc = _start(processes, ros_env, "observers:=[C0, C2]", "image_size:=32", "wait_warning_period_s:=1.0",
                   "republish_period_s:=0.0")  # every step below is counted: no periodic copies
-    log = processes.follow(proc)
+    log = LiveLog(proc)
     client = client_factory()
     client.wait_ready(alive=lambda: proc.poll() is None)
     response, first = client.reset(seed=7)
@@ -67,8 +69,8 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
 
     before, since = stamps(), len(log.lines)
     # The node says it has waited a second for the action of this step (it checks every 0.25 s).
-    log.wait_for(lambda line: f"for the action of episode {first.info.episode_index} step 0" in line, 30,
-                 "warning of the wait for the first action", since)
+    log.wait_line(lambda line: f"for the action of episode {first.info.episode_index} step 0" in line, 30,
+                  "the node's warning that it waits for the first action", since)
     assert stamps() == before
     step = first
     for i in range(1, 6):
@@ -88,7 +90,7 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     # time that copy comes it has handled (and not stepped on) every action above.
     copies = sum(s.stamp_ns == step.stamp_ns for s in client.steps)
     client.act(step, [0.3], step_index=step.info.step_index - 1)
-    wait_until(lambda: sum(s.stamp_ns == step.stamp_ns for s in client.steps) > copies, 20,
+    wait_for(lambda: sum(s.stamp_ns == step.stamp_ns for s in client.steps) > copies, 20,
                "the current step again")
     again = client.steps[-1]
     assert stamps() == before + 5 and again is not step
@@ -111,14 +113,6 @@ def test_lockstep_steps_reach_another_process_with_one_stamp(processes, ros_env,
     assert "waiting" in log and "for the action of episode" in log  # the long wait was logged
     assert re.search(r"\d+ steps re-published \(1 for a repeated action, \d+ for a new subscriber, 0 while "
                      r"waiting\); refused actions 1 wrong length, 2 NaN/inf", log), log  # reported at shutdown
-
-
-def wait_until(predicate, timeout: float, what: str) -> None:
-    """Polls ``predicate`` until it holds; fails after ``timeout`` s (a ceiling for a loaded machine)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, f"no {what} within {timeout:.0f} s"
-        time.sleep(0.05)
 
 
 def _wait_line(proc, pattern: str, timeout: float) -> tuple[re.Match, float]:
@@ -157,7 +151,7 @@ def test_a_waiting_step_goes_out_again_under_its_stamp_at_the_set_period(process
     response, first = client.reset(seed=4)
     def copies():
         return [s for s in client.steps if s.info.episode_index == response.episode_index]
-    wait_until(lambda: len(copies()) >= 4, 20, "the first step and three copies")
+    wait_for(lambda: len(copies()) >= 4, 20, "the first step and three copies")
     copies = copies()
     assert len(copies) >= 4, len(copies)
     assert {(s.stamp_ns, s.info.step_index) for s in copies} == {(first.stamp_ns, 0)}  # nothing moved
@@ -207,7 +201,7 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
-    wait_until(lambda: client.produced() - start >= 40, 60, "40 steps")
+    wait_for(lambda: client.produced() - start >= 40, 60, "40 steps")
     # The rate by the node's own stamps of the steps received (the test's timing does not enter).
     steps = list(client.steps)
     rate = (len(steps) - 1) / ((steps[-1].stamp_ns - steps[0].stamp_ns) / 1e9)
@@ -215,7 +209,7 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     last = client.steps[-1]
     client.act(last, [1.0])
     held = client.produced()
-    wait_until(lambda: client.produced() - held >= 20, 30, "20 steps after the action")
+    wait_for(lambda: client.produced() - held >= 20, 30, "20 steps after the action")
     # Held for those 20 steps (1.6 s of simulated time), the push drives the cart far to the right.
     assert client.steps[-1].joint_state.position[0] - last.joint_state.position[0] > 0.5
 
@@ -244,7 +238,7 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
-    wait_until(lambda: client.produced() - start >= 100, 60, "100 steps")
+    wait_for(lambda: client.produced() - start >= 100, 60, "100 steps")
     # As fast as it goes (batches of ~10 ms; ~300/s when idle), by the node's own step indices
     # and stamps: far above any rate it would be held to (the task's 12.5 Hz).
     by_episode: dict[int, list] = {}
@@ -258,7 +252,7 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     # check the new episode through step_info.
     response, _ = client.reset(seed=2, wait_first=False)
     assert response.success
-    wait_until(lambda: client.last_step_index(response.episode_index) >= 5, 20, "step 5 of the new episode")
+    wait_for(lambda: client.last_step_index(response.episode_index) >= 5, 20, "step 5 of the new episode")
     code = processes.stop(proc)
     log = proc.stdout.read()
     assert code == 0 and "stats: " in log, log
