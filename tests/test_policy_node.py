@@ -575,10 +575,15 @@ def test_node_acts_at_the_trained_control_period_whatever_the_camera_rate(rate_h
     stamps = camera_stamps(rate_hz, seconds, start_ns=time.time_ns())
     frames = camera_frames(len(stamps), 48, 64)
     by_stamp = dict(zip(stamps, frames))
+    # Once the node answers a frame its subscription has matched our camera (a best-effort reader
+    # drops frames of a writer it has not matched yet, which this side cannot see). Stamped after
+    # the stream, that frame makes the stream's first go backwards: the pacer's grid and the frame
+    # stack start again there, as at start-up.
+    rig.exchange("rgb8", 48, 64, 64 * 3, frames[0].tobytes(), stamps[-1] + 100_000_000_000)
     stream(lambda f, s: rig.send("rgb8", 48, 64, 64 * 3, f.tobytes(), s), stamps, frames)
     # One more frame a second later, which the node acts on: once answered, all before it were handled.
     rig.exchange("rgb8", 48, 64, 64 * 3, frames[-1].tobytes(), stamps[-1] + 1_000_000_000)
-    acted = sorted(stamp_of(a) for a in list(rig.actions) if stamp_of(a) <= stamps[-1])
+    acted = sorted(stamp_of(a) for a in list(rig.actions) if stamps[0] <= stamp_of(a) <= stamps[-1])
     assert acted and acted[0] == stamps[0] and set(acted) <= set(stamps)
     rate = (len(acted) - 1) / ((acted[-1] - acted[0]) / 1e9)
     gaps = spacings_ms(acted)
