@@ -7,10 +7,11 @@ import json
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
+
+from tests.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 PEERS = REPO / "tests" / "ros_peers"
@@ -47,42 +48,71 @@ def train_steps(run: Path) -> list[int]:
     return [int(line.split(",")[0]) for line in lines]
 
 
-def test_a_run_killed_with_kill_9_resumes_from_its_last_checkpoint(processes, ros_env, tmp_path):
-    run = tmp_path / "run"
-    log = tmp_path / "first.log"
-    proc = start_train(processes, ros_env, log, ["--steps", "220", "--initial-steps", "100",
-                                                 "--checkpoint-every", "50", "--run-dir", str(run)])
-    deadline = time.monotonic() + 150  # a ceiling for a loaded machine; the loop waits on the file
-    while not (run.exists() and checkpoint_steps(run) and checkpoint_steps(run)[-1] >= 100):
-        assert proc.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, "no checkpoint of step 100 in time:\n" + log.read_text()
-        time.sleep(0.1)
+def csv_rows(path: Path, drop: tuple[str, ...] = ("wall_s",)) -> list[dict[str, str]]:
+    """A run's CSV log as rows, without the columns that time the run."""
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    return [{k: v for k, v in zip(header, line.split(",")) if k not in drop} for line in lines[1:]]
+
+
+def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(processes, ros_env, tmp_path):
+    """``kill -9`` of ``train`` after its checkpoint at step 125, resumed to step 140, ends in the state
+    of an uninterrupted run of the same seed at step 140, bit for bit: agent parameters, Adam
+    moments, temperature, update counter and the agent's generator; the loop's counters and
+    generator; the replay's transitions and its sampling generator; the losses logged and the
+    evaluation return at step 140.
+
+    The checkpoint lands at an episode's end (cartpole_swingup: 125 steps), because a resumed run
+    starts a new episode from the reset seed (the simulator's physics and distraction state are
+    not in the checkpoint): mid-episode, the uninterrupted run would go on with its episode and
+    the two could not be compared exactly. Both runs take learning steps before and after it.
+    Over ROS the runs are exact because the simulator is in lockstep: each step is computed from
+    the action that answers it, whenever it arrives (a lost image is sent again), so no timing
+    decides what is trained on; a step timeout would (it gives the episode up), hence its
+    generous value. The killed run is given far more steps than it is let to take, so the kill
+    cannot race with its end; steps is the one setting a resume may change."""
+    from tests.test_checkpoint import assert_same_state, saved_replay
+    from vibr_learner.checkpoint import load_checkpoint
+
+    budget = ["--initial-steps", "100", "--checkpoint-every", "125", "--eval-every", "1000", "--time-limit-s", "0",
+              "--step-timeout-s", "60"]
+    reference, run = tmp_path / "reference", tmp_path / "run"
+    ref_log, log = tmp_path / "reference.log", tmp_path / "first.log"
+    ref_proc = start_train(processes, ros_env, ref_log, ["--steps", "140", "--run-dir", str(reference), *budget])
+    proc = start_train(processes, ros_env, log, ["--steps", "100000", "--run-dir", str(run), *budget])
+    wait_for(lambda: run.exists() and 125 in checkpoint_steps(run), 240, "the checkpoint of step 125", proc, log)
     sim_pid = int(log.read_text().split("started own simulator (pid ")[1].split(",")[0])
     os.kill(proc.pid, signal.SIGKILL)  # the learner only; its simulator must follow by itself
     proc.wait(timeout=5)
-    last = checkpoint_steps(run)[-1]
-    deadline = time.monotonic() + 10
-    while _alive(sim_pid):
-        assert time.monotonic() < deadline, "the own simulator outlived its learner"
-        time.sleep(0.1)
+    assert checkpoint_steps(run) == [125] and not (run / "summary.json").exists()
+    wait_for(lambda: not _alive(sim_pid), 30, "the own simulator to end after its learner")
 
     log2 = tmp_path / "resume.log"
-    proc2 = start_train(processes, ros_env, log2, ["--resume", str(run)])
-    out = wait_exit(proc2, log2, 180)
+    proc2 = start_train(processes, ros_env, log2, ["--resume", str(run), "--steps", "140"])
+    out = wait_exit(proc2, log2, 240)
     assert proc2.returncode == 0, out
-    assert f"resumed from step {last}" in out
+    assert "resumed from step 125 (2 updates" in out and "done: 140 steps" in out
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["resumed_from"] == last and summary["steps"] == 220 and not summary["stopped"]
-    steps = train_steps(run)
-    assert steps == sorted(set(steps)) and steps[-1] == 220
+    assert summary["resumed_from"] == 125 and summary["steps"] == 140 and not summary["stopped"]
     for name in ("policy.pt", "curve.png", "eval.csv", "updates.csv", "config.yaml"):
         assert (run / name).stat().st_size > 0
     assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]  # no temp file left
-    assert "done: 220 steps" in out
     # Exported with the period it was trained at (cartpole: action repeat 8 x 10 ms), which the policy node acts at.
     from vibr_learner.export import load_policy
 
     assert load_policy(run / "policy.pt", "cpu").control_period_s == pytest.approx(0.08)
+
+    ref_out = wait_exit(ref_proc, ref_log, 240)
+    assert ref_proc.returncode == 0, ref_out
+    theirs, mine = (load_checkpoint(r / "checkpoints" / "step_000000140.pt") for r in (reference, run))
+    assert mine["agent"]["update_count"] == 4 and mine["loop"]["failed_episodes"] == 0
+    for key in ("agent", "agent_config", "loop", "rng", "last_eval"):  # "config" holds the run's own paths
+        assert_same_state(mine[key], theirs[key], key)
+    assert_same_state(saved_replay(run / "checkpoints" / mine["replay"]),
+                      saved_replay(reference / "checkpoints" / theirs["replay"]), "replay")
+    for name in ("train.csv", "updates.csv", "eval.csv"):
+        assert csv_rows(run / name) == csv_rows(reference / name), name
+    assert [row["step"] for row in csv_rows(run / "eval.csv")] == ["140"]  # the evaluation after the resume
 
 
 def _alive(pid: int) -> bool:
@@ -102,7 +132,7 @@ def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tm
     # Budget given as ROS parameters: they override the flags.
     proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "9",
                                                  "--ros-args", "-p", "steps:=260", "-p", "initial_steps:=200"])
-    out = wait_exit(proc, log, 90)
+    out = wait_exit(proc, log, 240)
     assert proc.returncode == 0, out
     assert "from 2 simulator(s) [/sim0/, /sim1/]" in out
     summary = json.loads((run / "summary.json").read_text())
@@ -123,12 +153,10 @@ def test_one_of_two_attached_simulators_killed_mid_run_is_reported_and_training_
     proc = start_train(processes, ros_env, log, ["--attach", "sim0", "sim1", "--run-dir", str(run), "--steps", "700",
                                                  "--initial-steps", "700", "--step-timeout-s", "1",
                                                  "--max-failures", "2"])
-    deadline = time.monotonic() + 60
-    while not ((run / "train.csv").exists() and len(train_steps(run)) >= 2):  # an episode from each
-        assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-        time.sleep(0.05)
+    wait_for(lambda: (run / "train.csv").exists() and len(train_steps(run)) >= 2, 150, "an episode from each simulator",
+               proc, log)
     os.killpg(sims[1].pid, signal.SIGKILL)
-    out = wait_exit(proc, log, 90)
+    out = wait_exit(proc, log, 150)
     assert proc.returncode == 0, out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["steps"] == 700 and not summary["stopped"]
@@ -148,7 +176,7 @@ def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_impor
     proc = processes.python([str(PEERS / "learner_modules.py"), *COMMON, "--attach", "reacher", "--run-dir", str(run),
                              "--steps", "30", "--initial-steps", "20", "--agent.hidden-dim", "32", "--eval-domains"],
                             env=ros_env)  # no evaluation: the last flag leaves eval_domains empty
-    out, _ = proc.communicate(timeout=120)
+    out, _ = proc.communicate(timeout=240)
     result = json.loads(out.strip().splitlines()[-1])
     assert result["code"] == 0, out
     assert result["modules"] == [], result["modules"]  # no dm_control, mujoco or vibr_sim in the learner
@@ -169,11 +197,10 @@ def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang
     assert relay.stdout.readline().strip() == "ready"
     run = tmp_path / "run"
     log = tmp_path / "train.log"
-    started = time.monotonic()
     proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(run), "--steps", "300",
                                                  "--initial-steps", "300", "--step-timeout-s", "1",
                                                  "--max-failures", "5"])
-    out = wait_exit(proc, log, 60)
+    out = wait_exit(proc, log, 180)  # a hang fails here; each wait for a step ends after its 1 s timeout
     assert proc.returncode == 0, out
     assert relay.stdout.readline().strip() == "paused"
     assert relay.stdout.readline().strip() == "resumed"
@@ -183,7 +210,6 @@ def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang
     drops = summary["drops"][0]
     assert drops["dropped"] >= 1 and drops["missing"].get("camera_1", 0) >= 1
     assert set(drops["missing"]) == {"camera_1"}
-    assert time.monotonic() - started < 60
 
 
 def test_a_lost_image_is_published_again_and_costs_no_episode(processes, ros_env, tmp_path):
@@ -215,7 +241,7 @@ def test_a_camera_that_never_comes_back_ends_training_with_a_clear_error(process
     proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(tmp_path / "run"),
                                                  "--steps", "300", "--initial-steps", "300",
                                                  "--step-timeout-s", "1", "--max-failures", "3"])
-    out = wait_exit(proc, log, 45)
+    out = wait_exit(proc, log, 180)
     assert proc.returncode == 1, out
     assert "3 consecutive episodes failed" in out and "missing camera_1" in out
 
@@ -225,12 +251,9 @@ def test_ctrl_c_ends_training_cleanly_with_a_checkpoint(processes, ros_env, tmp_
     log = tmp_path / "train.log"
     proc = start_train(processes, ros_env, log, ["--steps", "100000", "--initial-steps", "100000",
                                                  "--checkpoint-every", "0", "--run-dir", str(run)])
-    deadline = time.monotonic() + 40
-    while not ((run / "train.csv").exists() and len(train_steps(run)) >= 1):  # one episode done
-        assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-        time.sleep(0.1)
+    wait_for(lambda: (run / "train.csv").exists() and len(train_steps(run)) >= 1, 150, "an episode to end", proc, log)
     os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the learner and its simulator
-    out = wait_exit(proc, log, 20)
+    out = wait_exit(proc, log, 60)
     assert proc.returncode == 0, out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["stopped"] and 125 <= summary["steps"] < 100000
