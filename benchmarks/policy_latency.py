@@ -135,7 +135,8 @@ def main() -> int:
     parser.add_argument("--policy", type=Path, default=None, help="exported policy (default: a fresh one)")
     parser.add_argument("--num-threads", type=int, default=1, help="torch threads of the policy node")
     parser.add_argument("--camera-hz", type=float, default=0.0,
-                        help="stream at this rate to a policy trained at 80 ms (0: one image at a time, every one acted on)")
+                        help="stream at this rate to a policy trained at 80 ms "
+                             "(0: one image at a time, every one acted on)")
     args = parser.parse_args()
     if not EXECUTABLE.exists():
         print(f"{EXECUTABLE} is not built; run ros_ws/setup", file=sys.stderr)

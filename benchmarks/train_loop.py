@@ -56,7 +56,8 @@ REGIMES: dict[str, dict[str, object]] = {
     "paper": {"steps": 100, "initial_steps": 40, "updates_per_step": PRESETS["paper"]["updates_per_step"],
               "batch_size": PRESETS["paper"]["batch_size"], "agent.precision": "bf16"},
     "light": {"steps": 500, "initial_steps": 250, "updates_per_step": 0.1, "batch_size": 32, "agent.precision": "fp32"},
-    "collect": {"steps": 500, "initial_steps": 500, "updates_per_step": 0.0, "batch_size": 32, "agent.precision": "fp32"},
+    "collect": {"steps": 500, "initial_steps": 500, "updates_per_step": 0.0, "batch_size": 32,
+                "agent.precision": "fp32"},
 }
 SIMS = (1, 2, 4)  # own simulators of the sims regime
 SIM_STEPS = 1000  # its steps per simulator

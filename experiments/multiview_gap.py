@@ -326,7 +326,8 @@ Command: `source ros_ws/env.bash && {command}`; {wall / 60:.1f} min wall time on
 each observer's own AR(1) source through its "video" (a mixing W); domains (videos, sigma) =
 {", ".join(f"{d} ({n}, {sg:g})" for d, (n, sg) in DOMAINS.items())}, videos drawn from disjoint train and eval
 pools. Training views: one C0 and one C2 observer (train split, a video per episode); every
-evaluation episode has its own eval-split observer, so the observers of C1..C4 are held out. {cfg.steps} environment steps
+evaluation episode has its own eval-split observer, so the observers of C1..C4 are held out.
+{cfg.steps} environment steps
 ({cfg.steps - cfg.initial_steps} updates, batch {cfg.batch_size}) per run, {args.seeds} seeds per algo,
 {cfg.eval_episodes} episodes per domain; scores are normalized returns (mean reward, in [0, 1]);
 IQM over seeds with 95% stratified bootstrap intervals ({args.reps} reps). Data:

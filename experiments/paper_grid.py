@@ -242,7 +242,8 @@ def mechanism(args: argparse.Namespace, task: str, runs: list[Run], out: Path) -
 
 def mechanism_table(per_algo: dict[str, list[dict]]) -> str:
     domains = list(next(iter(per_algo.values()))[0])
-    rows = ["| algo | runs | " + " | ".join(f"Q {d}" for d in domains) + " | " + " | ".join(f"action {d}" for d in domains)
+    rows = ["| algo | runs | " + " | ".join(f"Q {d}" for d in domains) + " | "
+            + " | ".join(f"action {d}" for d in domains)
             + " |", "|---|---|" + "---|" * (2 * len(domains))]
     for algo, runs in per_algo.items():
         cells = [f"{statistics.fmean(r[d][m] for r in runs):.3f}" for m in ("q", "action") for d in domains]

@@ -163,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     update_section("toy_vrex", f"""
 ## Toy experiment: ERM vs V-REx loss landscape (paper, appendix E)
 
-Command: `source ros_ws/env.bash && python -m experiments.toy_vrex` (deterministic; the minima take under a second, the imports of torch and rliable some seconds;
+Command: `source ros_ws/env.bash && python -m experiments.toy_vrex` (deterministic; the minima take under a
+second, the imports of torch and rliable some seconds;
 machine: {platform.machine()} CPU, {platform.python_implementation()} {platform.python_version()}).
 Domains `f(x,y) = ((x-a)/c)^2 + ((y-b)/c)^2 + d` with the paper's (a, b, c, d); D1-D3 train, D4 is held
 out. V-REx is `mean + beta * var` (population variance) of the three training losses. Minima: grid

@@ -123,4 +123,5 @@ def test_fused_no_grad_path_equals_the_training_path(dtype):
             without_grad = encoder(pixels)
     assert with_grad.requires_grad and not without_grad.requires_grad
     assert without_grad.dtype == with_grad.dtype
-    assert torch.allclose(without_grad.float(), with_grad.detach().float(), atol=1e-5 if dtype == torch.float32 else 2e-2)
+    atol = 1e-5 if dtype == torch.float32 else 2e-2
+    assert torch.allclose(without_grad.float(), with_grad.detach().float(), atol=atol)

@@ -114,9 +114,9 @@ def test_the_same_seeds_draw_the_same_distractions() -> None:
         for _ in range(3):
             world.step([0.3])
         observer = world._observers[0]
-        np.testing.assert_allclose(observer.colours.rgb[:2], [[0.8304649499274592, 0.699999988079071, 0.7187984675356007],
-                                                              [0.8074750947968594, 0.7988486425191228, 0.5934237395920781]],
-                                   rtol=1e-12)
+        expected = [[0.8304649499274592, 0.699999988079071, 0.7187984675356007],
+                    [0.8074750947968594, 0.7988486425191228, 0.5934237395920781]]
+        np.testing.assert_allclose(observer.colours.rgb[:2], expected, rtol=1e-12)
         np.testing.assert_allclose(observer._pose[0], [-1.3733830697720402, -2.7788421455148753, 2.142202638866113],
                                    rtol=1e-12)
 

@@ -17,7 +17,8 @@ from rclpy.serialization import serialize_message
 
 from tests.test_images import psnr
 from vibr_interface import ACTION_TYPE, COMPRESSED_IMAGE_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, STEP_INFO_TYPE, Qos
-from vibr_learner.episodes import EpisodeRecorder, EpisodeWriter, McapError, episode_metadata, fill_replay, read_episodes
+from vibr_learner.episodes import (EpisodeRecorder, EpisodeWriter, McapError, episode_metadata, fill_replay,
+                                   read_episodes)
 from vibr_learner.episodes.cdr import (encode_action, encode_compressed_image, encode_image, encode_joint_state,
                                        encode_step_info)
 from vibr_learner.episodes.definitions import message_definition
@@ -253,7 +254,8 @@ def write_rosbag2_style(path, episodes_by_ns):
                 writer.add_message(channel(f"{ns}/camera_{k}/image_raw", IMAGE_TYPE), received,
                                    serialize_message(img), step.stamp_ns)
             js = header(JointState(), step.stamp_ns)
-            js.name, js.position, js.velocity = step.joint_names, list(step.joint_positions), list(step.joint_velocities)
+            js.name = step.joint_names
+            js.position, js.velocity = list(step.joint_positions), list(step.joint_velocities)
             writer.add_message(channel(f"{ns}/joint_states", JOINT_STATE_TYPE), received + 1, serialize_message(js),
                                step.stamp_ns)
             info = header(StepInfo(), step.stamp_ns)

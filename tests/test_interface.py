@@ -80,7 +80,8 @@ def test_every_twin_field_reaches_the_synced_step_and_an_mcap_file(tmp_path):
 
 
 def test_topic_names_resolve_and_split_back():
-    assert camera_topic(3) == "camera_3/image_raw" and camera_topic(1, compressed=True) == "camera_1/image_raw/compressed"
+    assert camera_topic(3) == "camera_3/image_raw"
+    assert camera_topic(1, compressed=True) == "camera_1/image_raw/compressed"
     assert camera_of("camera_3/image_raw/compressed") == (3, True) and camera_of("robot/camera_3/image_raw") is None
     assert full_topic("", STEP_INFO_TOPIC) == "/step_info" and full_topic("/a/b/", ACTION_TOPIC) == "/a/b/action"
     for ns in ("", "sim0", "robots/sim1"):

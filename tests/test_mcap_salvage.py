@@ -50,7 +50,8 @@ def test_salvage_keeps_exactly_the_steps_of_the_complete_chunks(recording, tmp_p
     steps, path, data, chunks = recording
     first_chunk = chunks[0][0]
     footer = len(data) - 8 - 29  # the footer record (29 bytes) and the closing magic
-    cuts = {"after the header": first_chunk, "summary start": chunks[-1][1], "in the summary": (chunks[-1][1] + footer) // 2,
+    cuts = {"after the header": first_chunk, "summary start": chunks[-1][1],
+            "in the summary": (chunks[-1][1] + footer) // 2,
             "before the footer": footer}
     for i, (start, end, _) in enumerate(chunks):
         cuts[f"chunk {i} boundary"] = end

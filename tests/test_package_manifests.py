@@ -21,7 +21,8 @@ PIP = {"torch": "torch", "triton": "torch", "mcap": "mcap", "mcap_ros2": "mcap-r
        "rliable": "rliable", "dm_control": "dm-control", "mujoco": "mujoco", "tensorboard": "tensorboard",
        "skvideo": "scikit-video", "skimage": "scikit-image", "PIL": "pillow", "onnx": "onnx"}
 ROS = {"rclpy", "ament_index_python", "builtin_interfaces", "rcl_interfaces", "sensor_msgs", "std_msgs",
-       "diagnostic_msgs", "vibr_msgs", "vibr_interface", "vibr_params", "vibr_sim", "vibr_learner", "launch", "launch_ros"}
+       "diagnostic_msgs", "vibr_msgs", "vibr_interface", "vibr_params", "vibr_sim", "vibr_learner", "launch",
+       "launch_ros"}
 
 
 def imported_modules(package_dir: Path) -> set[str]:

@@ -714,7 +714,7 @@ def start_driven_episode(client, actions: list[ActionCommand], attempts: int = 3
         assert response.success, response.message
         episode = response.episode_index
         try:
-            wait_for(lambda: any((a.episode_index, a.step_index) == (episode, 0) for a in list(actions)), 5,
+            wait_for(lambda e=episode: any((a.episode_index, a.step_index) == (e, 0) for a in list(actions)), 5,
                      f"the policy node to answer step 0 of episode {episode}")
             return episode
         except AssertionError:
@@ -752,7 +752,8 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
         wait_for(lambda: client.last_step_index(episode) >= steps, 60, f"the policy to drive the sim to step {steps}")
         wait_for(lambda: any((a.episode_index, a.step_index) == (episode, steps - 1) for a in list(actions)), 5,
                  f"this test to receive the answer to step {steps - 1}")
-        answers = {k: [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)] for k in range(steps)}
+        answers = {k: [a for a in list(actions) if (a.episode_index, a.step_index) == (episode, k)]
+                   for k in range(steps)}
         for k, answered in answers.items():
             assert len(answered) == 1, f"step {k}: {len(answered)} actions"
 

@@ -82,8 +82,9 @@ def test_the_loop_acts_for_every_environment_then_updates_while_they_step(world,
     calls: list[str] = []
     with World("cartpole_swingup", ["C0", "C2"], image_size=IMAGE, seed=4) as other:
         envs = [SplitStepWorld(world, calls, "a"), SplitStepWorld(other, calls, "b")]
-        trainer = Trainer(tiny(steps=40, initial_steps=20, updates_per_step=0.5, agent={"hidden_dim": 64}, checkpoint_every=0,
-                               eval_domains=[]), envs, RunDir(tmp_path / "run"))
+        config = tiny(steps=40, initial_steps=20, updates_per_step=0.5, agent={"hidden_dim": 64}, checkpoint_every=0,
+                      eval_domains=[])
+        trainer = Trainer(config, envs, RunDir(tmp_path / "run"))
         update = trainer.agent.update
         trainer.agent.update = lambda batch: calls.append("update") or update(batch)
         summary = trainer.train()
@@ -199,7 +200,8 @@ def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
 
 def test_a_finished_run_continued_for_more_steps_does_not_evaluate_its_last_step_twice(world, tmp_path):
     run = RunDir(tmp_path / "run")
-    Trainer(tiny(eval_every=160, agent={"hidden_dim": 64}), [world], run).train()  # checkpoint, then the final evaluation, at 160
+    # A checkpoint, then the final evaluation, at 160.
+    Trainer(tiny(eval_every=160, agent={"hidden_dim": 64}), [world], run).train()
     run.close()
     run2 = RunDir(tmp_path / "run")
     trainer = Trainer(tiny(steps=300, eval_every=160, agent={"hidden_dim": 64}), [world], run2)

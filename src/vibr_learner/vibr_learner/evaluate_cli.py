@@ -182,7 +182,8 @@ def write_report(out: Path, runs: Sequence[RunResult], domains: Sequence[str], s
     runs_per_algo = {algo: int(next(iter(m.values())).size) for algo, m in matrices.items()}
     paths = {"episodes": out / "episodes.json", "summary": out / "summary.json",
              "table": out / "summary.md", "curriculum": out / "curriculum.png"}
-    write_text_atomic(paths["episodes"], json.dumps({"settings": settings, "runs": [asdict(r) for r in runs]}, indent=2))
+    episodes = {"settings": settings, "runs": [asdict(r) for r in runs]}
+    write_text_atomic(paths["episodes"], json.dumps(episodes, indent=2))
     write_text_atomic(paths["summary"], json.dumps({"settings": settings, "runs_per_algo": runs_per_algo,
                                               "summary": ev.summary_to_dict(summary)}, indent=2))
     tasks = sorted({r.task for r in runs})

@@ -4,7 +4,8 @@ The learner node hands it ROS-backed environments (one per simulator), tests and
 it in-process ``World`` objects; the loop is the same. Every environment runs its own episodes and
 all step at once, in DrQ-v2's order: act (one forward pass for the actions of every environment
 whose observation waits), update (the gradient steps owed, while the simulators compute), step
-(every step that has come, at least one, into the one replay; the others come at a later turn). Random actions for the initial collection, then ensembled acting and
+(every step that has come, at least one, into the one replay; the others come at a later turn).
+Random actions for the initial collection, then ensembled acting and
 ``updates_per_step`` updates per step of any environment; deterministic single-view evaluation on
 the eval split; checkpoints (agent, loop state, replay snapshot) that a run killed with
 ``kill -9`` resumes from.

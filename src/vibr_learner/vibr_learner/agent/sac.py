@@ -85,7 +85,8 @@ class VIBRSAC:
         if self.device.type == "cpu":
             keep_freed_memory()
             if self.config.precision == "bf16" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
-                warnings.warn(f"precision bf16 on a CPU without native bf16 ({torch.backends.cpu.get_cpu_capability()}, "
+                capability = torch.backends.cpu.get_cpu_capability()
+                warnings.warn(f"precision bf16 on a CPU without native bf16 ({capability}, "
                               "no AVX512-BF16/AMX): its convs run on generic kernels, an update 3-5x slower than "
                               "in fp32 (benchmarks/update_speed.py); use precision fp32 here", RuntimeWarning,
                               stacklevel=2)

@@ -125,7 +125,8 @@ class EpisodeRecorder:
         """A raw ``sensor_msgs/Image`` (CDR) as the CompressedImage (CDR) that is recorded instead."""
         msg = self._decode_image(bytes(cdr))
         rgb = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data)
-        return encode_compressed_image(stamp_ns(msg.header.stamp), rgb, self.image_codec, self.jpeg_quality, msg.header.frame_id)
+        return encode_compressed_image(stamp_ns(msg.header.stamp), rgb, self.image_codec, self.jpeg_quality,
+                                       msg.header.frame_id)
 
     def poll(self, now_ns: int) -> None:
         """Closes the open episode once ``linger_s`` passed since its last step arrived."""
