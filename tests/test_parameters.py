@@ -147,22 +147,7 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
 
 
 def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones():
-    import rclpy
-    from rclpy.node import Node
-
-    from vibr_learner.nodes.learner import configure, split_argv
-    from vibr_learner.run_dir import RunDir
-
-    def configured(argv: list[str]):
-        explicit, full = split_argv(argv)
-        context = rclpy.Context()
-        rclpy.init(args=full, context=context)
-        node = Node("learner", context=context)
-        try:
-            return configure(node, explicit, False, lambda d: RunDir(d).load_config())
-        finally:
-            node.destroy_node()
-            rclpy.shutdown(context=context)
+    from tests.test_learner_ros import _configure as configured  # the learner's configure on a real node
 
     config = configured(["--agent.tau", "0.01", "--ros-args", "--params-file", str(REPO / NODES[
         "vibr_learner.config:TrainConfig"]), "-p", "agent.lr:=0.001", "-p", "agent.algo:=drq"])
