@@ -159,6 +159,13 @@ def test_batched_acting_is_the_agents_acting_rule_per_observation(world, tmp_pat
         assert np.allclose(batched[n], agent.act(stacks[n], explore=True), atol=1e-6)
 
 
+def test_the_runs_seed_seeds_the_replays_sampling(world, tmp_path):
+    """Seeds of a grid differ in which transitions their updates sample, not only in their nets."""
+    states = [Trainer(tiny(seed=seed), [world], RunDir(tmp_path / f"run{seed}")).replay.rng.bit_generator.state
+              for seed in (0, 1, 1)]
+    assert states[0] != states[1] and states[1] == states[2]
+
+
 # --- training, run directory, resume -----------------------------------------------------
 def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
     from vibr_learner.export import load_policy

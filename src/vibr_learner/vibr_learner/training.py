@@ -108,7 +108,8 @@ class Trainer:
                              config=self.agent_config, device=self.device)
         self.replay = MultiViewReplay(capacity=config.replay_capacity, num_views=self.num_views,
                                       frame_shape=(config.image_size, config.image_size, 3),
-                                      action_dim=self.action_dim, frame_stack=config.frame_stack)
+                                      action_dim=self.action_dim, frame_stack=config.frame_stack,
+                                      seed=config.seed)
         self.state = LoopState(next_eval=config.eval_every or config.steps, next_checkpoint=config.checkpoint_every)
         self.rng = np.random.default_rng(config.seed)
         self._stop = False
