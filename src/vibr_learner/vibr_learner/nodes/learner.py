@@ -120,6 +120,7 @@ def main(args: list[str] | None = None) -> int:
     sims: list[subprocess.Popen] = []
     envs: list[RosEnvironment] = []
     run: RunDir | None = None
+    spinner: threading.Thread | None = None
     code = 0
     try:
         if own_simulators:
@@ -135,7 +136,8 @@ def main(args: list[str] | None = None) -> int:
         envs = [RosEnvironment(node, ns, len(config.observers), config.image_size, config.step_timeout_s,
                                StepTimeout) for ns in namespaces]
         executor.add_node(node)
-        threading.Thread(target=executor.spin, name="ros-executor", daemon=True).start()
+        spinner = threading.Thread(target=executor.spin, name="ros-executor", daemon=True)
+        spinner.start()
         connect(envs, config, alive=lambda: all(p.poll() is None for p in sims))
         if not own_simulators:
             config = with_simulators_task(config, envs, explicit)
@@ -177,6 +179,8 @@ def main(args: list[str] | None = None) -> int:
             run.close()
         stop_simulators(sims)
         executor.shutdown(timeout_sec=2)
+        if spinner is not None:  # the spin must have returned before the node and context go
+            spinner.join(timeout=5)
         for env in envs:
             env.close()
         node.destroy_node()
