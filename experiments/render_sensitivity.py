@@ -46,8 +46,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {quality} | " + " | ".join(str(change[a]) for a in ANGLES_DEG) + " |")
     ratio = {a: changes["standard"][a] / max(changes["fast"][a], 1) for a in ANGLES_DEG}
     print("| standard / fast | " + " | ".join(f"{ratio[a]:.1f}" for a in ANGLES_DEG) + " |")
-    pixel_change = {q: {str(a): v for a, v in c.items()} for q, c in changes.items()}
-    print(json.dumps({"size": args.size, "pixel_change": pixel_change}))
+    as_json = {q: {str(a): v for a, v in c.items()} for q, c in changes.items()}
+    print(json.dumps({"size": args.size, "pixel_change": as_json}))
     return 0
 
 
