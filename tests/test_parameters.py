@@ -55,7 +55,7 @@ def test_a_nested_dataclass_is_dotted_parameters():
         vibr_params.replace(TrainConfig(), {"agent.tau": 2.0})
 
 
-def test_ros_declares_every_field_with_its_description_and_takes_overrides():
+def test_ros_declares_every_field_with_its_description_and_takes_overrides(ros_env):
     import rclpy
     from rclpy.node import Node
 
@@ -146,7 +146,7 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
         VIBRSAC.from_state_dict(state["agent"])
 
 
-def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones():
+def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones(ros_env):
     from tests.test_learner_ros import _configure as configured  # the learner's configure on a real node
 
     config = configured(["--agent.tau", "0.01", "--ros-args", "--params-file", str(REPO / NODES[
