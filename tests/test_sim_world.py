@@ -192,8 +192,7 @@ def test_background_goes_exactly_where_sky_and_floor_show(task: str) -> None:
         opaque = model.mat_rgba[scene.floor_material, 3]
         model.mat_rgba[scene.floor_material, 3] = scene.floor_alpha
         _, raw = world._renderer.render(data, observer.camera_id, skybox=False, with_depth=True)
-        sky, floor = world._renderer.background_masks(raw.copy(), scene.floor_geoms, data,
-                                                      world._renderer.view_directions())
+        sky, floor = world._renderer.background_masks(raw.copy(), scene.floor_geoms, data)
         model.mat_rgba[scene.floor_material, 3] = opaque
         truth = _segmentation(world, observer.camera_id)
         on_floor = np.isin(truth, scene.floor_geoms)

@@ -249,7 +249,7 @@ class Background(Distraction):
         scene = self.scene
         renderer = scene.renderer
         directions = renderer.view_directions()
-        sky, floor = renderer.background_masks(depth, scene.floor_geoms, scene.data, directions)
+        sky, floor = renderer.background_masks(depth, scene.floor_geoms, scene.data)
         _composite(image, skybox.sample(self.playback.frame, directions), sky, floor, scene.floor_alpha)
 
 

@@ -148,13 +148,13 @@ class ViewRenderer:
         so that each component is contiguous."""
         return np.moveaxis(self._rays(), 0, -1)
 
-    def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int], data: mujoco.MjData,
-                         directions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def background_masks(self, raw_depth: np.ndarray, floor_geoms: list[int],
+                         data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Where the skybox shows in the last render, made with the floor material translucent
         as DCS makes it (a translucent floor writes no depth): ``(sky, floor)`` boolean ``H x W``
         masks, ``floor`` where the skybox shows through a floor plane, ``sky`` where it shows
-        alone. With an opaque floor ``floor`` is empty. (``directions`` is not needed: the
-        rays are made in each plane's frame from the last render's camera.)"""
+        alone. With an opaque floor ``floor`` is empty. The rays are made in each plane's frame
+        from the last render's camera."""
         empty = raw_depth <= 0.0
         if not floor_geoms or not empty.any():
             return empty, np.zeros_like(empty)
