@@ -77,27 +77,36 @@ def final_stats(log: str, files: int) -> dict:
 
 
 def drive(client, lengths: tuple[int, ...], log):
-    """Drives episodes of ``lengths`` steps with random actions and waits until the recorder has
-    written all of their messages; (steps received, actions sent), keyed by (episode, step)."""
+    """Drives episodes of ``lengths`` steps with random actions, each step only once the recorder
+    has written the one before, and waits until it has written all of their messages; (steps
+    received, actions sent), keyed by (episode, step).
+
+    Paced so that what is checked is what the recorder writes, not whether a starved recorder
+    keeps up (the next test bounds that): a message lost on the way (a best-effort image) comes
+    again with the waiting step's periodic re-publish."""
     rng = np.random.default_rng(0)
-    written = latest(log)["messages"]
+    expected = latest(log)["messages"]
     sent: dict[tuple[int, int], np.ndarray] = {}
     received = {}
+
+    def recorded(more: int) -> None:
+        nonlocal expected
+        expected += more
+        wait_for(lambda: latest(log)["messages"] >= expected, 60,
+                 f"the recorder to write {expected} messages", log.proc, log)
+
     for length in lengths:  # each reset ends the episode before
         response, step = client.reset(seed=int(rng.integers(1000)))
         assert response.success
         for t in range(length):
             received[(step.info.episode_index, t)] = step
+            recorded(4 + (t > 0))  # two images, the joint state, step_info and the action before
             if t == length - 1:
                 break
             action = rng.uniform(-1, 1, size=1)
             client.act(step, action)
             sent[(step.info.episode_index, t)] = action
             step = client.wait_step(step.info.episode_index, t + 1)
-    # Two images, the joint state and step_info of every step, and the action answering each but the last.
-    expected = written + sum(4 * n + n - 1 for n in lengths)
-    wait_for(lambda: latest(log)["messages"] >= expected, 60,
-             f"the recorder to write {expected} messages", log.proc, log)
     return received, sent
 
 
