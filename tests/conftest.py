@@ -2,9 +2,9 @@
 that never outlive their test.
 
 Every ROS test gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS_DOMAIN_ID of
-its own (no two tests of one run share one, and the start is random so that two runs
-side by side are unlikely to meet), so no DDS traffic leaves this machine and no test
-sees another's nodes.
+its own (no two tests of one run share one; the order is random and a domain that a
+participant of this host already holds is passed over, so that two runs side by side are
+unlikely to meet), so no DDS traffic leaves this machine and no test sees another's nodes.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from typing import Iterator
 
 import pytest
 
+from vibr_learner.own_simulators import domain_in_use
+
 REPO = Path(__file__).resolve().parents[1]
 WS = REPO / "ros_ws"
 
@@ -31,9 +33,12 @@ random.Random(os.getpid() ^ time.time_ns()).shuffle(_DOMAINS)
 @pytest.fixture
 def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """Loopback-only discovery and a fresh ROS_DOMAIN_ID, for this process and its children."""
-    if not _DOMAINS:
-        pytest.fail("ran out of ROS domain ids for this test run")
-    domain = _DOMAINS.pop()
+    while _DOMAINS:
+        domain = _DOMAINS.pop()
+        if not domain_in_use(domain):  # else another run's (or a leftover) participant holds it
+            break
+    else:
+        pytest.fail("ran out of free ROS domain ids for this test run")
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
