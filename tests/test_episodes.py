@@ -358,6 +358,23 @@ def test_recorder_core_writes_one_file_per_episode(tmp_path, cartpole):
     assert last.complete and len(last.actions) == len(second_actions)
 
 
+def test_first_steps_of_an_episode_missed_are_counted_as_gaps_unless_the_recorder_just_joined(tmp_path, cartpole):
+    """A recorder that stalls (a starved process: DDS brings back only the publisher's last few
+    step_info) can lose the first steps of an episode; they count as step gaps, as a gap inside
+    one does. The first episode it sees may start past step 0 without a gap: it joined late."""
+    steps, actions = cartpole
+    second, second_actions = record_cartpole(8, seed=1, episode_index=1)
+    second = [SyncedStep(**{**s.__dict__, "stamp_ns": s.stamp_ns + 10**12}) for s in second]
+    recorder = EpisodeRecorder(tmp_path, num_views=2, seed=4, chunk_size=16 * 1024)
+    first_stamps, second_stamps = {s.stamp_ns for s in steps[:5]}, {s.stamp_ns for s in second[:3]}
+    for topic, data, stamp in list(raw_messages(steps, actions)) + list(raw_messages(second, second_actions)):
+        if stamp not in first_stamps | second_stamps:
+            recorder.add(topic, data, log_time_ns=stamp + 1)
+    first, last = read_episodes(recorder.close())
+    assert recorder.stats.step_gaps == 3 and recorder.stats.steps == len(steps) - 5 + len(second) - 3
+    assert first.steps[0].step_index == 5 and last.steps[0].step_index == 3
+
+
 def test_a_step_the_simulator_publishes_again_is_recorded_once_and_counted(tmp_path, cartpole):
     """A lockstep simulator republishes its waiting step (same stamp) for late joiners: the
     recorder keeps the first copy of each message and counts the copies, none as late."""

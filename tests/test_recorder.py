@@ -144,6 +144,36 @@ def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(r
     assert stats["repeated"] <= 4 * copies
 
 
+def test_a_recorder_stopped_while_episodes_go_on_counts_every_step_it_lost(rig, processes):
+    """A recorder starved while a lockstep simulator and its client go on (here stopped with
+    SIGSTOP for a whole drive of 12 + 8 steps): DDS brings back only the publisher's last few
+    step_info and none of the images. Each step it knows of is recorded or counted as a gap,
+    the first steps of the episode it missed included; nothing is lost silently."""
+    sim, recorder, client, out, live = rig()
+    rng = np.random.default_rng(0)
+    recorder.send_signal(signal.SIGSTOP)
+    try:
+        for length in (12, 8):
+            response, step = client.reset(seed=int(rng.integers(1000)))
+            assert response.success
+            for t in range(length - 1):
+                client.act(step, rng.uniform(-1, 1, size=1))
+                step = client.wait_step(step.info.episode_index, t + 1)
+    finally:
+        recorder.send_signal(signal.SIGCONT)
+    published = 1 + 12 + 8  # the waiting first step it recorded before, then both episodes
+    wait_for(lambda: latest(live)["steps"] + latest(live)["step_gaps"] >= published, 60,
+             f"the recorder to account for all {published} steps", recorder, live)
+    assert processes.stop(recorder, signal.SIGTERM) == 0
+    files = sorted(out.glob("*.mcap"))
+    stats = final_stats(live.text(), len(files))
+    assert stats["steps"] + stats["step_gaps"] == published and stats["step_gaps"] > 0, stats
+    # The steps read back are the complete ones; each that lacks a part is counted as missing it.
+    incomplete = stats["steps"] - sum(len(e.steps) for e in read_episodes(files))
+    assert 0 <= incomplete <= sum(n for topic, n in stats["missing"].items() if topic != "action"), stats
+    print(f"stopped through the drive, the recorder counted {stats}")
+
+
 @pytest.mark.parametrize("rate_hz, least", [(50.0, 0.95), (0.0, 0.5)], ids=["50_hz", "full_speed"])
 def test_recorder_keeps_up_with_the_simulator_and_counts_what_it_misses(rig, processes, rate_hz, least):
     """The loss bounds this 2-core machine, shared with other jobs, holds (K = 2, 84 px, 300 steps):

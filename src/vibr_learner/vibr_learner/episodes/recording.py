@@ -31,7 +31,7 @@ class RecorderStats:
     late: int = 0          # a message for an episode whose file was already closed
     repeated: int = 0      # a copy of a message already recorded (a lockstep simulator republishes its waiting step)
     orphaned: int = 0      # a message whose step_info never came, written where it fits
-    step_gaps: int = 0     # step_info messages missed (gaps in step_index)
+    step_gaps: int = 0     # step_info messages missed: gaps in step_index, and the first steps of an episode
     missing: Counter = field(default_factory=Counter)  # per topic: steps recorded without it
 
     def as_dict(self) -> dict[str, Any]:
@@ -160,7 +160,9 @@ class EpisodeRecorder:
             for older in sorted(s for s in self._buffer if s < stamp):
                 self._flush_orphans(older)  # they belong to the episode that ends now
             self._close_current()
-            self._open(info, episode_index, stamp, step_index)  # joined late, it starts past step 0
+            if self.stats.episodes:  # listening already, it missed this episode's first steps
+                self.stats.step_gaps += step_index
+            self._open(info, episode_index, stamp, step_index)  # the first one may start past step 0: joined late
             current = self._current
         current.last_info_stamp = stamp
         current.last_step_index = step_index
