@@ -49,8 +49,10 @@ def test_colours_start_uniform_in_their_box():
 
 
 @pytest.mark.parametrize("alpha", [0.1, 0.3])
-def test_camera_speed_and_roll_speed_stay_within_dcs_limits(alpha):
-    pos, mat = np.array([0.0, -4.0, 1.0]), np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # cartpole's fixed camera
+@pytest.mark.parametrize("distance", [4.0, 8.0])  # cartpole's fixed camera, and one twice as far
+def test_camera_speed_and_roll_speed_stay_within_dcs_limits(alpha, distance):
+    """The speed limit scales with the start radius (r / 4): at r ~ 4 an unscaled limit would pass."""
+    pos, mat = np.array([0.0, -distance, distance / 4]), np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
     walk = CameraWalk(pos, mat, np.zeros(3), True, alpha, True, np.random.default_rng(1))
     radius = math.sqrt(pos @ pos)
     max_speed = 0.4 * alpha * radius / 4
