@@ -94,11 +94,16 @@ def test_same_seed_gives_the_same_images_again() -> None:
 
 
 def test_distractions_change_every_step(cartpole_c0_c2: World) -> None:
-    frames = _run(cartpole_c0_c2, 3)
+    """Between every two steps the C2 view changes where the C0 view of the same state does not:
+    there only the distractions (background video, colours, camera) can have moved it."""
+    frames = _run(cartpole_c0_c2, 8)
     observer = cartpole_c0_c2._observers[1]
     assert observer.background is not None and observer.colours is not None and observer.camera is not None
-    # The C2 view changes between steps also where the cart is not (background, camera).
-    assert np.abs(frames[2][1].astype(int) - frames[3][1].astype(int)).mean() > 1.0
+    for before, after in zip(frames[1:], frames[2:]):
+        still = np.all(before[0] == after[0], axis=-1)  # pixels the cart's motion left alone in C0
+        assert still.mean() > 0.5
+        change = np.abs(after[1].astype(int) - before[1].astype(int)).max(axis=-1)
+        assert change[still].mean() > 1.0
 
 
 def test_nothing_leaks_between_observers() -> None:
