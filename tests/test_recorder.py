@@ -174,13 +174,14 @@ def test_a_recorder_stopped_while_episodes_go_on_counts_every_step_it_lost(rig, 
     print(f"stopped through the drive, the recorder counted {stats}")
 
 
-@pytest.mark.parametrize("rate_hz, least", [(50.0, 0.95), (0.0, 0.5)], ids=["50_hz", "full_speed"])
+@pytest.mark.parametrize("rate_hz, least", [(50.0, 0.95), (0.0, 0.6)], ids=["50_hz", "full_speed"])
 def test_recorder_keeps_up_with_the_simulator_and_counts_what_it_misses(rig, processes, rate_hz, least):
     """The loss bounds this 2-core machine, shared with other jobs, holds (K = 2, 84 px, 300 steps):
     beside a simulator at 50 Hz (which reaches 35-44 steps/s at load ~11) the recorder writes at
     least 95% of the steps it knows of complete (measured: 100% in 3 of 3 runs); beside one
     running as fast as it goes (70-105 steps/s), which outpaces this Python recorder, at least
-    half (measured: 69-93%). Whatever it misses is counted, never lost silently."""
+    60% (measured: 69-93% at load 10-12, 86-100% at load 5), so a recorder that drops every
+    other image (50.0%) fails. Whatever it misses is counted, never lost silently."""
     sim, recorder, client, out, live = rig("mode:=realtime", f"rate_hz:={rate_hz}")
     start, started = client.produced(), time.monotonic()
     wait_for(lambda: client.produced() - start >= 300, 120, "300 steps of the simulator")
