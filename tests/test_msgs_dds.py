@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import pytest
 
 import rclpy  # noqa: E402 - a missing rclpy fails the DDS tier loudly, never skips it
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from vibr_interface.ros import BackgroundSpin  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 from vibr_msgs.srv import ResetEpisode  # noqa: E402
 
@@ -32,13 +32,11 @@ def node(ros_env):
     node = rclpy.create_node("msgs_test", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    spin = BackgroundSpin(executor, name="msgs-test")
     yield node
-    executor.shutdown()
+    spin.stop()
     node.destroy_node()
     rclpy.shutdown(context=context)
-    spinner.join(timeout=5)
 
 
 def _round_trip(node, msg_type, msg, topic_in: str, topic_out: str):

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -331,6 +330,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
+from vibr_interface.ros import BackgroundSpin  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 
 from tests.test_images import photo, psnr  # noqa: E402
@@ -356,10 +356,9 @@ class Rig:
         self.compressed = self.node.create_publisher(CompressedImage, "camera_0/image_raw/compressed",
                                                      qos_profile_sensor_data)
         self.step_info = None  # a simulator's step info, made by simulate_steps()
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
-        self.spinner.start()
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self.node)
+        self.spin = BackgroundSpin(executor, name="camera-rig")
 
     def simulate_steps(self) -> None:
         """Publishes step info as a simulator does, so the node joins each image to its step."""
@@ -412,10 +411,9 @@ class Rig:
         return found()
 
     def close(self) -> None:
-        self.executor.shutdown()
+        self.spin.stop()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
-        self.spinner.join(timeout=5)
 
 
 @pytest.fixture

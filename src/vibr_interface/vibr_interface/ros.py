@@ -1,12 +1,14 @@
-"""The rclpy side of ``vibr_interface``: QoS profiles, ``builtin_interfaces/Time`` stamps and
-``vibr_msgs/StepInfo`` messages made from the twin. Kept apart so that importing the names
-needs no ROS."""
+"""The rclpy side of ``vibr_interface``: QoS profiles, ``builtin_interfaces/Time`` stamps,
+``vibr_msgs/StepInfo`` messages made from the twin, and an executor spun in the background.
+Kept apart so that importing the names needs no ROS."""
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 from builtin_interfaces.msg import Time
+from rclpy.executors import Executor, ExternalShutdownException, ShutdownException
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from vibr_msgs.msg import StepInfo as StepInfoMsg
 
@@ -39,3 +41,37 @@ def fill_step_info(msg: StepInfoMsg, source: Any = None, **values: Any) -> StepI
     for name, value in StepInfo.of(source, **values).info_fields().items():
         setattr(msg, name, value)
     return msg
+
+
+class BackgroundSpin:
+    """Spins ``executor`` in a daemon thread until ``stop``, which returns once the spin has.
+
+    rclpy's ``Executor.shutdown`` destroys the executor's guard condition without waiting for a
+    spin in another thread, which then raises ``InvalidHandle`` (or aborts the process) while the
+    node goes away. This spin checks a flag between short waits, so ``stop`` can end it first
+    and only then shut the executor down."""
+
+    def __init__(self, executor: Executor, name: str = "ros-spin", poll_s: float = 0.05) -> None:
+        self.executor = executor
+        self._poll_s = poll_s
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name=name, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        executor = self.executor
+        try:
+            while not self._stopping.is_set() and executor.context.ok():
+                executor.spin_once(timeout_sec=self._poll_s)
+        except (ExternalShutdownException, ShutdownException):
+            pass  # the context was shut down (a signal): nothing more to spin
+
+    def stop(self, timeout_s: float = 10.0) -> bool:
+        """Ends the spin, then shuts the executor down, after which its nodes can be destroyed;
+        False (and the executor left alone) when a callback still ran after ``timeout_s``."""
+        self._stopping.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            return False
+        self.executor.shutdown()
+        return True

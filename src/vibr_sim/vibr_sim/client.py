@@ -19,7 +19,7 @@ from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, RESET_SERVICE, STATE_QOS, STEP_INFO_TOPIC,
                             camera_topic, full_topic, stamp_ns)
-from vibr_interface.ros import STATE_PROFILE, qos_profile
+from vibr_interface.ros import STATE_PROFILE, BackgroundSpin, qos_profile
 
 
 @dataclass
@@ -68,10 +68,9 @@ class SimClient:
                                                         lambda m: self._add(m.header.stamp, "info", m), reliable))
         self.action_pub = self.node.create_publisher(ActionCommand, full_topic(namespace, ACTION_TOPIC), STATE_PROFILE)
         self.reset_client = self.node.create_client(ResetEpisode, full_topic(namespace, RESET_SERVICE))
-        self._executor = SingleThreadedExecutor(context=self._context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._executor.spin, daemon=True)
-        self._thread.start()
+        executor = SingleThreadedExecutor(context=self._context)
+        executor.add_node(self.node)
+        self._spin = BackgroundSpin(executor, name="sim-client")
 
     def _add(self, stamp, kind: str, msg, view: int = 0) -> None:
         ns = stamp_ns(stamp)
@@ -157,7 +156,6 @@ class SimClient:
             return sum(i + 1 for i in self._last_index.values())
 
     def close(self) -> None:
-        self._executor.shutdown()
-        self._thread.join(timeout=5)
+        self._spin.stop()
         self.node.destroy_node()
         rclpy.shutdown(context=self._context)

@@ -14,7 +14,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 from typing import Any, Callable, Sequence
 
 import rclpy
@@ -23,6 +22,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+from vibr_interface.ros import BackgroundSpin
 from vibr_learner.config import FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml, moved_error
 from vibr_learner.own_simulators import isolate_dds, start_simulators, stop_simulators
 from vibr_learner.ros_environment import RosEnvironment
@@ -120,7 +120,7 @@ def main(args: list[str] | None = None) -> int:
     sims: list[subprocess.Popen] = []
     envs: list[RosEnvironment] = []
     run: RunDir | None = None
-    spinner: threading.Thread | None = None
+    spin: BackgroundSpin | None = None
     code = 0
     try:
         if own_simulators:
@@ -136,8 +136,7 @@ def main(args: list[str] | None = None) -> int:
         envs = [RosEnvironment(node, ns, len(config.observers), config.image_size, config.step_timeout_s,
                                StepTimeout) for ns in namespaces]
         executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, name="ros-executor", daemon=True)
-        spinner.start()
+        spin = BackgroundSpin(executor, name="ros-executor")
         connect(envs, config, alive=lambda: all(p.poll() is None for p in sims))
         if not own_simulators:
             config = with_simulators_task(config, envs, explicit)
@@ -178,9 +177,8 @@ def main(args: list[str] | None = None) -> int:
         if run is not None:
             run.close()
         stop_simulators(sims)
-        executor.shutdown(timeout_sec=2)
-        if spinner is not None:  # the spin must have returned before the node and context go
-            spinner.join(timeout=5)
+        if spin is not None:  # the spin must have returned before the node and context go
+            spin.stop()
         for env in envs:
             env.close()
         node.destroy_node()
