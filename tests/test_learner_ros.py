@@ -137,12 +137,17 @@ def test_two_simulators_under_namespaces_feed_one_learner(processes, ros_env, tm
     assert "from 2 simulator(s) [/sim0/, /sim1/]" in out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["steps"] == 260 and summary["updates"] == 6
-    envs = {line.split(",")[3] for line in (run / "train.csv").read_text().splitlines()[1:]}
-    assert envs == {"0", "1"}  # episodes from each simulator, into one replay
+    rows = [line.split(",") for line in (run / "train.csv").read_text().splitlines()[1:]]
+    assert {row[3] for row in rows} == {"0", "1"}  # episodes from each simulator, into one replay
     steps = [e["steps"] for e in summary["environments"]]
-    assert sum(steps) == 260 and min(steps) >= 100, steps  # both stepped at once, not in turn
+    assert sum(steps) == 260 and min(steps) > 0, steps
+    # Both stepped at once, not in turn: in turn, the first 125-step episode would end at overall
+    # step 125; at once, each first episode ends only after the other simulator's steps too (how
+    # many depends on how fast each simulator gets CPU on a loaded machine).
+    first_end = {env: min(int(row[0]) for row in rows if row[3] == env) for env in ("0", "1")}
+    assert min(first_end.values()) > 150, first_end
     assert [d["namespace"] for d in summary["drops"]] == ["/sim0/", "/sim1/"]
-    assert all(d["completed"] >= 100 and d["dropped"] == 0 for d in summary["drops"])
+    assert all(d["completed"] > 0 and d["dropped"] == 0 for d in summary["drops"])
 
 
 def test_one_of_two_attached_simulators_killed_mid_run_is_reported_and_training_goes_on(processes, ros_env,
