@@ -17,14 +17,19 @@ from vibr_interface.ros import BackgroundSpin  # noqa: E402
 ROUNDS = 100
 
 
-def _busy_node(context):
+def _busy_node_spinning():
+    """A context, a busy node in it, what the node received so far, and its BackgroundSpin."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
     node = rclpy.create_node("busy", context=context)
     received = []
     for k in range(8):
         node.create_subscription(UInt32, f"busy_{k}", received.append, 100)
     pubs = [node.create_publisher(UInt32, f"busy_{k}", 100) for k in range(8)]
     node.create_timer(0.0005, lambda: [pub.publish(UInt32(data=1)) for pub in pubs])
-    return node, received
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return context, node, received, BackgroundSpin(executor)
 
 
 def test_stopping_a_background_spin_of_a_busy_node_raises_nothing_in_its_thread(ros_env):
@@ -34,12 +39,7 @@ def test_stopping_a_background_spin_of_a_busy_node_raises_nothing_in_its_thread(
     sys.setswitchinterval(1e-6)  # threads interleave at every chance: the race shows if it is there
     try:
         for _ in range(ROUNDS):
-            context = rclpy.Context()
-            rclpy.init(context=context)
-            node, received = _busy_node(context)
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(node)
-            spin = BackgroundSpin(executor)
+            context, node, received, spin = _busy_node_spinning()
             deadline = time.monotonic() + 10
             while len(received) < 50 and time.monotonic() < deadline:  # callbacks are running
                 time.sleep(0.001)
@@ -58,12 +58,7 @@ def test_a_context_shut_down_under_the_spin_ends_it_quietly(ros_env):
     previous = threading.excepthook
     threading.excepthook = lambda args: errors.append(args.exc_value)
     try:
-        context = rclpy.Context()
-        rclpy.init(context=context)
-        node, received = _busy_node(context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        spin = BackgroundSpin(executor)
+        context, node, _, spin = _busy_node_spinning()
         rclpy.shutdown(context=context)  # as a signal handler does
         assert spin.stop()
         node.destroy_node()
