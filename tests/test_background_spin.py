@@ -54,14 +54,22 @@ def test_stopping_a_background_spin_of_a_busy_node_raises_nothing_in_its_thread(
 
 
 def test_a_context_shut_down_under_the_spin_ends_it_quietly(ros_env):
+    """A shutdown can land between the spin's ``ok()`` check and its wait, where rcl refuses
+    the wait set: that too is the end of the spin, not an error in its thread."""
     errors: list[BaseException] = []
-    previous = threading.excepthook
+    previous, interval = threading.excepthook, sys.getswitchinterval()
     threading.excepthook = lambda args: errors.append(args.exc_value)
+    sys.setswitchinterval(1e-6)
     try:
-        context, node, _, spin = _busy_node_spinning()
-        rclpy.shutdown(context=context)  # as a signal handler does
-        assert spin.stop()
-        node.destroy_node()
+        for _ in range(ROUNDS):
+            context, node, received, spin = _busy_node_spinning()
+            deadline = time.monotonic() + 10
+            while not received and time.monotonic() < deadline:  # the spin is waiting, busy
+                time.sleep(0.001)
+            rclpy.shutdown(context=context)  # as a signal handler does
+            assert spin.stop()
+            node.destroy_node()
     finally:
         threading.excepthook = previous
+        sys.setswitchinterval(interval)
     assert errors == []

@@ -65,6 +65,11 @@ class BackgroundSpin:
                 executor.spin_once(timeout_sec=self._poll_s)
         except (ExternalShutdownException, ShutdownException):
             pass  # the context was shut down (a signal): nothing more to spin
+        except Exception:
+            # A shutdown between the ``ok()`` check and the wait makes rcl refuse the wait set
+            # (``RCLError``: the context is not valid); that is the same ending, not an error.
+            if executor.context.ok():
+                raise
 
     def stop(self, timeout_s: float = 10.0) -> bool:
         """Ends the spin, then shuts the executor down, after which its nodes can be destroyed;
