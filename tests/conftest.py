@@ -2,9 +2,9 @@
 that never outlive their test.
 
 Every ROS test gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS_DOMAIN_ID of
-its own (no two tests of one run share one; the order is random and a domain that a
-participant of this host already holds is passed over, so that two runs side by side are
-unlikely to meet), so no DDS traffic leaves this machine and no test sees another's nodes.
+its own (no two tests of one run share one, in one worker or several; the order is random
+and a domain that a participant of this host already holds is passed over, so that two runs
+side by side are unlikely to meet), so no DDS traffic leaves this machine and no test sees another's nodes.
 """
 
 from __future__ import annotations
@@ -25,8 +25,11 @@ from vibr_learner.own_simulators import domain_in_use
 REPO = Path(__file__).resolve().parents[1]
 WS = REPO / "ros_ws"
 
-# Fast DDS maps a domain to UDP ports; 1..100 is safe for the default port formula.
-_DOMAINS = list(range(1, 101))
+# Fast DDS maps a domain to UDP ports; 1..100 is safe for the default port formula. Under
+# pytest-xdist each worker takes its own residue class, so no two workers ever pick one domain.
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_DOMAINS = [d for d in range(1, 101) if d % _WORKERS == _WORKER % _WORKERS]
 random.Random(os.getpid() ^ time.time_ns()).shuffle(_DOMAINS)
 
 
