@@ -222,8 +222,8 @@ def test_drq_with_two_shifts_averages_targets_and_losses_as_drqs_own_code():
     agent.generator.set_state(noise_state)  # the same action noise in the target
     metrics, conv = agent.update_critic(views)
     assert metrics["critic_loss"].item() == pytest.approx(((losses[0] + losses[1]) / 2).item(), rel=1e-5)
-    for p, g in zip(params, expected):
-        assert torch.allclose(p.grad, g, rtol=1e-4, atol=1e-7)
+    for p, g in zip(params, expected):  # float32 sums in another order: tolerance on each tensor's scale
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-5 * g.abs().max().item())
     flat = torch.cat([p.grad.flatten() for p in params])
     other = torch.cat([g.flatten() for g in own_targets])
     assert (flat - other).norm() / flat.norm() > 1e-3  # the targets' averaging changes the step
