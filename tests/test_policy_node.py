@@ -334,8 +334,11 @@ from vibr_interface.ros import BackgroundSpin  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 
 from tests.test_images import photo, psnr  # noqa: E402
-from tests.waiting import wait_for  # noqa: E402
+from tests.waiting import LiveLog, wait_for  # noqa: E402
 from vibr_learner.images import decode_compressed, encode_compressed  # noqa: E402
+
+
+OUTPUTS = ("/action", "/forward_command_controller/commands")  # the node's outputs, as it logs them
 
 
 class Rig:
@@ -364,18 +367,22 @@ class Rig:
         """Publishes step info as a simulator does, so the node joins each image to its step."""
         self.step_info = self.node.create_publisher(StepInfo, "step_info", 10)
 
-    def wait_for_node(self, proc, camera=None) -> None:
+    def wait_for_node(self, proc, camera=None) -> LiveLog:
+        """Waits until the node's topics are matched both ways (the node logs when a subscriber
+        matches its outputs: an answer published before that would be lost) and returns its log."""
         camera = camera or self.camera
+        log = LiveLog(proc)
 
         def matched() -> bool:
-            assert proc.poll() is None, f"the policy node exited: {proc.stdout.read()}"
-            # Matched (not merely seen in the graph) both ways: its subscription to our camera, our
-            # subscriptions to its outputs.
+            # Matched (not merely seen in the graph): its subscriptions to our camera (and step
+            # info), our subscriptions to its outputs, and its outputs to our subscriptions.
             return (camera.get_subscription_count() > 0 and self.action_sub.get_publisher_count() > 0
                     and self.command_sub.get_publisher_count() > 0
-                    and (self.step_info is None or self.step_info.get_subscription_count() > 0))
+                    and (self.step_info is None or self.step_info.get_subscription_count() > 0)
+                    and all(f"{topic}: a subscriber matched" in log.text() for topic in OUTPUTS))
 
-        wait_for(matched, 30, "the policy node's topics to match")
+        wait_for(matched, 30, "the policy node's topics to match", proc, log)
+        return log
 
     def send(self, encoding: str, height: int, width: int, step: int, data: bytes, stamp_ns: int) -> None:
         msg = Image(height=height, width=width, encoding=encoding, step=step, data=data)
@@ -434,7 +441,7 @@ def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encoding
         policy_file, rig, processes, ros_env):
     proc = start_policy_node(processes, ros_env, policy_file, "diagnostics_period_s:=0.5",
                              "image_timeout_s:=30.0", "gap_timeout_s:=30.0")  # no watchdog, no restarts
-    rig.wait_for_node(proc)
+    node_log = rig.wait_for_node(proc)
     # 320x240 keeps the frames below Fast DDS's default 512 KiB shared-memory segment, which
     # larger best-effort images need config/fastdds_large_images.xml for (docs/deployment.md).
     height, width, padding = 240, 320, 32
@@ -467,7 +474,7 @@ def test_node_serves_a_padded_bgr8_camera_like_the_core_and_rejects_bad_encoding
     assert float(values["latency_p99_ms"]) >= float(values["latency_p50_ms"]) > 0
     assert values["latency_samples"] == "4" and values["nonfinite_outputs"] == "0"
     processes.stop(proc)
-    log = proc.stdout.read()
+    log = node_log.text()
     assert log.count("rejecting images on /camera_0/image_raw") == 1, log
     assert "unsupported image encoding 'yuv422'" in log
 
@@ -484,7 +491,7 @@ def test_node_sends_the_safe_action_at_the_watchdog_period_while_the_camera_is_s
     timeout, period, safe = 1.0, 0.2, [0.5, 0.25]
     proc = start_policy_node(processes, ros_env, policy_file, f"safe_action:={safe}",
                              f"image_timeout_s:={timeout}", f"watchdog_period_s:={period}")
-    rig.wait_for_node(proc)
+    node_log = rig.wait_for_node(proc)
     wait_for(lambda: sum(c.data.tolist() == safe for c in list(rig.commands)) >= 3, 30,
              "the safe action before the first image")
     assert not rig.actions
@@ -529,7 +536,7 @@ def test_node_sends_the_safe_action_at_the_watchdog_period_while_the_camera_is_s
     assert len(answered) >= 5 and all(a.data.tolist() != safe for a in list(rig.actions)[answered[0]:answered[-1] + 1])
     assert [0.5, 0.25] in [c.data.tolist() for c in rig.commands]
     processes.stop(proc)
-    log = proc.stdout.read()
+    log = node_log.text()
     assert log.count("publishing the safe action [0.5, 0.25]") == 2, log  # before the first image, and once here
     assert log.count("images arrive again") == 2, log
 
@@ -568,7 +575,7 @@ def test_node_acts_at_the_trained_control_period_whatever_the_camera_rate(rate_h
     beside a 10 Hz camera it says so and acts on every frame."""
     proc = start_policy_node(processes, ros_env, paced_policy_file, "image_timeout_s:=30.0",
                              "gap_timeout_s:=30.0", "diagnostics_period_s:=0.5")
-    rig.wait_for_node(proc)
+    node_log = rig.wait_for_node(proc)
     seconds = 4.0
     stamps = camera_stamps(rate_hz, seconds, start_ns=time.time_ns())
     frames = camera_frames(len(stamps), 48, 64)
@@ -597,7 +604,7 @@ def test_node_acts_at_the_trained_control_period_whatever_the_camera_rate(rate_h
                                core_actions(paced_policy_file, [by_stamp[s] for s in acted], acted),
                                rtol=1e-5, atol=1e-6)
     processes.stop(proc)
-    log = proc.stdout.read()
+    log = node_log.text()
     assert "acting every 80 ms on the newest frame" in log, log
     assert ("slower than the control period 80 ms" in log) == (rate_hz < 12.5), log
 
@@ -606,7 +613,7 @@ def test_node_decodes_jpeg_compressed_images_and_answers_at_the_trained_period(p
                                                                                 processes, ros_env):
     proc = start_policy_node(processes, ros_env, paced_policy_file, "image_transport:=compressed",
                              "image_timeout_s:=30.0", "gap_timeout_s:=30.0")
-    rig.wait_for_node(proc, camera=rig.compressed)
+    node_log = rig.wait_for_node(proc, camera=rig.compressed)
     assert rig.camera.get_subscription_count() == 0  # the raw topic is not what it listens to
     picture = photo(480, 640)
     stamps = camera_stamps(30.0, 3.0, start_ns=time.time_ns())
@@ -633,7 +640,7 @@ def test_node_decodes_jpeg_compressed_images_and_answers_at_the_trained_period(p
                                core_actions(paced_policy_file, [decoded[s] for s in acted], acted),
                                rtol=1e-5, atol=1e-6)
     processes.stop(proc)
-    assert "(compressed)" in proc.stdout.read()
+    assert "(compressed)" in node_log.text()
 
 
 def test_beside_a_simulator_a_repeated_step_is_answered_again_and_the_watchdog_answers_none(
@@ -644,7 +651,7 @@ def test_beside_a_simulator_a_repeated_step_is_answered_again_and_the_watchdog_a
     rig.simulate_steps()
     proc = start_policy_node(processes, ros_env, paced_policy_file, "safe_action:=[0.5, 0.25]",
                              "image_timeout_s:=0.5", "watchdog_period_s:=0.05")
-    rig.wait_for_node(proc)
+    node_log = rig.wait_for_node(proc)
     frame = camera_frames(1, 48, 64)[0]
     stamp = time.time_ns()
 
@@ -674,19 +681,21 @@ def test_beside_a_simulator_a_repeated_step_is_answered_again_and_the_watchdog_a
              "the safe action five times")
     assert len(rig.actions) == count and all(a.data.tolist() != [0.5, 0.25] for a in rig.actions)
     processes.stop(proc)
-    log = proc.stdout.read()
+    log = node_log.text()
     assert "on the command topic only" in log, log
 
 
 def test_node_never_publishes_a_nan_action(nan_policy_file, rig, processes, ros_env):
     proc = start_policy_node(processes, ros_env, nan_policy_file, "image_timeout_s:=5.0")
-    rig.wait_for_node(proc)
+    node_log = rig.wait_for_node(proc)
     frame = camera_frames(1, 48, 64)[0]
     for i in range(3):
         assert rig.exchange("rgb8", 48, 64, 64 * 3, frame.tobytes(), 10 + i).data.tolist() == [0.0, 0.0]
     assert all(np.all(np.isfinite(c.data)) for c in rig.commands)
+    rig.node.destroy_subscription(rig.action_sub)  # the controller goes: the node says so
+    node_log.wait_line(lambda line: "/action: no subscriber left" in line, 15, "the warning that /action has none")
     processes.stop(proc)
-    log = proc.stdout.read()
+    log = node_log.text()
     assert "is not a finite action of size 2; sent the safe action [0.0, 0.0]" in log, log
 
 

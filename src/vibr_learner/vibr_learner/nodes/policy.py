@@ -16,6 +16,7 @@ import numpy as np
 import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -121,9 +122,9 @@ class PolicyNode(Node):
         self._beside_simulator = False  # an observation carried a simulator's step mark
         self._failures_reported = 0
 
-        self.action_pub = self.create_publisher(ActionCommand, p.action_topic, STATE_PROFILE)
+        self.action_pub = self._output(ActionCommand, p.action_topic, STATE_PROFILE)
         command_topic = p.command_topic
-        self.command_pub = self.create_publisher(Float64MultiArray, command_topic, 10) if command_topic else None
+        self.command_pub = self._output(Float64MultiArray, command_topic, 10) if command_topic else None
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for view, topic in enumerate(self.image_topics):
             msg_type = CompressedImage if transport == "compressed" else Image
@@ -145,6 +146,19 @@ class PolicyNode(Node):
             f"serving {p.policy} (task {meta.get('task')}, image {self.server.policy.image_size}, "
             f"frame stack {self.server.policy.frame_stack}) from {', '.join(self.image_topics)} ({transport}); "
             f"{pace} (every step beside a simulator)")
+
+    def _output(self, msg_type: type, topic: str, qos: Any) -> Any:
+        """A publisher of actions that logs each subscriber that matches or leaves it: an action
+        published before its controller matched went nowhere, and the log says when that ended."""
+        name = self.resolve_topic_name(topic)
+
+        def matched(info: QoSPublisherMatchedInfo) -> None:
+            if info.current_count_change > 0:
+                self.get_logger().info(f"{name}: a subscriber matched ({info.current_count} now)")
+            elif info.current_count == 0:
+                self.get_logger().warn(f"{name}: no subscriber left; what is published there goes nowhere")
+
+        return self.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=matched))
 
     def _control_period(self, trained: float | None, requested: float) -> float | None:
         """The period to act at: the trained one, or the parameter (with a warning when they
