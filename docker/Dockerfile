@@ -1,6 +1,6 @@
 # VIBR-ROS on the official ROS 2 Jazzy image: ROS from apt, the rest of the Python stack
 # from the same pinned list as ros_ws/setup (ros_ws/requirements.txt, minus its ROS wheels
-# section), and the workspace built with plain colcon.
+# section, under ros_ws/constraints.txt), and the workspace built with plain colcon.
 #
 #   docker build -f docker/Dockerfile -t vibr-ros .
 #   docker run --rm -it --network host vibr-ros ros2 run vibr_learner train
@@ -19,11 +19,13 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 
 # The venv sees the apt ROS packages (system site packages) and adds the pinned stack.
 # numpy stays the apt one: ROS Jazzy's message extensions are built against it.
-COPY ros_ws/requirements.txt /opt/vibr/requirements.txt
+COPY ros_ws/requirements.txt ros_ws/constraints.txt /opt/vibr/
 RUN python3 -m venv --system-site-packages /opt/vibr/venv \
     && sed -e '/^# --- ROS 2 Jazzy from PyPI wheels/,/^# --- end of the ROS 2 wheels section/d' \
            -e '/^numpy==/d' -e '/^setuptools==/d' /opt/vibr/requirements.txt > /opt/vibr/requirements-image.txt \
-    && /opt/vibr/venv/bin/pip install -r /opt/vibr/requirements-image.txt
+    && sed -e '/^numpy==/d' -e '/^setuptools==/d' -e '/^ros-jazzy-/d' \
+           /opt/vibr/constraints.txt > /opt/vibr/constraints-image.txt \
+    && /opt/vibr/venv/bin/pip install -r /opt/vibr/requirements-image.txt -c /opt/vibr/constraints-image.txt
 ENV PATH=/opt/vibr/venv/bin:$PATH
 
 WORKDIR /opt/vibr/ws

@@ -1,5 +1,6 @@
 """Each ROS package declares what its code imports: ROS packages and rosdep-keyed Python
-libraries in its package.xml, pip-only libraries pinned in ros_ws/requirements.txt."""
+libraries in its package.xml, pip-only libraries pinned in ros_ws/requirements.txt; and the
+constraints file pins every one of those pins at the same version."""
 
 from __future__ import annotations
 
@@ -42,9 +43,24 @@ def declared(package_xml: Path) -> set[str]:
     return {e.text.strip() for e in root if e.tag in ("depend", "exec_depend", "build_depend") and e.text}
 
 
+def pins(name: str) -> dict[str, str]:
+    """Distribution (lower case, extras dropped) -> version, of each ``==`` line of ros_ws/<name>."""
+    text = (REPO / "ros_ws" / name).read_text()
+    return {m.group(1).lower(): m.group(2)
+            for m in re.finditer(r"^([A-Za-z0-9_.-]+)(?:\[[^]]*\])?==([^\s;#]+)", text, re.M)}
+
+
 def pinned() -> set[str]:
-    text = (REPO / "ros_ws" / "requirements.txt").read_text()
-    return {m.group(1).lower() for m in re.finditer(r"^([A-Za-z0-9_.-]+)(?:\[[^]]*\])?==", text, re.M)}
+    return set(pins("requirements.txt"))
+
+
+def test_the_constraints_pin_each_requirement_at_its_version():
+    """requirements.txt is what we ask for, constraints.txt the whole verified environment made
+    from it: a version changed in one and not the other is caught here, before an install."""
+    constraints = pins("constraints.txt")
+    differ = {name: (version, constraints.get(name)) for name, version in pins("requirements.txt").items()
+              if constraints.get(name) != version}
+    assert not differ, f"requirements.txt vs constraints.txt (make the latter again, as its header says): {differ}"
 
 
 @pytest.mark.parametrize("package", ["vibr_interface", "vibr_params", "vibr_learner", "vibr_sim"])
