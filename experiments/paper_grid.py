@@ -351,8 +351,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def yield_to_other_sessions() -> None:
+    """Gives a grid started in a session of its own (``setsid``) its niceness against the other
+    sessions too. Under Linux's autogroup scheduling, nice only orders the processes of one
+    session: a ``nice -n 19`` job that is its own session otherwise takes a full share of the
+    CPU from every other session, as if it were not niced at all."""
+    niceness = os.nice(0)
+    autogroup = Path("/proc/self/autogroup")
+    if niceness > 0 and os.getsid(0) == os.getpid() and autogroup.exists():
+        try:
+            autogroup.write_text(str(niceness))
+        except OSError:
+            pass  # a kernel without autogroup: nice alone is enough there
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    yield_to_other_sessions()
     args.threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
     if args.smoke:
         args.frames, args.eval_frames, args.eval_episodes = 200 * action_repeat(args.tasks[0]), 800, 1

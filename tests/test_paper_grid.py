@@ -2,7 +2,13 @@
 lists, and it knows which runs an earlier evaluation holds (the runs themselves are hours)."""
 
 import json
+import os
 import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
 
 from experiments import paper_grid
 from vibr_learner.config import load_yaml, parse_args
@@ -92,3 +98,20 @@ def test_evaluated_names_the_runs_an_earlier_evaluation_holds_at_their_final_ste
     assert paper_grid.evaluated(episodes, runs, 5, "standard") == set()  # other settings: all again
     write([(runs[0], 12500), (tmp_path / "other-run", 12500)])  # a run not in this grid: all again
     assert paper_grid.evaluated(episodes, runs, 10, "standard") == set()
+
+
+def test_a_niced_grid_in_a_session_of_its_own_gives_its_session_the_niceness():
+    """Linux's autogroup: without this, nice -n 19 orders nothing against other sessions."""
+    if not Path("/proc/self/autogroup").exists():
+        pytest.skip("this kernel has no autogroup scheduling (nice alone orders all processes)")
+    code = ("from pathlib import Path; from experiments import paper_grid; "
+            "print(Path('/proc/self/autogroup').read_text().split()[-1]); "
+            "paper_grid.yield_to_other_sessions(); print(Path('/proc/self/autogroup').read_text().split()[-1])")
+    out = subprocess.run(["setsid", "nice", "-n", "19", sys.executable, "-c", code], capture_output=True,
+                         text=True, check=True, cwd=Path(paper_grid.__file__).parents[1], env=os.environ).stdout
+    assert out.split() == ["0", "19"], out
+    # Not its own session (a user's shell): the shell's whole session is left alone.
+    out = subprocess.run(["nice", "-n", "19", sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(paper_grid.__file__).parents[1], env=os.environ).stdout
+    first, second = out.split()
+    assert first == second, out
