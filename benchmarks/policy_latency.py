@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -31,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vibr_interface.dds import free_domain_id
 from vibr_learner.latency import LatencyStats
 
 REPO = Path(__file__).resolve().parents[1]
@@ -143,7 +143,7 @@ def main() -> int:
         return 1
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID") or str(random.randint(101, 200)))
+               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID") or str(free_domain_id()))
     env.pop("ROS_STATIC_PEERS", None)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(LARGE_IMAGES_PROFILE))
     os.environ.update(env)

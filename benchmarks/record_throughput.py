@@ -17,7 +17,6 @@ import argparse
 import ast
 import json
 import os
-import random
 import re
 import signal
 import subprocess
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from vibr_interface import ACTION_TOPIC, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, StepInfo, camera_topic
+from vibr_interface.dds import free_domain_id
 from vibr_learner.episodes import EpisodeRecorder, read_episodes
 from vibr_learner.episodes.cdr import encode_action, encode_image, encode_joint_state, encode_step_info
 
@@ -66,7 +66,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--queue-depth", type=int, default=None, help="recorder queue_depth (default: its yaml)")
     args = parser.parse_args()
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(random.randint(101, 200)),
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(free_domain_id()),
                MUJOCO_GL="egl")
     env.pop("ROS_STATIC_PEERS", None)
     with tempfile.TemporaryDirectory() as out:

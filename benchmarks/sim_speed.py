@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import re
 import statistics
 import subprocess
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from vibr_interface.dds import free_domain_id
 from vibr_sim.world import World
 
 REPO = Path(__file__).resolve().parents[1]
@@ -169,7 +169,7 @@ def node_speed(task: str, observers: list[str], quality: str, seconds: float, mo
     from vibr_sim.client import SimClient
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=os.environ.get("SIM_SPEED_DOMAIN_ID", str(random.randint(101, 200))))
+               ROS_DOMAIN_ID=os.environ.get("SIM_SPEED_DOMAIN_ID", str(free_domain_id())))
     os.environ.update(env)
     args = [str(SIM), "--ros-args", "-p", f"task:={task}", "-p", f"observers:=[{', '.join(observers)}]",
             "-p", f"quality:={quality}", "-p", f"mode:={'realtime' if mode == 'publish' else 'lockstep'}",

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import re
 import subprocess
 import sys
@@ -41,6 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from vibr_interface.dds import free_domain_id
 from vibr_learner.config import PRESETS, from_mapping
 from vibr_learner.run_dir import RunDir
 from vibr_learner.training import Trainer  # before the World renders (see training.py on triton)
@@ -91,7 +91,7 @@ def run_ros(values: dict, out: Path) -> dict:
         else:
             flags += [flag, str(value)]
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=str(random.randint(101, 200)), MUJOCO_GL="egl")
+               ROS_DOMAIN_ID=str(free_domain_id()), MUJOCO_GL="egl")
     env.pop("ROS_STATIC_PEERS", None)
     proc = subprocess.run([str(TRAIN), *flags, "--run-dir", str(out)], env=env, capture_output=True, text=True,
                           timeout=1800)

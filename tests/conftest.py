@@ -20,7 +20,7 @@ from typing import Iterator
 
 import pytest
 
-from vibr_learner.own_simulators import domain_in_use
+from vibr_interface.dds import domain_in_use
 
 REPO = Path(__file__).resolve().parents[1]
 WS = REPO / "ros_ws"

@@ -8,7 +8,7 @@ import random
 import rclpy  # noqa: F401 - a missing rclpy fails the DDS tier loudly, never skips it
 
 from tests.waiting import wait_for
-from vibr_learner.own_simulators import domain_in_use, free_domain_id
+from vibr_interface.dds import domain_in_use, free_domain_id
 
 
 def test_a_domain_a_participant_holds_is_in_use_and_passed_over(ros_env):

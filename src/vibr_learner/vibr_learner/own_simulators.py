@@ -10,44 +10,10 @@ from __future__ import annotations
 import os
 import random
 import signal
-import socket
 import subprocess
 from pathlib import Path
 
 from vibr_learner.config import TrainConfig
-
-
-def domain_in_use(domain: int, participants: int = 16) -> bool:
-    """Whether a DDS participant of this host holds one of the first metatraffic unicast ports of
-    ``domain`` (RTPS default port formula: 7400 + 250 * domain + 10 + 2 * participant)."""
-    for participant in range(participants):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            try:
-                sock.bind(("127.0.0.1", 7400 + 250 * domain + 10 + 2 * participant))
-            except OSError:
-                return True
-    return False
-
-
-def free_domain_id(rng: random.Random | None = None) -> int:
-    """A random ROS_DOMAIN_ID in 101..200 that no participant of this host uses now."""
-    rng = rng or random.Random()
-    candidates = list(range(101, 201))
-    rng.shuffle(candidates)
-    for domain in candidates:
-        if not domain_in_use(domain):
-            return domain
-    raise RuntimeError("no free ROS_DOMAIN_ID in 101..200")
-
-
-def isolate_dds() -> str:
-    """LOCALHOST discovery and a free domain, unless the user set their own; returns the domain."""
-    if not any(os.environ.get(v) for v in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS",
-                                             "ROS_LOCALHOST_ONLY")):
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    if not os.environ.get("ROS_DOMAIN_ID"):
-        os.environ["ROS_DOMAIN_ID"] = str(free_domain_id())
-    return os.environ["ROS_DOMAIN_ID"]
 
 
 def own_namespaces(count: int) -> list[str]:

@@ -22,9 +22,10 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+from vibr_interface.dds import isolate_dds
 from vibr_interface.ros import BackgroundSpin
 from vibr_learner.config import FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml, moved_error
-from vibr_learner.own_simulators import isolate_dds, start_simulators, stop_simulators
+from vibr_learner.own_simulators import start_simulators, stop_simulators
 from vibr_learner.ros_environment import RosEnvironment
 import vibr_params
 
