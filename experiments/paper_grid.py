@@ -357,12 +357,11 @@ def yield_to_other_sessions() -> None:
     session: a ``nice -n 19`` job that is its own session otherwise takes a full share of the
     CPU from every other session, as if it were not niced at all."""
     niceness = os.nice(0)
-    autogroup = Path("/proc/self/autogroup")
-    if niceness > 0 and os.getsid(0) == os.getpid() and autogroup.exists():
+    if niceness > 0 and os.getsid(0) == os.getpid():
         try:
-            autogroup.write_text(str(niceness))
+            Path("/proc/self/autogroup").write_text(str(niceness))
         except OSError:
-            pass  # a kernel without autogroup: nice alone is enough there
+            pass  # no autogroup (or not Linux): nice alone orders every process there
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -107,11 +107,13 @@ def test_a_niced_grid_in_a_session_of_its_own_gives_its_session_the_niceness():
     code = ("from pathlib import Path; from experiments import paper_grid; "
             "print(Path('/proc/self/autogroup').read_text().split()[-1]); "
             "paper_grid.yield_to_other_sessions(); print(Path('/proc/self/autogroup').read_text().split()[-1])")
-    out = subprocess.run(["setsid", "nice", "-n", "19", sys.executable, "-c", code], capture_output=True,
-                         text=True, check=True, cwd=Path(paper_grid.__file__).parents[1], env=os.environ).stdout
-    assert out.split() == ["0", "19"], out
+    def autogroup_nice(*launch: str) -> list[str]:
+        """The autogroup's nice before and after, in a grid process started by ``launch``."""
+        return subprocess.run([*launch, "nice", "-n", "19", sys.executable, "-c", code], capture_output=True,
+                              text=True, check=True, cwd=Path(paper_grid.__file__).parents[1],
+                              env=os.environ).stdout.split()
+
+    assert autogroup_nice("setsid") == ["0", "19"]
     # Not its own session (a user's shell): the shell's whole session is left alone.
-    out = subprocess.run(["nice", "-n", "19", sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, cwd=Path(paper_grid.__file__).parents[1], env=os.environ).stdout
-    first, second = out.split()
-    assert first == second, out
+    first, second = autogroup_nice()
+    assert first == second
