@@ -104,14 +104,16 @@ def test_a_niced_grid_in_a_session_of_its_own_gives_its_session_the_niceness():
     """Linux's autogroup: without this, nice -n 19 orders nothing against other sessions."""
     if not Path("/proc/self/autogroup").exists():
         pytest.skip("this kernel has no autogroup scheduling (nice alone orders all processes)")
+    # A process of init's own session (a service, a CI runner) is in no autogroup: the file is empty.
     code = ("from pathlib import Path; from experiments import paper_grid; "
-            "print(Path('/proc/self/autogroup').read_text().split()[-1]); "
-            "paper_grid.yield_to_other_sessions(); print(Path('/proc/self/autogroup').read_text().split()[-1])")
+            "nice = lambda: (Path('/proc/self/autogroup').read_text().split() or ['none'])[-1]; "
+            "print(nice()); paper_grid.yield_to_other_sessions(); print(nice())")
     def autogroup_nice(*launch: str) -> list[str]:
         """The autogroup's nice before and after, in a grid process started by ``launch``."""
-        return subprocess.run([*launch, "nice", "-n", "19", sys.executable, "-c", code], capture_output=True,
-                              text=True, check=True, cwd=Path(paper_grid.__file__).parents[1],
-                              env=os.environ).stdout.split()
+        done = subprocess.run([*launch, "nice", "-n", "19", sys.executable, "-c", code], capture_output=True,
+                              text=True, cwd=Path(paper_grid.__file__).parents[1], env=os.environ)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()
 
     assert autogroup_nice("setsid") == ["0", "19"]
     # Not its own session (a user's shell): the shell's whole session is left alone.
