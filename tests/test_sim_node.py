@@ -256,3 +256,20 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     code = processes.stop(proc)
     log = proc.stdout.read()
     assert code == 0 and "stats: " in log, log
+
+
+def test_waiting_for_a_simulator_that_is_not_there_names_what_is_missing(client_factory) -> None:
+    """The wait the learner and the client share: a wrong namespace or domain reads as such."""
+    client = client_factory("nowhere", num_views=2)
+    with pytest.raises(RuntimeError, match="exited while starting"):
+        client.wait_ready(timeout=5.0, alive=lambda: False)
+    started = time.monotonic()
+    with pytest.raises(RuntimeError) as err:
+        client.wait_ready(timeout=1.0)
+    assert time.monotonic() - started < 10.0
+    message = str(err.value)
+    assert message.startswith("no simulator found under /nowhere/ within 1 s; missing: ")
+    for missing in ["/nowhere/camera_0/image_raw", "/nowhere/camera_1/image_raw", "/nowhere/joint_states",
+                    "/nowhere/step_info", "/nowhere/reset (service)", "/nowhere/action (no subscriber)"]:
+        assert missing in message
+    assert "ROS_DOMAIN_ID" in message

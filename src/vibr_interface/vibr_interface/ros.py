@@ -5,11 +5,15 @@ Kept apart so that importing the names needs no ROS."""
 from __future__ import annotations
 
 import threading
-from typing import Any
+import time
+from typing import Any, Callable, Sequence
 
 from builtin_interfaces.msg import Time
+from rclpy.client import Client
 from rclpy.executors import Executor, ExternalShutdownException, ShutdownException
+from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.subscription import Subscription
 from vibr_msgs.msg import StepInfo as StepInfoMsg
 
 from vibr_interface import IMAGE_QOS, STATE_QOS, Qos, StepInfo, stamp_fields
@@ -41,6 +45,30 @@ def fill_step_info(msg: StepInfoMsg, source: Any = None, **values: Any) -> StepI
     for name, value in StepInfo.of(source, **values).info_fields().items():
         setattr(msg, name, value)
     return msg
+
+
+def wait_for_simulator(name: str, reset_client: Client, action_pub: Publisher, subscriptions: Sequence[Subscription],
+                       timeout_s: float, alive: Callable[[], bool] = lambda: True) -> None:
+    """Waits until a simulator's ``reset`` service is up and each of its topics is matched both
+    ways: our subscriptions see its publishers and its ``action`` subscription sees ours. Raises
+    ``RuntimeError`` at once when ``alive`` says its process exited, and at the deadline with what
+    is still missing, so that a wrong namespace or domain id reads as such."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if not alive():
+            raise RuntimeError(f"the simulator {name} exited while starting")
+        if (reset_client.service_is_ready() and action_pub.get_subscription_count() > 0
+                and all(s.get_publisher_count() > 0 for s in subscriptions)):
+            time.sleep(0.3)  # the publishers' side of each match may land a moment after ours
+            return
+        time.sleep(0.05)
+    missing = [s.topic_name for s in subscriptions if s.get_publisher_count() == 0]
+    if not reset_client.service_is_ready():
+        missing.append(f"{reset_client.srv_name} (service)")
+    if action_pub.get_subscription_count() == 0:
+        missing.append(f"{action_pub.topic_name} (no subscriber)")
+    raise RuntimeError(f"no simulator found under {name} within {timeout_s:.0f} s; "
+                       f"missing: {', '.join(missing)} (check the namespace and ROS_DOMAIN_ID)")
 
 
 class BackgroundSpin:

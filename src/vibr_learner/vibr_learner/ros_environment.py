@@ -23,7 +23,7 @@ from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic,
                             full_topic, stamp_ns)
-from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, to_stamp
+from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, to_stamp, wait_for_simulator
 from vibr_learner.images import decode_image, fit_to
 from vibr_learner.sync import StepSynchronizer, SyncedStep
 
@@ -120,22 +120,7 @@ class RosEnvironment:
     # --- the World shape -----------------------------------------------------------------
     def wait_ready(self, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> None:
         """Waits until the reset service is up and every topic is matched both ways."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if not alive():
-                raise RuntimeError(f"the simulator for {self.name} exited while starting")
-            if (self._reset_client.service_is_ready() and self._action_pub.get_subscription_count() > 0
-                    and all(s.get_publisher_count() > 0 for s in self._subs)):
-                time.sleep(0.2)  # the publishers' side of the match lands a moment later
-                return
-            time.sleep(0.05)
-        missing = [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
-        if not self._reset_client.service_is_ready():
-            missing.append(full_topic(self.namespace, RESET_SERVICE) + " (service)")
-        if self._action_pub.get_subscription_count() == 0:
-            missing.append(full_topic(self.namespace, ACTION_TOPIC) + " (no subscriber)")
-        raise RuntimeError(f"no simulator found under {self.name} within {timeout_s:.0f} s; "
-                           f"missing: {', '.join(missing)} (check the namespace and ROS_DOMAIN_ID)")
+        wait_for_simulator(self.name, self._reset_client, self._action_pub, self._subs, timeout_s, alive)
 
     def reset(self, seed: int | None = None, domains: Sequence[str] | None = None,
               split: str | None = None) -> SyncedStep:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import rclpy
@@ -19,7 +19,7 @@ from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, RESET_SERVICE, STATE_QOS, STEP_INFO_TOPIC,
                             camera_topic, full_topic, stamp_ns)
-from vibr_interface.ros import STATE_PROFILE, BackgroundSpin, qos_profile
+from vibr_interface.ros import STATE_PROFILE, BackgroundSpin, qos_profile, wait_for_simulator
 
 
 @dataclass
@@ -50,6 +50,7 @@ class SimClient:
         test checking each one) keeps more, so that its thread being held up on a loaded
         machine does not cost it the images published meanwhile."""
         self.num_views = num_views
+        self.name = full_topic(namespace, "")
         self._context = rclpy.Context()
         rclpy.init(context=self._context)
         self.node = rclpy.create_node(name, context=self._context)
@@ -89,18 +90,9 @@ class SimClient:
                 self.steps.append(step)
                 self._cond.notify_all()
 
-    def wait_ready(self, timeout: float = 30.0, alive=lambda: True) -> None:
+    def wait_ready(self, timeout: float = 30.0, alive: Callable[[], bool] = lambda: True) -> None:
         """Until the reset service answers and every topic is matched both ways."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if not alive():
-                raise RuntimeError("the sim node exited")
-            if (self.reset_client.service_is_ready() and self.action_pub.get_subscription_count() > 0
-                    and all(s.get_publisher_count() > 0 for s in self._subs)):
-                time.sleep(0.3)  # the publishers' side of the match may land a moment later
-                return
-            time.sleep(0.05)
-        raise TimeoutError("no sim node found (check namespace and ROS_DOMAIN_ID)")
+        wait_for_simulator(self.name, self.reset_client, self.action_pub, self._subs, timeout, alive)
 
     def reset(self, seed: int = -1, domains: Sequence[str] = (), split: str = "", timeout: float = 20.0,
               wait_first: bool = True) -> tuple[ResetEpisode.Response, ReceivedStep | None]:
