@@ -1,5 +1,6 @@
 """The rclpy side of ``vibr_interface``: QoS profiles, ``builtin_interfaces/Time`` stamps,
-``vibr_msgs/StepInfo`` messages made from the twin, and an executor spun in the background.
+``vibr_msgs/StepInfo`` messages made from the twin, the wait for a simulator's topics and
+service to match, and an executor spun in the background.
 Kept apart so that importing the names needs no ROS."""
 
 from __future__ import annotations
