@@ -1,29 +1,39 @@
 """The paper's comparison as one grid: tasks x algos x seeds, each run ``train`` over ROS (its
-own ``sim`` node, DDS on LOCALHOST, a private ROS_DOMAIN_ID), then every task's runs evaluated
-on C0-C4 (eval split, camera 0) with ``evaluate``, the view-disagreement mechanism measured on
-each run's critic, and the results written into ``docs/results.md``.
+own ``sim`` node, DDS on LOCALHOST, a private ROS_DOMAIN_ID), then, as soon as it has trained,
+evaluated on C0-C4 (eval split, camera 0) with ``evaluate``, the view disagreement of its critic
+and policy measured, and its small result files written (and with ``--commit`` committed) under
+``docs/results/paper_grid/<scale>/<task>/runs/<algo>-seed<seed>/``. The results section of each
+task in ``docs/results.md``, its tables, verdicts and figures are built from those committed
+files alone, so a replaced machine loses at most the run in flight.
 
-Settings are the paper's table of appendix F (``PAPER``), with the deviations the budget forces
-listed in ``deviations()`` and in the results section. The grid is resumable as a whole: run it
-again after a crash, a reboot or ``kill`` and every finished run is skipped, every started one
-continues from its last checkpoint (``train --resume``), every evaluated one is merged.
+Two scales (``--scale``): ``cpu`` (the default: the ``cpu`` preset of ``train``, a run in about
+half an hour on a 2-core CPU) and ``paper`` (the paper's table of appendix F, ``PAPER``; GPU
+work). The deviations of each from the paper are in ``deviations()`` and in the results section.
+The grid is resumable as a whole: run it again after a crash, a reboot or ``kill`` and every run
+whose results are there is skipped, every started one continues from its last checkpoint
+(``train --resume``).
 
     source ros_ws/env.bash
-    nohup python -m experiments.paper_grid > runs/paper_grid.log 2>&1 &     # background job
+    nohup nice -n 19 python -m experiments.paper_grid --commit > runs/paper_grid.log 2>&1 &  # background
     python -m experiments.paper_grid --status                               # where each run is
-    python -m experiments.paper_grid --print-commands > grid.txt            # one line per run
-    python -m experiments.paper_grid --jobs 8 --device cuda                 # on a GPU machine
-    python -m experiments.paper_grid --frames 500000                        # the paper's budget
+    python -m experiments.paper_grid --report                               # the section from the results
+    python -m experiments.paper_grid --scale paper --print-commands > grid.txt   # one line per run
+    python -m experiments.paper_grid --scale paper --jobs 8 --device cuda   # on a GPU machine
     python -m experiments.paper_grid --smoke                                # a minutes-long check
 
-``--print-commands`` writes each run's config file and prints one self-contained shell line per
-run (a Slurm array runs line ``$SLURM_ARRAY_TASK_ID``); afterwards this script, run again on the
-machine holding ``runs/``, skips the finished runs and evaluates.
+``--results-repo`` names the checkout that receives the result files, the section and the
+commits (default: this one): a grid running from a ``git worktree`` pinned at a commit writes
+into the working checkout of the branch that should hold its results. ``--print-commands``
+writes each run's config file and prints one self-contained shell line per run (a Slurm array
+runs line ``$SLURM_ARRAY_TASK_ID``); afterwards this script, run again on the machine holding
+``runs/``, skips the trained runs and evaluates them.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import datetime
 import json
 import os
 import platform
@@ -37,26 +47,49 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
+from vibr_learner.presets import PRESETS
 from vibr_params import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
 EVALUATE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "evaluate"
 SECTION = "paper_grid"
 DOMAINS = ("C0", "C1", "C2", "C3", "C4")
+EVAL_SEED = 0  # episode i of the final evaluation has seed i in every domain, for every run
+VIEWS_SEED = 10_000
+RESULT = "result.json"  # a run's committed result; the files beside it: PER_RUN_FILES
+PER_RUN_FILES = ("eval.csv", "curve.png", "config.yaml")
 
 # The paper's table of appendix F, as train parameters (dotted: agent.lr is agent: {lr: ...} of
 # the config file; beta -1: the task's value from the table). The agent's equal train's defaults.
 PAPER = {"batch_size": 128, "replay_capacity": 100_000, "agent.lr": 3e-4, "agent.tau": 5e-3,
-         "agent.hidden_dim": 512, "frame_stack": 3, "updates_per_step": 1.0, "initial_steps": 25_000, "n_step": 1,
-         "agent.beta": -1.0, "agent.critic_grad_clip": 0.0, "agent.target_encoder": False,
-         "observers": ["C0", "C2"], "split": "train", "agent.precision": "fp32", "quality": "standard"}
-
-
+         "agent.hidden_dim": 512, "agent.num_filters": 32, "image_size": 84, "frame_stack": 3,
+         "updates_per_step": 1.0, "initial_steps": 25_000, "n_step": 1, "agent.beta": -1.0,
+         "agent.critic_grad_clip": 0.0, "agent.target_encoder": False, "observers": ["C0", "C2"], "split": "train",
+         "agent.precision": "fp32", "quality": "standard"}
+# What the grid derives per task and budget itself, whatever the preset says.
+GRID_BUDGET = ("steps", "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
+# Each scale: its train preset and the table F values it replaces (the cpu preset's scale and budget).
+SCALES: dict[str, dict[str, Any]] = {
+    "paper": {**PAPER, "preset": "paper"},
+    "cpu": {**PAPER, **{k: v for k, v in PRESETS["cpu"].items() if k not in GRID_BUDGET}, "preset": "cpu"},
+}
+# Why each cpu-scale setting departs from table F (the pilot: docs/results.md, "A CPU scale").
+CPU_REASONS = {
+    "image_size": "the conv stack's cost falls with the image's area (the pilot's update times)",
+    "agent.num_filters": "the stride-1 convs' cost falls with the square of their width (the pilot's update times)",
+    "batch_size": "an update's cost falls with the batch; batch 128 was the pilot's slower candidate",
+    "agent.lr": "DrQ's and RAD's for 100k-frame budgets; the paper's 3e-4 is for 500k steps",
+    "agent.tau": "DrQ's and DrQ-v2's; at 5e-3 the critic's Q rises at the EMA's pace, too slowly for "
+                 "12.5k updates (docs/results.md, the earlier runs)",
+    "n_step": "DrQ-v2's 3-step return: the reward reaches the swing-up's early states in fewer updates",
+    "initial_steps": "DrQ's 1000 random steps for 100k frames",
+}
 # --smoke: the whole pipeline in minutes on a CPU (nothing it learns means anything).
 SMOKE = {"batch_size": 16, "updates_per_step": 0.25, "agent.hidden_dim": 64, "replay_capacity": 10_000}
 
@@ -72,6 +105,10 @@ class Run:
     def name(self) -> str:
         return f"{self.task}/{self.algo}-seed{self.seed}"
 
+    @property
+    def key(self) -> str:
+        return f"{self.algo}-seed{self.seed}"
+
 
 def action_repeat(task: str) -> int:
     from vibr_sim.tasks import get_task
@@ -79,21 +116,34 @@ def action_repeat(task: str) -> int:
     return get_task(task).action_repeat
 
 
-def initial_steps(steps: int) -> int:
-    """The paper's 25k random steps, unless they would be more than half of the run's steps;
-    then 1000 (at most a tenth), DrQ's choice for 100k-frame budgets."""
-    return PAPER["initial_steps"] if PAPER["initial_steps"] <= steps // 2 else min(1000, steps // 10)
+def initial_steps(scale: dict[str, Any], steps: int) -> int:
+    """The scale's random steps first (table F: 25k), unless they would be more than half of the
+    run's steps; then 1000 (at most a tenth), DrQ's choice for 100k-frame budgets."""
+    first = int(scale["initial_steps"])
+    return first if first <= steps // 2 else min(1000, steps // 10)
+
+
+def eval_frames(args: argparse.Namespace) -> int:
+    """Frames between in-training evaluations: --eval-frames, else 10k (paper) or 20k (cpu)."""
+    return args.eval_frames or (20_000 if args.scale == "cpu" else 10_000)
 
 
 def train_values(args: argparse.Namespace, task: str) -> dict[str, object]:
     """``train`` parameters of every run of ``task`` (algo and seed come per run)."""
+    scale = SCALES[args.scale]
     steps = args.frames // action_repeat(task)
-    eval_every = max(1, args.eval_frames // action_repeat(task))
-    values = {**PAPER, "task": task, "steps": steps, "initial_steps": initial_steps(steps),
+    eval_every = max(1, eval_frames(args) // action_repeat(task))
+    values = {**scale, "task": task, "steps": steps, "initial_steps": initial_steps(scale, steps),
               "eval_every": eval_every, "eval_episodes": args.eval_episodes, "eval_domains": ["C0", "C2"],
               "checkpoint_every": max(1, min(eval_every, 1000)), "threads": args.threads, "device": args.device,
-              "preset": "paper", "progress": args.jobs == 1, "time_limit_s": 0.0}
+              "progress": args.jobs == 1, "time_limit_s": 0.0}
     return {**values, **SMOKE} if args.smoke else values
+
+
+def evaluation_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """What makes two runs' final episodes comparable (``evaluate``'s settings)."""
+    return {"episodes": args.final_episodes, "domains": list(DOMAINS), "seed": EVAL_SEED,
+            "quality": SCALES[args.scale]["quality"], "background_dir": None, "split": "eval", "camera": 0}
 
 
 def deviations(args: argparse.Namespace, task: str) -> list[tuple[str, str, str, str]]:
@@ -107,9 +157,13 @@ def deviations(args: argparse.Namespace, task: str) -> list[tuple[str, str, str,
         rows.append(("random steps first", f"{PAPER['initial_steps']}", f"{values['initial_steps']}",
                      f"25k would be {PAPER['initial_steps'] / int(values['steps']):.0%} of the "
                      f"{values['steps']} agent steps; 1000 is DrQ's for 100k frames"))
+    for name, why in CPU_REASONS.items():
+        if name != "initial_steps" and values[name] != PAPER[name]:
+            rows.append((name, f"{PAPER[name]:g}" if isinstance(PAPER[name], float) else str(PAPER[name]),
+                         f"{values[name]:g}" if isinstance(values[name], float) else str(values[name]), why))
     rows.append(("final evaluation", "21 episodes per domain", f"{args.final_episodes} episodes per domain",
-                 "time; 10 episodes x 4 seeds per domain"))
-    rows.append(("evaluation during training", "every 50k steps", f"every {args.eval_frames:,} frames on "
+                 f"time; {args.final_episodes} episodes x {len(args.seeds)} seeds per domain"))
+    rows.append(("evaluation during training", "every 50k steps", f"every {eval_frames(args):,} frames on "
                  f"C0 and C2 ({args.eval_episodes} episodes)", "learning curves within the shorter budget"))
     if args.device != "cuda":
         rows.append(("hardware", "GPU", f"{args.device}: {cpu_model()}", "no GPU in this task; the code is the same"))
@@ -127,9 +181,54 @@ def cpu_model() -> str:
     return platform.machine()
 
 
+def commit_of(repo: Path) -> str:
+    """The commit the code runs at (``+dirty`` with uncommitted changes to tracked files)."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True).stdout.strip()
+
+    head = git("rev-parse", "--short=12", "HEAD") or "unknown"
+    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
 def grid(args: argparse.Namespace) -> list[Run]:
     return [Run(task, algo, seed, args.runs / task / f"{algo}-seed{seed}")
             for task in args.tasks for seed in args.seeds for algo in args.algos]
+
+
+def results_dir(args: argparse.Namespace, task: str) -> Path:
+    """Where a task's committed results live: ``<results repo>/docs/results/paper_grid/<scale>/<task>``."""
+    return args.results_repo / "docs" / "results" / SECTION / args.scale / task
+
+
+def result_path(args: argparse.Namespace, run: Run) -> Path:
+    return results_dir(args, run.task) / "runs" / run.key / RESULT
+
+
+def recorded(args: argparse.Namespace, run: Run) -> bool:
+    """Whether the run's result is there with this grid's settings. Results of other settings at
+    its place are an error: the grid never overwrites what was committed."""
+    path = result_path(args, run)
+    if not path.exists():
+        return False
+    data = json.loads(path.read_text(encoding="utf-8"))
+    mine = {"train": run_settings(args, run), "evaluation": evaluation_settings(args)}
+    theirs = {"train": {k: v for k, v in data["settings"]["train"].items() if k not in UNRECORDED},
+              "evaluation": data["settings"]["evaluation"]}
+    if mine != theirs:
+        differ = sorted(k for part in ("train", "evaluation") for k in set(mine[part]) | set(theirs[part])
+                        if mine[part].get(k) != theirs[part].get(k))
+        raise SystemExit(f"[{run.name}] {path} holds a result of other settings ({', '.join(differ)}); "
+                         "move it away or pass the settings it was made with")
+    return True
+
+
+UNRECORDED = frozenset({"threads", "device", "progress"})  # how a run was computed, not what it is
+
+
+def run_settings(args: argparse.Namespace, run: Run) -> dict[str, Any]:
+    """The train parameters that make the run what it is (its result records them)."""
+    values = {**train_values(args, run.task), "agent.algo": run.algo, "seed": run.seed}
+    return {k: v for k, v in values.items() if k not in UNRECORDED}
 
 
 def finished(run_dir: Path, steps: int) -> bool:
@@ -186,58 +285,151 @@ def train(run: Run, values: dict[str, object], domain_id: int, log: Path | None)
     return time.monotonic() - started
 
 
-def evaluated(episodes_json: Path, run_dirs: list[Path], episodes: int, quality: str) -> set[Path]:
-    """The runs that ``episodes_json`` holds at their final step with these settings: evaluating
-    the others and merging these (``evaluate --merge``) spares their episodes. Empty when it
-    holds a run that is not one of these."""
-    if not episodes_json.exists():
-        return set()
-    data = json.loads(episodes_json.read_text(encoding="utf-8"))
-    if (data["settings"]["episodes"], data["settings"]["quality"]) != (episodes, quality):
-        return set()
-    done = {(REPO / run["source"]).resolve(): run["step"] for run in data["runs"]}  # relative or absolute
-    finals = {run_dir.resolve(): json.loads((run_dir / "summary.json").read_text())["steps"] for run_dir in run_dirs}
-    if not set(done) <= set(finals):
-        return set()
-    return {run_dir for run_dir in run_dirs if done.get(run_dir.resolve()) == finals[run_dir.resolve()]}
+_RENDER = threading.Lock()  # the view disagreement renders in this process: one world at a time
 
 
-def evaluate(args: argparse.Namespace, task: str, runs: list[Run], domain_id: int) -> Path:
-    """``evaluate`` of the task's runs on C0-C4 into ``<out>/<task>``, merging those done before."""
-    out = args.out / task
-    earlier = out / "episodes.json"
-    run_dirs = [run.path for run in runs]
-    done = evaluated(earlier, run_dirs, args.final_episodes, PAPER["quality"])
-    pending = [d for d in run_dirs if d not in done]
-    if pending:
-        # Paths relative to the repository, so the committed episodes.json reads the same anywhere.
-        cmd = [str(EVALUATE), *(os.path.relpath(d, REPO) for d in pending), "--episodes", str(args.final_episodes),
-               "--quality", PAPER["quality"], "--domains", *DOMAINS, "--out", str(out)]
-        cmd += ["--merge", os.path.relpath(earlier, REPO)] if done else []
-        print("evaluating: " + shlex.join(cmd), flush=True)
-        if subprocess.call(cmd, env=ros_env(domain_id), cwd=REPO) != 0:
-            raise SystemExit("evaluate failed; run the grid again (training is done and kept)")
-    return out
+def evaluate_run(args: argparse.Namespace, run: Run, domain_id: int) -> dict[str, Any]:
+    """The run's final policy on C0-C4 with ``evaluate`` (a process of its own); its episodes."""
+    settings = evaluation_settings(args)
+    out = run.path / "evaluation"
+    cmd = [str(EVALUATE), str(run.path), "--episodes", str(settings["episodes"]), "--quality", settings["quality"],
+           "--seed", str(settings["seed"]), "--domains", *settings["domains"], "--out", str(out),
+           "--threads", str(args.threads)]
+    started = time.monotonic()
+    if subprocess.call(cmd, env=ros_env(domain_id), stdout=subprocess.DEVNULL) != 0:
+        raise SystemExit(f"[{run.name}] evaluate failed: {shlex.join(cmd)}; run the grid again (training is kept)")
+    (episodes,) = json.loads((out / "episodes.json").read_text(encoding="utf-8"))["runs"]
+    return {**{k: episodes[k] for k in ("algo", "task", "step", "camera", "returns")},
+            "wall_s": round(time.monotonic() - started, 1)}
 
 
-def mechanism(args: argparse.Namespace, task: str, runs: list[Run], out: Path) -> dict[str, list[dict]]:
-    """The view disagreement of every run's last critic (cached in ``views.json`` per run and
-    step), and its figure; ``{algo: [per-run result]}``."""
-    from vibr_learner.view_disagreement import agent_from_run, plot_view_disagreement, view_disagreement
+def measure_views(args: argparse.Namespace, run: Run) -> dict[str, dict[str, float]]:
+    """The view disagreement of the run's last critic and policy (``vibr_learner.view_disagreement``)."""
+    from vibr_learner.view_disagreement import agent_from_run, view_disagreement
 
-    cache_path = out / "views.json"
-    cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+    with _RENDER:
+        agent = agent_from_run(run.path)
+        return view_disagreement(agent, run.task, DOMAINS, args.view_episodes, seed=VIEWS_SEED,
+                                 quality=SCALES[args.scale]["quality"], frame_stack=agent.obs_shape[0] // 3,
+                                 image_size=agent.obs_shape[1])
+
+
+def record(args: argparse.Namespace, run: Run, domain_id: int) -> list[Path]:
+    """A trained run's result, self-contained and small (settings, commit, machine, its training's
+    summary, the per-episode returns of each domain, the view disagreement; its learning curve,
+    its plot and its config beside it; no checkpoints, no replay), written atomically. Returns the
+    files written."""
+    from vibr_learner.run_dir import write_text_atomic
+
+    evaluation = evaluate_run(args, run, domain_id)
+    views = measure_views(args, run)
+    target = result_path(args, run)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    files = []
+    for name in PER_RUN_FILES:
+        shutil.copyfile(run.path / name, target.parent / f".{name}.tmp")
+        os.replace(target.parent / f".{name}.tmp", target.parent / name)
+        files.append(target.parent / name)
+    summary = json.loads((run.path / "summary.json").read_text(encoding="utf-8"))
+    result = {
+        "task": run.task, "algo": run.algo, "seed": run.seed, "scale": args.scale,
+        "settings": {"train": run_settings(args, run), "evaluation": evaluation_settings(args),
+                     "view_episodes": args.view_episodes},
+        "commit": commit_of(REPO), "machine": cpu_model(), "host": platform.node(),
+        "recorded": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "training": {k: summary.get(k) for k in ("steps", "frames", "updates", "episodes", "wall_s", "loop_s",
+                                                   "loop_cpu_s", "steps_per_s", "updates_per_s", "eval",
+                                                   "random_return", "failed_episodes", "resumed_from")},
+        "evaluation": evaluation,
+        "view_disagreement": views,
+    }
+    write_text_atomic(target, json.dumps(result, indent=1))
+    return [target, *files]
+
+
+def commit(repo: Path, paths: list[Path], message: str) -> None:
+    """Commits exactly ``paths`` in ``repo`` (whatever else is staged there stays staged); retries
+    while another git command holds the index."""
+    rel = [os.path.relpath(p, repo) for p in paths]
+    git = ["git", "-C", str(repo)]
+    for _ in range(20):
+        added = subprocess.run([*git, "add", "--", *rel], capture_output=True, text=True)
+        if added.returncode == 0:
+            if subprocess.run([*git, "diff", "--cached", "--quiet", "--", *rel]).returncode == 0:
+                return  # nothing new
+            done = subprocess.run([*git, "commit", "-q", "-m", message, "--", *rel], capture_output=True, text=True)
+            if done.returncode == 0:
+                print(f"committed {len(rel)} file(s) in {repo}: {message.splitlines()[0]}", flush=True)
+                return
+            error = done.stderr
+        else:
+            error = added.stderr
+        if "index.lock" not in error:
+            raise SystemExit(f"git commit in {repo} failed: {error.strip()}")
+        time.sleep(3)
+    raise SystemExit(f"git commit in {repo}: the index stayed locked")
+
+
+# --- the results section, from the recorded files alone -------------------------------------
+def load_results(args: argparse.Namespace, task: str) -> list[dict[str, Any]]:
+    """Every recorded run of ``task`` at this scale whose algo and seed are in the grid."""
+    results = []
+    for path in sorted((results_dir(args, task) / "runs").glob(f"*/{RESULT}")):
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if data["algo"] in args.algos and data["seed"] in args.seeds:
+            results.append({**data, "dir": path.parent})
+    order = {algo: i for i, algo in enumerate(args.algos)}
+    return sorted(results, key=lambda r: (order[r["algo"]], r["seed"]))
+
+
+def report(args: argparse.Namespace, task: str) -> list[Path]:
+    """The task's evaluation report (``evaluate``'s files), the view-disagreement figure, a
+    summary JSON and the results section, from the recorded runs; returns the files written."""
+    from vibr_learner import evaluate_cli
+    from vibr_learner.run_dir import write_text_atomic
+    from vibr_learner.view_disagreement import plot_view_disagreement
+
+    results = load_results(args, task)
+    if not results:
+        return []
+    out = results_dir(args, task)
+    repo = args.results_repo
+    settings = {**evaluation_settings(args), "reps": args.reps, "runs_from": "runs/*/result.json"}
+    with contextlib.chdir(repo):  # sources relative to the results repo: the files read the same anywhere
+        runs = [evaluate_cli.RunResult(source=os.path.relpath(r["dir"], repo), policy="", algo=r["algo"], task=task,
+                                       step=r["evaluation"]["step"], camera=r["evaluation"]["camera"],
+                                       returns=r["evaluation"]["returns"]) for r in results]
+        paths = list(evaluate_cli.write_report(out, runs, DOMAINS, settings, args.reps, EVAL_SEED).values())
     per_algo: dict[str, list[dict]] = {}
-    for run in tqdm(runs, desc="view disagreement", unit="run"):
-        key = f"{run.path.name}@{progress(run.path)}"
-        if key not in cache:
-            agent = agent_from_run(run.path)
-            cache[key] = view_disagreement(agent, task, DOMAINS, args.view_episodes, seed=10_000,
-                                           quality=PAPER["quality"], frame_stack=int(PAPER["frame_stack"]))
-            cache_path.write_text(json.dumps(cache, indent=1))
-        per_algo.setdefault(run.algo, []).append(cache[key])
-    plot_view_disagreement(per_algo, out / "view_disagreement.png", title=f"{task}: what changes with the observer")
-    return per_algo
+    for r in results:
+        per_algo.setdefault(r["algo"], []).append(r["view_disagreement"])
+    paths.append(plot_view_disagreement(per_algo, out / "view_disagreement.png",
+                                        title=f"{task}: what changes with the observer"))
+    grid_json = out / "grid.json"
+    write_text_atomic(grid_json, json.dumps({
+        "task": task, "scale": args.scale, "domains": list(DOMAINS), "episodes_per_domain": args.final_episodes,
+        "runs_per_algo": {a: [f"{a}-seed{r['seed']}" for r in results if r["algo"] == a] for a in per_algo},
+        "final_return": {f"{r['algo']}-seed{r['seed']}": {d: round(statistics.fmean(v), 1)
+                                                           for d, v in r["evaluation"]["returns"].items()}
+                         for r in results},
+        "commits": sorted({r["commit"] for r in results}), "machines": sorted({r["machine"] for r in results}),
+    }, indent=1))
+    paths.append(grid_json)
+    paths.append(write_section(args, task, results, out, per_algo))
+    return paths
+
+
+def runs_table(results: list[dict[str, Any]]) -> str:
+    rows = ["| run | C0 | C1 | C2 | C3 | C4 | random policy | training (min) | updates/s | commit | machine |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        means = [f"{statistics.fmean(r['evaluation']['returns'][d]):.1f}" for d in DOMAINS]
+        t = r["training"]
+        random_return = "" if t.get("random_return") is None else f"{t['random_return']:.1f}"
+        rows.append(f"| {r['algo']}-seed{r['seed']} | " + " | ".join(means)
+                    + f" | {random_return} | {t['wall_s'] / 60:.1f} | {t['updates_per_s']:.2f} | "
+                      f"{r['commit']} | {r['machine']} |")
+    return "\n".join(rows)
 
 
 def mechanism_table(per_algo: dict[str, list[dict]]) -> str:
@@ -251,44 +443,66 @@ def mechanism_table(per_algo: dict[str, list[dict]]) -> str:
     return "\n".join(rows)
 
 
-def write_results(args: argparse.Namespace, task: str, runs: list[Run], out: Path, per_algo: dict) -> None:
-    """The task's tables, verdicts, figures and the command that made them, into docs/results.md."""
+def write_section(args: argparse.Namespace, task: str, results: list[dict[str, Any]], out: Path,
+                  per_algo: dict) -> Path:
+    """The task's tables, verdicts, figures and the command that made them, into the results
+    repo's docs/results.md."""
     from vibr_learner import evaluation as ev
 
     summary = json.loads((out / "summary.json").read_text())
     estimates = {algo: {metric: {d: ev.Estimate(**{k: float("nan") if v is None else v for k, v in e.items()})
                                  for d, e in by_domain.items()} for metric, by_domain in s.items()}
                  for algo, s in summary["summary"].items()}
+    fewest = min(len(v) for v in per_algo.values())
     verdicts = [ev.separation(estimates, "vibr", metric, ev.AGGREGATE) for metric in ("iqm", "gap")
-                if "vibr" in estimates and ev.AGGREGATE in estimates["vibr"][metric]]
-    rel = out.relative_to(REPO / "docs")
+                if "vibr" in estimates and ev.AGGREGATE in estimates["vibr"][metric] and len(estimates) > 1
+                and fewest > 1]
+    no_verdict = ("Not yet: an algo has a single recorded run, whose interval is a point; a verdict needs two "
+                  "runs of each (the paper has four)." if fewest < 2 else "vibr is the only algo recorded.")
+    docs = args.results_repo / "docs"
+    rel = out.relative_to(docs)
     values = train_values(args, task)
     table = "\n".join(f"| {s} | {p} | {o} | {w} |" for s, p, o, w in deviations(args, task))
-    for run in runs:  # each run's learning curve and logs beside the evaluation
-        for name in ("curve.png", "eval.csv", "summary.json"):
-            shutil.copyfile(run.path / name, out / f"{run.algo}-seed{run.seed}-{name}")
-    counts = ", ".join(f"{a}: {n}" for a, n in summary["runs_per_algo"].items())
-    body = f"""## {task}: vibr, erm and drq over seeds (the paper's comparison)
+    counts = ", ".join(f"{a}: {len(v)}" for a, v in per_algo.items())
+    wanted = len(args.algos) * len(args.seeds)
+    complete = "" if len(results) == wanted else (
+        f"\n**Incomplete: {len(results)} of the grid's {wanted} runs are recorded**; the figures below are "
+        "of those. The grid resumes where it stopped.\n")
+    c0 = [statistics.fmean(r["evaluation"]["returns"]["C0"]) for r in results if r["algo"] == "vibr"]
+    swing = (f"vibr's final C0 return is at least 600 in {sum(v >= 600 for v in c0)} of its {len(c0)} recorded "
+             f"runs ({', '.join(f'{v:.0f}' for v in c0)}).") if c0 else ""
+    body = f"""## {task}: vibr, erm and drq over seeds at the {args.scale} scale (the paper's comparison)
 
-Command: `source ros_ws/env.bash && python -m experiments.paper_grid --tasks {task} --algos {' '.join(args.algos)}
---seeds {' '.join(map(str, args.seeds))} --frames {args.frames}` (resumable; runs per algo: {counts}).
-Machine: {cpu_model()} ({platform.node()}), shared; {args.jobs} run(s) at once,
-{args.threads or 'default'} torch thread(s) each, device {args.device}.
+Command: `source ros_ws/env.bash && python -m experiments.paper_grid --scale {args.scale} --tasks {task}
+--algos {' '.join(args.algos)} --seeds {' '.join(map(str, args.seeds))} --frames {args.frames} --commit`
+(resumable; each run's result is committed as it ends, under `docs/{rel}/runs/`; this section is
+rebuilt from those files by `python -m experiments.paper_grid --scale {args.scale} --report`).
+Recorded runs per algo: {counts}. Machines, commits and times per run: the table below.
 Training: `train` over ROS with its own `sim` node, K = 2 observers C0 + C2 (train split),
-{values['steps']} agent steps, batch {values['batch_size']}, {values['updates_per_step']:g} update per step,
-the paper's table F otherwise (Adam 3e-4, tau 5e-3, hidden 512, beta the task's, {values['quality']} rendering).
-Evaluation: `evaluate` on C0-C4, eval split, camera 0, {args.final_episodes} episodes per domain; IQM of
-normalized return with 95% stratified bootstrap intervals over runs, gaps by a paired bootstrap.
-
+{values['steps']} agent steps ({args.frames:,} frames), batch {values['batch_size']},
+{values['updates_per_step']:g} update per step, {values['image_size']} px, {values['agent.num_filters']} filters,
+Adam {values['agent.lr']:g}, tau {values['agent.tau']:g}, {values['n_step']}-step returns, hidden
+{values['agent.hidden_dim']}, beta the task's (cartpole: 1), {values['quality']} rendering, fp32.
+Evaluation: `evaluate` on C0-C4, eval split, camera 0, {args.final_episodes} episodes per domain (seeds
+0-{args.final_episodes - 1}, the same for every run); IQM of normalized return with 95% stratified
+bootstrap intervals over runs, gaps by a paired bootstrap ({args.reps} reps).
+{complete}
 Where this grid departs from the paper:
 
 | setting | paper | here | why |
 |---|---|---|---|
 {table}
 
+Per run (mean return over the {args.final_episodes} final episodes of each domain; random policy: the
+mean return of its random-action training episodes):
+
+{runs_table(results)}
+
+{swing}
+
 {(out / 'summary.md').read_text(encoding='utf-8')}
 
-**Do the intervals separate vibr from the baselines over C1-C4?** {' '.join(verdicts) or 'vibr not in the grid.'}
+**Do the intervals separate vibr from the baselines over C1-C4?** {' '.join(verdicts) or no_verdict}
 
 ![curriculum]({rel}/curriculum.png)
 ![sample efficiency]({rel}/sample_efficiency.png)
@@ -296,22 +510,26 @@ Where this grid departs from the paper:
 Mechanism: how much the critic's Q (relative to its C0 value, at the C0 policy's action) and the
 policy's action change when the same states are seen by an eval observer of Ci instead of C0,
 along {args.view_episodes} episode(s) of each run's policy (mean over runs; whiskers: lowest and
-highest run; `{rel}/views.json`):
+highest run; per run in `docs/{rel}/runs/*/result.json`):
 
 {mechanism_table(per_algo)}
 
 ![view disagreement]({rel}/view_disagreement.png)
 
-Per-run curves and logs: `{rel}/<algo>-seed<seed>-{{curve.png,eval.csv,summary.json}}`.
+Summary of the runs, episodes and domains: `docs/{rel}/grid.json`; every episode's return:
+`docs/{rel}/episodes.json`; each run's learning curve: `docs/{rel}/runs/<algo>-seed<seed>/{{eval.csv,curve.png}}`.
 """
-    update_section(f"{SECTION}:{task}", body)
-    print(f"wrote docs/results.md section {SECTION}:{task} and {out}", flush=True)
+    path = update_section(f"{SECTION}:{args.scale}:{task}", body, docs / "results.md")
+    print(f"wrote {path} section {SECTION}:{args.scale}:{task} from {len(results)} recorded run(s)", flush=True)
+    return path
 
 
+# --- commands -----------------------------------------------------------------------------
 def status(args: argparse.Namespace) -> int:
     for run in grid(args):
         steps = int(train_values(args, run.task)["steps"])
-        state = "done" if finished(run.path, steps) else f"{progress(run.path)}/{steps} steps"
+        state = ("recorded" if recorded(args, run) else "trained, not recorded" if finished(run.path, steps)
+                 else f"{progress(run.path)}/{steps} steps")
         print(f"{run.name:40s} {state}")
     return 0
 
@@ -320,7 +538,7 @@ def print_commands(args: argparse.Namespace) -> int:
     """One shell line per unfinished run, each on a domain id of its own."""
     for i, run in enumerate(grid(args)):
         values = train_values(args, run.task)
-        if finished(run.path, int(values["steps"])):
+        if recorded(args, run) or finished(run.path, int(values["steps"])):
             continue
         cmd = train_command(run, {**values, "progress": False})
         print(f"cd {shlex.quote(str(REPO))} && ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID={101 + i % 100} "
@@ -331,23 +549,34 @@ def print_commands(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--scale", default="cpu", choices=tuple(SCALES),
+                        help="cpu: train's cpu preset (a run in ~30 min on 2 cores); paper: table F")
     parser.add_argument("--tasks", nargs="+", default=["cartpole_swingup"])
     parser.add_argument("--algos", nargs="+", default=["vibr", "erm", "drq"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
     parser.add_argument("--frames", type=int, default=100_000, help="env steps (frames) per run; the paper: 500000")
-    parser.add_argument("--eval-frames", type=int, default=10_000, help="frames between in-training evaluations")
+    parser.add_argument("--eval-frames", type=int, default=0,
+                        help="frames between in-training evaluations (0: 10k at the paper scale, 20k at cpu)")
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per in-training evaluation domain")
     parser.add_argument("--final-episodes", type=int, default=10, help="episodes per domain in the C0-C4 evaluation")
     parser.add_argument("--view-episodes", type=int, default=2, help="episodes per run of the view disagreement")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications of the intervals")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained at once")
     parser.add_argument("--threads", type=int, default=0, help="torch threads per run (0: cores / jobs)")
     parser.add_argument("--device", default="auto", help="torch device of every run: auto, cpu, cuda, ...")
-    parser.add_argument("--runs", type=Path, default=REPO / "runs" / "experiments" / SECTION)
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / SECTION)
+    parser.add_argument("--runs", type=Path, default=None,
+                        help="run directories (checkpoints; not committed); default: runs/experiments/paper_grid/SCALE")
+    parser.add_argument("--results-repo", type=Path, default=REPO,
+                        help="the checkout that receives the result files, the section of docs/results.md and, "
+                             "with --commit, the commits")
+    parser.add_argument("--commit", action="store_true",
+                        help="commit each run's result files as they are written, and the section, in --results-repo")
     parser.add_argument("--status", action="store_true", help="print where each run is, then exit")
+    parser.add_argument("--report", action="store_true", help="rebuild the results section from the recorded runs")
     parser.add_argument("--print-commands", action="store_true", help="print one train command per run, then exit")
     parser.add_argument("--smoke", action="store_true",
-                        help="a tiny budget (2 seeds) into runs/experiments/paper_grid-smoke; docs untouched")
+                        help="a tiny budget (2 seeds) into runs/experiments/paper_grid/SCALE-smoke, results and "
+                             "section there too (docs untouched)")
     return parser
 
 
@@ -368,27 +597,42 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     yield_to_other_sessions()
     args.threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
+    args.results_repo = args.results_repo.resolve()
+    args.runs = args.runs or REPO / "runs" / "experiments" / SECTION / args.scale
     if args.smoke:
         args.frames, args.eval_frames, args.eval_episodes = 200 * action_repeat(args.tasks[0]), 800, 1
-        args.final_episodes, args.view_episodes, args.seeds = 1, 1, args.seeds[:2]
-        args.runs = args.runs.with_name(SECTION + "-smoke")
-        args.out = args.runs / "evaluation"
+        args.final_episodes, args.view_episodes, args.seeds, args.reps = 1, 1, args.seeds[:2], 200
+        args.runs = args.runs.with_name(args.scale + "-smoke")
+        args.results_repo, args.commit = args.runs, False  # its results and section stay in runs/
     if args.status:
         return status(args)
     if args.print_commands:
         return print_commands(args)
+    if args.report:
+        for task in args.tasks:
+            written = report(args, task)
+            if args.commit and written:
+                commit(args.results_repo, written, f"results: {task} at the {args.scale} scale, the section rebuilt")
+        return 0
     runs = grid(args)
     stopped = threading.Event()  # a run stopped or failed: the queued ones must not start
     bar = tqdm(total=len(runs), desc="grid", unit="run")
-    bar.update(sum(finished(r.path, int(train_values(args, r.task)["steps"])) for r in runs))
+    bar.update(sum(recorded(args, r) for r in runs))
 
     def one(run: Run, domain_id: int) -> None:
-        if stopped.is_set():
+        if stopped.is_set() or recorded(args, run):
             return
         try:
             log = None if args.jobs == 1 else args.runs / f"{run.task}-{run.algo}-seed{run.seed}.log"
-            if train(run, train_values(args, run.task), domain_id, log):
-                bar.update(1)
+            train(run, train_values(args, run.task), domain_id, log)
+            files = record(args, run, domain_id)
+            c0 = statistics.fmean(json.loads(files[0].read_text())["evaluation"]["returns"]["C0"])
+            print(f"[{run.name}] recorded: final C0 return {c0:.1f} -> {files[0].parent}", flush=True)
+            if args.commit:
+                commit(args.results_repo, files, f"results: {run.task} {run.key} at the {args.scale} scale\n\n"
+                       f"Final C0 return {c0:.1f} over {args.final_episodes} episodes; recorded by "
+                       f"experiments/paper_grid.py at {commit_of(REPO)}.")
+            bar.update(1)
         except BaseException:
             stopped.set()
             raise
@@ -399,11 +643,9 @@ def main(argv: list[str] | None = None) -> int:
             job.result()
     bar.close()
     for task in args.tasks:
-        task_runs = [r for r in runs if r.task == task]
-        out = evaluate(args, task, task_runs, 201)
-        per_algo = mechanism(args, task, task_runs, out)
-        if not args.smoke:
-            write_results(args, task, task_runs, out, per_algo)
+        written = report(args, task)
+        if args.commit and written:
+            commit(args.results_repo, written, f"results: {task} at the {args.scale} scale, the section rebuilt")
     return 0
 
 

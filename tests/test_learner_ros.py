@@ -290,6 +290,8 @@ def test_ros_parameters_override_flags_and_the_params_file(ros_env):
                          "-p", "updates_per_step:=1", "-p", "observers:=[C0, C3]"])
     assert (config.steps, config.batch_size, config.updates_per_step) == (7, 5, 1.0)
     assert config.observers == ["C0", "C3"] and config.preset == "cpu" and config.attach == []
+    assert config.image_size == 84  # the whole params file gives the paper's scale over the cpu preset's
+    assert _configure([]).image_size == 64 and _configure(["--ros-args", "-p", "image_size:=84"]).image_size == 84
 
 
 def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):

@@ -1,5 +1,6 @@
 """The grid runner's settings reach ``train`` as they mean, its command lines run the runs it
-lists, and it knows which runs an earlier evaluation holds (the runs themselves are hours)."""
+lists, it never trains or overwrites a recorded run, and its results section comes from the
+recorded files alone (the runs themselves are half an hour to hours)."""
 
 import json
 import os
@@ -10,8 +11,12 @@ from pathlib import Path
 
 import pytest
 
+import yaml
+
 from experiments import paper_grid
-from vibr_learner.config import load_yaml, parse_args
+from vibr_learner.config import CPU_SCALE, TrainConfig, load_yaml, parse_args
+import vibr_params
+from vibr_params import nest
 
 
 def _args(*argv: str):
@@ -20,24 +25,42 @@ def _args(*argv: str):
     return args
 
 
-def test_the_settings_are_the_papers_and_parse_back_into_train():
-    args = _args("--runs", "/tmp/grid-test")
+def test_the_paper_scale_is_table_f_and_parses_back_into_train():
+    args = _args("--scale", "paper", "--runs", "/tmp/grid-test")
     values = paper_grid.train_values(args, "cartpole_swingup")
     config = parse_args(["--config", "/dev/null"] + [])  # defaults
     assert (values["agent.lr"], values["agent.tau"], values["agent.hidden_dim"], values["batch_size"]) == (
         3e-4, 5e-3, 512, 128)
+    assert (values["image_size"], values["agent.num_filters"], values["n_step"], values["preset"]) == (
+        84, 32, 1, "paper")
     assert (values["updates_per_step"], values["agent.beta"], values["agent.critic_grad_clip"]) == (1.0, -1.0, 0.0)
     assert values["steps"] == 100_000 // 8 and values["initial_steps"] == 1000  # 25k > 12.5k steps
-    assert paper_grid.train_values(_args("--frames", "500000"), "cartpole_swingup")["initial_steps"] == 25_000
+    assert paper_grid.train_values(_args("--scale", "paper", "--frames", "500000"),
+                                   "cartpole_swingup")["initial_steps"] == 25_000
     # the train defaults already are table F: the grid sets the same values
     agent = config.agent
     assert (agent.lr, agent.tau, agent.hidden_dim, agent.beta, agent.critic_grad_clip, agent.target_encoder,
-            agent.precision) == tuple(values[f"agent.{name}"] for name in (
-                "lr", "tau", "hidden_dim", "beta", "critic_grad_clip", "target_encoder", "precision"))
+            agent.precision, agent.num_filters, config.image_size, config.n_step) == tuple(values[name] for name in (
+                "agent.lr", "agent.tau", "agent.hidden_dim", "agent.beta", "agent.critic_grad_clip",
+                "agent.target_encoder", "agent.precision", "agent.num_filters", "image_size", "n_step"))
+
+
+def test_the_cpu_scale_is_the_cpu_preset_of_train(tmp_path):
+    """One place for the scale: the grid's cpu runs are what ``train --preset cpu`` runs."""
+    values = paper_grid.train_values(_args(), "cartpole_swingup")  # --scale cpu is the default
+    preset = TrainConfig(preset="cpu").resolve(cuda_available=False)
+    for name in (*CPU_SCALE, "batch_size", "initial_steps", "updates_per_step", "steps", "replay_capacity"):
+        assert values[name] == vibr_params.value(preset, name), name
+    config_file = tmp_path / "run.yaml"
+    config_file.write_text(yaml.safe_dump(nest(values)))
+    config = parse_args(["--config", str(config_file)]).resolve(cuda_available=False)
+    assert (config.image_size, config.agent.num_filters, config.agent.lr, config.n_step, config.quality) == (
+        64, 16, 1e-3, 3, "standard")
 
 
 def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):
-    args = ["--runs", str(tmp_path), "--seeds", "0", "1", "--algos", "vibr", "drq", "--print-commands"]
+    args = ["--runs", str(tmp_path), "--seeds", "0", "1", "--algos", "vibr", "drq", "--print-commands",
+            "--results-repo", str(tmp_path)]
     assert paper_grid.main(args) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 4
@@ -55,49 +78,130 @@ def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):
     assert len(domains) == 4  # every run on a DDS domain of its own
 
 
-def test_a_finished_run_is_skipped_and_a_started_one_resumed(tmp_path, capsys):
-    args = _args("--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm")
-    done, started = paper_grid.grid(args)
-    done.path.mkdir(parents=True)
-    (done.path / "summary.json").write_text(json.dumps({"steps": 12_500}))
+def test_a_recorded_run_is_skipped_a_trained_one_recorded_and_a_started_one_resumed(tmp_path, capsys):
+    grid = ["--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path), "--seeds", "0", "--algos",
+            "vibr", "erm", "drq"]
+    args = _args(*grid)
+    done, trained, started = paper_grid.grid(args)
+    write_result(args, done, {"C0": [700.0]})
+    trained.path.mkdir(parents=True)
+    (trained.path / "summary.json").write_text(json.dumps({"steps": 12_500}))
     (started.path / "checkpoints").mkdir(parents=True)
     (started.path / "checkpoints" / "step_300.pt").write_bytes(b"")
-    assert paper_grid.main(["--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm", "--print-commands"]) == 0
-    (line,) = capsys.readouterr().out.strip().splitlines()
+    assert paper_grid.main([*grid, "--print-commands"]) == 0
+    (line,) = capsys.readouterr().out.strip().splitlines()  # the recorded and the trained run need no training
     assert f"--resume {started.path}" in line
-    assert paper_grid.main(["--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm", "--status"]) == 0
-    out = capsys.readouterr().out
-    assert "vibr-seed0" in out and "done" in out and "300/12500 steps" in out
+    assert paper_grid.main([*grid, "--status"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [w.split(None, 1)[1] for w in out] == ["recorded", "trained, not recorded", "300/12500 steps"]
+
+
+def test_a_result_of_other_settings_is_never_overwritten(tmp_path):
+    args = _args("--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path), "--seeds", "0")
+    run = paper_grid.grid(args)[0]
+    write_result(args, run, {"C0": [700.0]})
+    assert paper_grid.recorded(args, run)
+    assert paper_grid.recorded(_args("--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path),
+                                     "--seeds", "0", "--threads", "1"), run)  # how it runs is not what it is
+    with pytest.raises(SystemExit, match=r"other settings \(steps\)"):
+        paper_grid.recorded(_args("--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path),
+                                  "--seeds", "0", "--frames", "50000"), run)
+    assert not paper_grid.recorded(_args("--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path),
+                                         "--seeds", "0", "--scale", "paper"), run)  # each scale its own place
+    with pytest.raises(SystemExit, match="other settings.*episodes"):
+        paper_grid.recorded(_args("--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path),
+                                  "--seeds", "0", "--final-episodes", "5"), run)
 
 
 def test_the_deviations_name_what_departs_from_table_f():
-    rows = {row[0]: row for row in paper_grid.deviations(_args(), "cartpole_swingup")}
+    rows = {row[0]: row for row in paper_grid.deviations(_args("--scale", "paper"), "cartpole_swingup")}
     assert rows["random steps first"][1:3] == ("25000", "1000")
     assert "100k frames" in rows["budget"][2]
-    assert "budget" not in {r[0] for r in paper_grid.deviations(_args("--frames", "500000"), "cartpole_swingup")}
+    assert not set(CPU_SCALE) & set(rows)  # the paper scale keeps table F's network and optimizer
+    paper_budget = paper_grid.deviations(_args("--scale", "paper", "--frames", "500000"), "cartpole_swingup")
+    assert "budget" not in {r[0] for r in paper_budget}
+    cpu = {row[0]: row for row in paper_grid.deviations(_args(), "cartpole_swingup")}
+    for name in (*CPU_SCALE, "batch_size"):  # each departure of the cpu scale is a row with its reason
+        assert cpu[name][1] != cpu[name][2] and cpu[name][3], name
+    assert cpu["image_size"][1:3] == ("84", "64") and cpu["agent.lr"][1:3] == ("0.0003", "0.001")
 
 
-def test_evaluated_names_the_runs_an_earlier_evaluation_holds_at_their_final_step(tmp_path):
-    runs = [tmp_path / name for name in ("vibr-seed0", "drq-seed0")]
-    for run_dir in runs:
-        run_dir.mkdir()
-        (run_dir / "summary.json").write_text(json.dumps({"steps": 12500}))
-    episodes = tmp_path / "episodes.json"
+def test_the_section_is_rebuilt_from_the_recorded_files_alone(tmp_path):
+    """No run directory, no checkpoint: only each run's result.json and eval.csv."""
+    args = _args("--runs", str(tmp_path / "gone"), "--results-repo", str(tmp_path), "--seeds", "0", "1", "2",
+                 "--reps", "50")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results.md").write_text("# Results\n\nby hand\n")
+    good = {d: [900.0 - 50 * i] * 3 for i, d in enumerate(paper_grid.DOMAINS)}
+    poor = {d: [800.0 - 150 * i] * 3 for i, d in enumerate(paper_grid.DOMAINS)}
+    for run in paper_grid.grid(args):
+        returns = {d: [v + run.seed for v in r] for d, r in (good if run.algo == "vibr" else poor).items()}
+        write_result(args, run, returns)
+    written = paper_grid.report(args, "cartpole_swingup")
+    out = paper_grid.results_dir(args, "cartpole_swingup")
+    assert {p.name for p in written} >= {"episodes.json", "summary.json", "summary.md", "curriculum.png",
+                                         "sample_efficiency.png", "view_disagreement.png", "grid.json", "results.md"}
+    summary = json.loads((out / "grid.json").read_text())
+    assert summary["runs_per_algo"] == {a: [f"{a}-seed{s}" for s in (0, 1, 2)] for a in ("vibr", "erm", "drq")}
+    assert (summary["episodes_per_domain"], summary["domains"]) == (10, list(paper_grid.DOMAINS))
+    assert summary["final_return"]["vibr-seed2"]["C4"] == 702.0
+    episodes = json.loads((out / "episodes.json").read_text())
+    assert {r["source"] for r in episodes["runs"]} == {
+        f"docs/results/paper_grid/cpu/cartpole_swingup/runs/{r.key}" for r in paper_grid.grid(args)}
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert text.startswith("# Results\n\nby hand\n")  # the rest of the page is kept
+    section = text.split("<!-- paper_grid:cpu:cartpole_swingup:begin -->")[1]
+    assert "vibr's iqm on C1-C4" in section and "higher than erm's" in section  # the verdict, from the intervals
+    assert "| vibr-seed1 | 901.0 | 851.0 |" in section and "in 3 of its 3 recorded runs" in section
+    assert "Incomplete" not in section
+    (out / "runs" / "drq-seed2" / paper_grid.RESULT).unlink()  # a run not recorded yet: the section says so
+    paper_grid.report(args, "cartpole_swingup")
+    assert "Incomplete: 8 of the grid's 9 runs" in (tmp_path / "docs" / "results.md").read_text()
+    for seed in (1, 2):  # drq with one run: no verdict, though the point intervals would seem to separate
+        (out / "runs" / f"drq-seed{seed}" / paper_grid.RESULT).unlink(missing_ok=True)
+    paper_grid.report(args, "cartpole_swingup")
+    section = (tmp_path / "docs" / "results.md").read_text()
+    assert "Not yet: an algo has a single recorded run" in section and "higher than" not in section
 
-    def write(held, episodes_per_domain=10, quality="standard"):
-        episodes.write_text(json.dumps({"settings": {"episodes": episodes_per_domain, "quality": quality},
-                                        "runs": [{"source": str(run_dir), "step": step} for run_dir, step in held]}))
 
-    assert paper_grid.evaluated(episodes, runs, 10, "standard") == set()  # nothing evaluated yet
-    write([(runs[0], 12500)])  # vibr evaluated, drq trained since: only drq is left to evaluate
-    assert paper_grid.evaluated(episodes, runs, 10, "standard") == {runs[0]}
-    write([(runs[0], 12500), (runs[1], 4000)])  # drq evaluated before its last step: again
-    assert paper_grid.evaluated(episodes, runs, 10, "standard") == {runs[0]}
-    write([(runs[0], 12500), (runs[1], 12500)])
-    assert paper_grid.evaluated(episodes, runs, 10, "standard") == set(runs)
-    assert paper_grid.evaluated(episodes, runs, 5, "standard") == set()  # other settings: all again
-    write([(runs[0], 12500), (tmp_path / "other-run", 12500)])  # a run not in this grid: all again
-    assert paper_grid.evaluated(episodes, runs, 10, "standard") == set()
+def test_commit_commits_exactly_the_files_it_is_given(tmp_path):
+    def git(*words: str) -> str:
+        return subprocess.run(["git", "-C", str(tmp_path), *words], check=True, capture_output=True,
+                              text=True).stdout
+
+    git("init", "-q")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "--allow-empty", "-m", "start")
+    (tmp_path / "mine.txt").write_text("staged by someone else\n")
+    git("add", "mine.txt")
+    result = tmp_path / "docs" / "result.json"
+    result.parent.mkdir()
+    result.write_text("{}\n")
+    env = {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"}
+    with pytest.MonkeyPatch.context() as mp:
+        for k, v in env.items():
+            mp.setenv(k, v)
+        paper_grid.commit(tmp_path, [result], "results: one run")
+        paper_grid.commit(tmp_path, [result], "results: nothing new")  # unchanged: no empty commit
+    assert git("log", "--format=%s").splitlines() == ["results: one run", "start"]
+    assert git("show", "--name-only", "--format=", "HEAD").split() == ["docs/result.json"]
+    assert git("diff", "--cached", "--name-only").split() == ["mine.txt"]  # still staged, not committed
+
+
+def write_result(args, run, returns: dict[str, list[float]]) -> Path:
+    """A run's result.json and eval.csv as ``paper_grid.record`` writes them."""
+    path = paper_grid.result_path(args, run)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    settings = {"train": paper_grid.run_settings(args, run), "evaluation": paper_grid.evaluation_settings(args),
+                "view_episodes": 2}
+    path.write_text(json.dumps({
+        "task": run.task, "algo": run.algo, "seed": run.seed, "scale": args.scale, "settings": settings,
+        "commit": "abc", "machine": "test cpu", "training": {"wall_s": 60.0, "updates_per_s": 5.0,
+                                                            "random_return": 25.0},
+        "evaluation": {"algo": run.algo, "task": run.task, "step": 12_500, "camera": 0, "returns": returns},
+        "view_disagreement": {d: {"q": 0.1, "action": 0.2} for d in paper_grid.DOMAINS[1:]}}))
+    (path.parent / "eval.csv").write_text("step,frames,domain,episode,return,length\n" + "".join(
+        f"{s},{s * 8},{d},0,{s / 20 + run.seed},125\n" for s in (2500, 5000) for d in ("C0", "C2")))
+    return path
 
 
 def test_a_niced_grid_in_a_session_of_its_own_gives_its_session_the_niceness():

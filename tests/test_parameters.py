@@ -114,7 +114,8 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
 
     values = dict(steps=40, initial_steps=20, updates_per_step=0.1, batch_size=4, replay_capacity=200, eval_every=0,
                   eval_episodes=1, checkpoint_every=20, eval_domains=[], image_size=32, progress=False, device="cpu",
-                  seed=3, agent={"algo": "drq", "hidden_dim": 16, "lr": 1e-3})
+                  seed=3, agent={"algo": "drq", "hidden_dim": 16, "lr": 1e-3},
+                  preset="paper")  # the scale of a run of before: the paper's (the cpu preset set none)
     config = from_mapping(values).resolve(False)
     run = RunDir(tmp_path / "run")
     with World("cartpole_swingup", ["C0", "C2"], image_size=32, seed=3) as world:

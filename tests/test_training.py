@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from vibr_learner.export import load_policy
-from vibr_learner.config import FIELD_NAMES, PRESETS, TrainConfig, build_parser, from_mapping, load_yaml, parse_args
+import vibr_params
+from vibr_learner.config import (CPU_SCALE, FIELD_NAMES, PRESETS, TrainConfig, build_parser, from_mapping, load_yaml,
+                                 parse_args)
 from vibr_learner.run_dir import CsvLog, RunDir
 from vibr_learner.training import StepTimeout, Trainer, TrainingError
 
@@ -324,6 +326,25 @@ def test_flags_override_yaml_and_presets_fill_the_budget(tmp_path):
     assert TrainConfig().resolve(cuda_available=True).updates_per_step == 1.0
 
 
+def test_the_cpu_preset_sets_its_scale_where_no_parameter_is_given(tmp_path):
+    from vibr_learner.run_dir import RunDir
+
+    cpu = TrainConfig().resolve(cuda_available=False)
+    assert cpu.preset == "cpu" and {n: vibr_params.value(cpu, n) for n in CPU_SCALE} == CPU_SCALE
+    paper = TrainConfig().resolve(cuda_available=True)
+    assert (paper.image_size, paper.agent.num_filters, paper.agent.lr, paper.n_step) == (84, 32, 3e-4, 1)
+    # The paper's values given explicitly are kept, though they equal the defaults.
+    given = parse_args(["--image-size", "84", "--agent.lr", "3e-4"]).resolve(cuda_available=False)
+    assert (given.image_size, given.agent.lr, given.agent.num_filters, given.n_step) == (84, 3e-4, 16, 3)
+    run = RunDir(tmp_path / "run")
+    run.save_config(TrainConfig(preset="paper").resolve(cuda_available=False))
+    run.close()
+    again = run.load_config()  # a run's config is whole: resolving it again changes nothing
+    assert again.resolve(cuda_available=False).to_dict() == again.to_dict()
+    smoke = TrainConfig(preset="smoke").resolve(cuda_available=False)
+    assert smoke.steps < cpu.steps and smoke.image_size == CPU_SCALE["image_size"]
+
+
 def test_bad_parameters_are_named(tmp_path):
     with pytest.raises(ValueError, match="unknown parameter 'stepz'"):
         from_mapping({"stepz": 3})
@@ -342,7 +363,7 @@ def test_help_lists_every_parameter_with_its_default():
     for name in FIELD_NAMES:
         assert "--" + name.replace("_", "-") in text
     assert "(paper: 512; DrQ uses 1024) (default: 512)" in " ".join(text.split())  # under --agent.hidden-dim
-    assert "cpu: 3000, paper: 525000" in " ".join(text.split())
+    assert "cpu: 12500, smoke: 1000, paper: 525000" in " ".join(text.split())
     assert "cpu: 300.0, paper: 0.0" in " ".join(text.split())
 
 

@@ -3,11 +3,13 @@
 # vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
 # Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
 # Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
-# lists stay commented out (a ROS params file cannot give an empty array a type);
-# presets: cpu: steps=3000, initial_steps=1000, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=1000, eval_episodes=1, checkpoint_every=1000, time_limit_s=300.0; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
+# lists stay commented out (a ROS params file cannot give an empty array a type). The cpu and
+# smoke presets also set image_size, agent.num_filters, agent.lr, agent.tau, n_step unless given: a copy of
+# this whole file gives them (the paper's values), so delete those lines to keep the preset's.
+# Presets: cpu: steps=12500, initial_steps=1000, updates_per_step=1.0, batch_size=64, replay_capacity=100000, eval_every=2500, eval_episodes=5, checkpoint_every=1250, time_limit_s=0.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; smoke: steps=1000, initial_steps=500, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=0, eval_episodes=1, checkpoint_every=500, time_limit_s=300.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
 /**:
   ros__parameters:
-    preset: auto  # budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), paper (appendix F budget), auto (paper on CUDA, cpu otherwise) (auto | cpu | paper)
+    preset: auto  # budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, ~30 min on 2 cores, learns to swing up), smoke (that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise) (auto | cpu | smoke | paper)
     task: cartpole_swingup  # DCS task
     observers: [C0, C2]  # curriculum domain of each training observer (K = their number)
     split: train  # curriculum split of the training observers (train | eval)

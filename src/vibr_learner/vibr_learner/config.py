@@ -20,27 +20,9 @@ from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
 from vibr_learner.agent.config import AgentConfig
+from vibr_learner.presets import CPU_SCALE, PRESET_FIELDS, PRESETS
 import vibr_params
 from vibr_params import param
-
-PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
-                 "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
-
-# cpu: the whole default run (start-up included) ends within ~10 minutes on a 2-core CPU; the
-# time limit keeps that promise on a loaded machine (training then ends early, results intact).
-# Quiet, the preset takes ~2 min; with another training job on the cores a fresh clone's set-up
-# took 4.5 min and 450 s of loop made 10.4 min in all, hence 300 s.
-# paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
-# 100k replay, evaluation every 50k steps).
-PRESETS: dict[str, dict[str, Any]] = {
-    "cpu": {"steps": 3000, "initial_steps": 1000, "updates_per_step": 0.25, "batch_size": 32,
-            "replay_capacity": 10_000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 1000,
-            "time_limit_s": 300.0},
-    "paper": {"steps": 525_000, "initial_steps": 25_000, "updates_per_step": 1.0, "batch_size": 128,
-              "replay_capacity": 100_000, "eval_every": 50_000, "eval_episodes": 10,
-              "checkpoint_every": 10_000, "time_limit_s": 0.0},
-}
-
 
 def preset_param(help: str) -> Any:
     """A budget field whose default comes from the preset (None until resolved)."""
@@ -49,13 +31,14 @@ def preset_param(help: str) -> Any:
 
 @dataclass
 class TrainConfig:
-    """Parameters of one training run; ``resolve()`` fills the preset's budget fields."""
+    """Parameters of one training run; ``resolve()`` fills the preset's budget and scale."""
 
     YAML_HEADER: ClassVar[str]  # of config/train.yaml, below
 
-    preset: str = param("auto", "budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), "
-                        "paper (appendix F budget), auto (paper on CUDA, cpu otherwise)",
-                        choices=("auto", "cpu", "paper"))
+    preset: str = param("auto", "budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, "
+                        "~30 min on 2 cores, learns to swing up), smoke (that scale, minutes, learns nothing), "
+                        "paper (appendix F), auto (paper on CUDA, cpu otherwise)",
+                        choices=("auto", "cpu", "smoke", "paper"))
     task: str = param("cartpole_swingup", "DCS task")
     observers: list[str] = param(["C0", "C2"], "curriculum domain of each training observer (K = their number)")
     split: str = param("train", "curriculum split of the training observers", choices=("train", "eval"))
@@ -91,15 +74,17 @@ class TrainConfig:
     salvage: bool = param(False, "read a truncated or corrupt dataset file up to where it breaks "
                                  "(its complete messages) instead of stopping with an error")
     progress: bool = param(True, "show a progress bar")
+    # Not a parameter, and not part of what a config is (equality): how it was made.
+    given: frozenset[str] = field(default=frozenset(), compare=False, metadata={
+        "help": "the parameters set explicitly (flags, YAML, a run's config), which the preset leaves alone; "
+                "from_mapping records them", "parameter": False})
 
     def resolve(self, cuda_available: bool) -> TrainConfig:
         """A copy with the preset chosen and every budget field filled."""
         preset = self.preset if self.preset != "auto" else ("paper" if cuda_available else "cpu")
-        values = {name: getattr(self, name) for name in PRESET_FIELDS}
-        for name, value in PRESETS[preset].items():
-            if values[name] is None:
-                values[name] = value
-        resolved = dataclasses.replace(self, preset=preset, **values)
+        values = {name: value for name, value in PRESETS[preset].items()
+                  if (getattr(self, name) is None if name in PRESET_FIELDS else name not in self.given)}
+        resolved = vibr_params.replace(dataclasses.replace(self, preset=preset), values)
         resolved.validate()
         return resolved
 
@@ -140,8 +125,10 @@ vibr_learner.config.TrainConfig, written by python -m vibr_params
 vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
 Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
 Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
-lists stay commented out (a ROS params file cannot give an empty array a type);
-presets: """ + "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.items())
+lists stay commented out (a ROS params file cannot give an empty array a type). The cpu and
+smoke presets also set """ + ", ".join(CPU_SCALE) + """ unless given: a copy of
+this whole file gives them (the paper's values), so delete those lines to keep the preset's.
+Presets: """ + "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.items())
                          for name, values in PRESETS.items())
 
 
@@ -170,7 +157,8 @@ def from_mapping(values: Mapping[str, Any], base: TrainConfig | None = None) -> 
     old = [name for name in flat if name in MOVED]
     if old:
         raise moved_error(old, "parameters")
-    return vibr_params.replace(base or TrainConfig(), flat)
+    base = base or TrainConfig()
+    return dataclasses.replace(vibr_params.replace(base, flat), given=base.given | frozenset(flat))
 
 
 def load_yaml(path: str | Path, upgrade_flat: bool = False) -> dict[str, Any]:
@@ -193,7 +181,8 @@ def default_text(s: vibr_params.Spec) -> str:
         return ", ".join(f"{name}: {values[s.name]}" for name, values in PRESETS.items())
     if isinstance(s.default, list):
         return " ".join(map(str, s.default)) if s.default else "none"
-    return repr(s.default) if isinstance(s.default, str) else str(s.default)
+    text = repr(s.default) if isinstance(s.default, str) else str(s.default)
+    return text + (f"; presets cpu and smoke: {CPU_SCALE[s.name]}" if s.name in CPU_SCALE else "")
 
 
 class _Moved(argparse.Action):

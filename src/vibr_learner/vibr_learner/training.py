@@ -205,7 +205,8 @@ class Trainer:
             "wall_s": round(elapsed, 2), "loop_s": round(loop_s, 2), "loop_cpu_s": round(loop_cpu_s, 2),
             "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
             "updates_per_s": round((self.state.updates - self._started_updates) / max(loop_s, 1e-9), 3),
-            "eval": self.last_eval, "stopped": self._stop, "time_limited": self._time_up,
+            "eval": self.last_eval, "random_return": self.random_return(),
+            "stopped": self._stop, "time_limited": self._time_up,
             "resumed_from": self._resumed_from,
             "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step}
                              for s in self.streams],
@@ -333,6 +334,14 @@ class Trainer:
         if self._update_count:
             self.run.log_updates(self.state.step, {k: v / self._update_count for k, v in self._update_sums.items()})
         self._update_sums, self._update_count = {}, 0
+
+    def random_return(self) -> float | None:
+        """The mean return of the training episodes that took only uniform random actions (the
+        initial collection's; none with a dataset that fills it): what learning starts from. The
+        reward depends on the state only, so the observers do not change it."""
+        last_random = self.config.initial_steps - self.state.prefilled
+        returns = [float(row["return"]) for row in self.run.train_log.rows() if int(row["step"]) <= last_random]
+        return round(float(np.mean(returns)), 2) if returns else None
 
     def _needs_final_eval(self) -> bool:
         return bool(self.config.eval_domains) and self._last_eval_step() != self.state.step

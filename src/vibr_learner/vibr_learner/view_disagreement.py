@@ -86,7 +86,9 @@ def plot_view_disagreement(per_algo: dict[str, list[dict[str, dict[str, float]]]
             x = np.arange(len(domains)) + (j - (len(per_algo) - 1) / 2) * width
             mean = values.mean(axis=0)
             ax.bar(x, mean, width, label=f"{algo} ({len(runs)} runs)")
-            ax.errorbar(x, mean, yerr=[mean - values.min(axis=0), values.max(axis=0) - mean], fmt="none",
+            # clipped at 0: the mean of equal runs can round a hair past their min or max
+            spread = [np.maximum(mean - values.min(axis=0), 0.0), np.maximum(values.max(axis=0) - mean, 0.0)]
+            ax.errorbar(x, mean, yerr=spread, fmt="none",
                         ecolor="black", capsize=2, linewidth=0.8)
         ax.set_xticks(np.arange(len(domains)), domains)
         ax.set_ylabel(label)

@@ -161,6 +161,8 @@ def main(args: list[str] | None = None) -> int:
             signal.signal(sig, stop)
         summary = trainer.train()
         evals = ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items()) or "none"
+        if summary["random_return"] is not None:
+            evals += f" (random policy {summary['random_return']:.1f})"
         ending = "stopped" if summary["stopped"] else "time limit" if summary["time_limited"] else "done"
         lost = [f"{d['namespace']} at step {d['lost_at_step']}" for d in summary["drops"] if d["lost_at_step"]]
         print(f"train: {ending}: {summary['steps']} steps "
