@@ -1,9 +1,12 @@
 """Speed of one VIBR-SAC update at batch 128 (the paper's networks: 4 convs of 32 filters,
 hidden 512, feature 50, 84x84 frame stacks of 3), K = 1 and K = 2 views, fp32 and bf16,
 beside the device's matmul and conv peaks in fp32 and bf16 measured in the same run.
+``--scale cpu`` times train's CPU scale instead (64x64, 16 filters, batch 64); ``--image-size``,
+``--num-filters`` and ``--batch`` any other.
 
 Each run's throughput is reported as a share of its own precision's peaks (matmul: 2048^2;
-conv: 3x3 32->32 on 41x41 maps, batch 256, channels-last, forward). A per-phase breakdown of
+conv: the encoder's stride-1 layer, 3x3 F->F on the first conv's output maps (41x41 at 84 px),
+batch 256, channels-last, forward). A per-phase breakdown of
 one update (default: K = 2 bf16) comes from the PyTorch profiler: the agent names its phases
 ``vibr::<phase>``; on CUDA each phase ends with a device synchronization, so its wall time is
 its kernels' time. Times are the best of --reps updates after --warmup (the least disturbed
@@ -39,8 +42,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from vibr_learner.agent import VIBRSAC, AgentConfig
+from vibr_learner.presets import PRESETS
 
-OBS = (9, 84, 84)
+OBS = (9, 84, 84)  # main() sets OBS and NETWORK from --scale, --image-size and --num-filters
+NETWORK: dict[str, int] = {"num_filters": 32}
 ACTION_DIM = 6  # walker / cheetah
 RUNS = {"K1": (1, "fp32"), "K2": (2, "fp32"), "K2_bf16": (2, "bf16")}
 ALGOS = ("vibr", "curl", "spr", "dbc")  # vibr and the representation baselines, for algo_ms
@@ -91,11 +96,12 @@ def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 2048, reps:
 
 
 def conv_gflops(device: torch.device, dtype: torch.dtype, reps: int = 3) -> float:
-    """Best forward throughput of the encoder's typical layer (3x3, 32->32, 41x41 maps,
-    batch 256, channels-last), GFLOP/s."""
-    x = torch.randn(256, 32, 41, 41, device=device).to(dtype, memory_format=torch.channels_last)
-    w = torch.randn(32, 32, 3, 3, device=device).to(dtype, memory_format=torch.channels_last)
-    flops = 2 * 256 * 32 * 32 * 9 * 39 * 39
+    """Best forward throughput of the encoder's typical layer (3x3, F->F stride 1 on the first
+    conv's output maps, batch 256, channels-last), GFLOP/s."""
+    f, side = NETWORK["num_filters"], (OBS[1] - 3) // 2 + 1
+    x = torch.randn(256, f, side, side, device=device).to(dtype, memory_format=torch.channels_last)
+    w = torch.randn(f, f, 3, 3, device=device).to(dtype, memory_format=torch.channels_last)
+    flops = 2 * 256 * f * f * 9 * (side - 2) ** 2
     with torch.no_grad():
         return flops / best_seconds(lambda: torch.nn.functional.conv2d(x, w), device, reps) / 1e9
 
@@ -126,7 +132,7 @@ def make_batch(batch_size: int, num_views: int, seed: int, device: torch.device)
 
 
 def make_agent(num_views: int, precision: str, device: torch.device) -> VIBRSAC:
-    return VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(precision=precision), device)
+    return VIBRSAC(OBS, ACTION_DIM, num_views, AgentConfig(precision=precision, **NETWORK), device)
 
 
 def update_flops(num_views: int, batch_size: int, device: torch.device) -> float:
@@ -174,7 +180,7 @@ def time_algos(algos: list[str], precision: str, batch_size: int, warmup: int, r
     """Best and median wall seconds and least process CPU seconds per K = 2 update of each
     algo; each round runs one update of every algo, so that the load of a shared machine
     changes for all of them alike."""
-    agents = {algo: VIBRSAC(OBS, ACTION_DIM, 2, AgentConfig(algo=algo, precision=precision), device)
+    agents = {algo: VIBRSAC(OBS, ACTION_DIM, 2, AgentConfig(algo=algo, precision=precision, **NETWORK), device)
               for algo in algos}
     batches = {algo: algo_batch(agent, batch_size, 0, device) for algo, agent in agents.items()}
     for algo, agent in agents.items():
@@ -263,7 +269,11 @@ def loss_agreement(num_views: int, batch_size: int, updates: int, device: torch.
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
-    parser.add_argument("--batch", type=int, default=128)
+    parser.add_argument("--scale", default="paper", choices=("paper", "cpu"),
+                        help="paper: 84 px, 32 filters, batch 128; cpu: train's cpu preset (64 px, 16 filters, 64)")
+    parser.add_argument("--image-size", type=int, default=0, help="image side (0: the scale's)")
+    parser.add_argument("--num-filters", type=int, default=0, help="conv filters (0: the scale's)")
+    parser.add_argument("--batch", type=int, default=0, help="transitions per update (0: the scale's)")
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
@@ -276,6 +286,11 @@ def main() -> None:
                         help="algos of algo_ms, K = 2 (none: skip it)")
     parser.add_argument("--algo-precision", default="bf16", choices=list(DTYPES))
     args = parser.parse_args()
+    global OBS
+    scale = {"image_size": 84, "agent.num_filters": 32, "batch_size": 128} if args.scale == "paper" else PRESETS["cpu"]
+    OBS = (9, args.image_size or scale["image_size"], args.image_size or scale["image_size"])
+    NETWORK["num_filters"] = args.num_filters or scale["agent.num_filters"]
+    args.batch = args.batch or scale["batch_size"]
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()[0]
@@ -291,7 +306,8 @@ def main() -> None:
     peak_after = peaks(device)  # the machine may be shared: bracket the timings
     load_after = os.getloadavg()[0]
 
-    print(f"{describe(device)}; threads={args.threads} batch={args.batch} best of {args.reps} after "
+    print(f"{describe(device)}; threads={args.threads} batch={args.batch} images {OBS[1]} px, "
+          f"{NETWORK['num_filters']} filters; best of {args.reps} after "
           f"{args.warmup} warm-up updates; load average {load_before:.1f} before, {load_after:.1f} after")
     print("peaks (GFLOP/s, before / after):  " + ",  ".join(
         f"{name[:-7].replace('_', ' ')} {peak[name]:.0f} / {peak_after[name]:.0f}" for name in peak))
@@ -344,7 +360,8 @@ def main() -> None:
         summary |= {f"bf16_{k}": round(v, 5) for k, v in agreement.items()}
     summary |= {name: round(v, 1) for name, v in peak.items()}
     summary |= {f"{name[:-7]}_after_gflops": round(v, 1) for name, v in peak_after.items()}
-    summary |= {"device": describe(device), "threads": args.threads, "batch": args.batch,
+    summary |= {"device": describe(device), "threads": args.threads, "batch": args.batch, "image_size": OBS[1],
+                "num_filters": NETWORK["num_filters"],
                 "load_average": round(load_before, 2), "load_average_after": round(load_after, 2)}
     print(json.dumps(summary))
 
