@@ -1,7 +1,8 @@
 """The three dynamic distractions of the Distracting Control Suite, as state machines driven by
-a numpy Generator: a colour random walk, a camera random walk on a sphere around the camera's
-look-at point, and a background video played forward then backward. Scales and update rules
-follow DCS (``suite_utils.py``, ``color.py``, ``camera.py``, ``background.py``)."""
+a numpy Generator: a colour random walk, a camera random walk on a sphere (around the world
+origin for a fixed camera, around the agent for a moving one), and a background video played
+forward then backward. Scales and update rules follow DCS (``suite_utils.py``, ``color.py``,
+``camera.py``, ``background.py``)."""
 
 from __future__ import annotations
 
@@ -90,10 +91,11 @@ class CameraBounds:
 
 
 class CameraWalk:
-    """DCS camera motion with scale alpha: the camera sits on a sphere around its look-at point
-    (a fixed camera) or around the agent's centre of mass (a moving camera); azimuth and polar
-    angle within +-(pi/2) alpha of the start, roll within +-(pi/2) alpha, radius from 50% alpha
-    closer to 150% alpha farther. Velocity random walk (std 0.1 alpha, at most 0.4 alpha, scaled
+    """DCS camera motion with scale alpha: the camera sits on a sphere around the world origin,
+    looking at its initial look-at point (a fixed camera, as DCS), or around the agent's centre
+    of mass, looking at its look-at point now (a moving camera); azimuth and polar angle within
+    +-(pi/2) alpha of the start, roll within +-(pi/2) alpha, radius from 50% alpha closer to
+    150% alpha farther. Velocity random walk (std 0.1 alpha, at most 0.4 alpha, scaled
     by radius / 4), roll velocity walk (std pi/300 alpha, at most pi/50 alpha). With
     ``upper_half`` the camera stays above the floor and looks without roll."""
 
