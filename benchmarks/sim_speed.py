@@ -88,7 +88,9 @@ def pixel_difference(task: str, steps: int = 10) -> dict:
 def skybox_cost(task: str, views: int = 200) -> dict:
     """ms per C2 view, fast quality, of the two ways to show a background on the skybox:
     the observer's (the frame sampled along each pixel's ray, composited: what World.render
-    does) and DCS's (the frame uploaded as the skybox texture, then rendered), interleaved."""
+    does) and DCS's (the frame uploaded as the skybox texture, its height set to 800, then
+    rendered), interleaved. DCS builds its textures at reset, so they are built before the
+    timing here too (from the frames at DAVIS's 480p size)."""
     import mujoco
 
     from vibr_sim import skybox
@@ -98,6 +100,7 @@ def skybox_cost(task: str, views: int = 200) -> dict:
         observer, scene = world._observers[0], world._scene
         renderer, data = scene.renderer, scene.data
         width = renderer.skybox_width
+        textures = [skybox.texture(f, width) for f in scene.backgrounds.frames(observer.video, 480, 854)]
         ours, dcs = [], []
         for _ in range(views):
             world.step(np.zeros(world.action_dim))
@@ -105,12 +108,12 @@ def skybox_cost(task: str, views: int = 200) -> dict:
             observer.render()
             ours.append(time.perf_counter() - start)
             start = time.perf_counter()
-            renderer.upload_skybox(skybox.texture(observer.background.frame, width))
+            renderer.upload_skybox(textures[observer.background.index])
             renderer.render(data, observer.camera_id, skybox=True)
             dcs.append(time.perf_counter() - start)
         renderer.upload_skybox(None)
     return {"ours_ms": statistics.median(ours) * 1e3, "dcs_upload_ms": statistics.median(dcs) * 1e3,
-            "skybox_texture": f"{width}x{6 * width}", "mujoco": mujoco.__version__}
+            "skybox_texture": f"{width}x{width}, on all six faces", "mujoco": mujoco.__version__}
 
 
 def c2_step_parts(task: str, steps: int = 300) -> dict[str, float]:

@@ -51,9 +51,9 @@ def _reference_coordinates(direction: np.ndarray, frame_height: int, frame_width
     magnitude = np.abs(r[axis])
     s = np.float32(0.5) * (r[sc_axis] * np.float32(sc_sign) / magnitude + np.float32(1.0))
     t = np.float32(0.5) * (r[tc_axis] * np.float32(tc_sign) / magnitude + np.float32(1.0))
-    band = frame_height / 6.0
+    # Every face shows the whole frame (DCS's one square face, repeated on all six).
     x = np.clip(s * np.float32(frame_width) - np.float32(0.5), 0.0, frame_width - 1.0)
-    y = np.clip(t * np.float32(band) - np.float32(0.5), 0.0, band - 1.0) + face * band
+    y = np.clip(t * np.float32(frame_height) - np.float32(0.5), 0.0, frame_height - 1.0)
     return float(np.float32(x)), float(np.float32(y))
 
 
@@ -64,7 +64,7 @@ def test_the_cube_map_lookup_follows_the_opengl_table_exactly() -> None:
     special = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1), (1, 1, 0), (-1, 0, -1),
                (0, 1, 1), (1, -1, 1), (-2, 2, -2), (0.5, 0.5, -0.5)]
     directions[0, : len(special)] = special
-    x, y = skybox.frame_coordinates(directions, 480, 84)
+    x, y = skybox.frame_coordinates(directions, 120, 84)
     assert x.dtype == y.dtype == np.float32
     for i, j in np.ndindex(*directions.shape[:2]):
-        assert (float(x[i, j]), float(y[i, j])) == _reference_coordinates(directions[i, j], 480, 84), (i, j)
+        assert (float(x[i, j]), float(y[i, j])) == _reference_coordinates(directions[i, j], 120, 84), (i, j)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 
+import cv2
 import mujoco
 import numpy as np
 import pytest
@@ -383,30 +384,89 @@ def test_the_background_moves_with_the_camera_even_when_the_video_is_held() -> N
         assert moving > 1.0
 
 
-def test_the_composited_background_matches_dcs_skybox_texture() -> None:
-    """The cheap path (the frame sampled along each pixel's ray) against DCS's own: the frame
-    uploaded as the skybox texture and the floor material made translucent by the alpha."""
+def _upload_as_dcs(renderer, frame: np.ndarray) -> None:
+    """DCS's own way (``background.py``: ``_reset_background``, ``size_and_flatten``,
+    ``_apply``): the sky texture's height set to 800, the frame resized to that height and the
+    texture's width (bilinear in floats, no antialiasing, truncated to uint8: cv2 standing in
+    for ``tf.image.resize``), written at the texture's address and uploaded."""
+    model = renderer._model
+    sky = 0  # DCS's SKY_TEXTURE_INDEX
+    assert int(model.tex_type[sky]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX)
+    model.tex_height[sky] = 800
+    height, width, address = int(model.tex_height[sky]), int(model.tex_width[sky]), int(model.tex_adr[sky])
+    resized = cv2.resize(frame.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
+    model.tex_data[address:address + height * width * 3] = resized.astype(np.uint8).reshape(-1)
+    renderer.make_current()
+    mujoco.mjr_uploadTexture(model, renderer._context, sky)
+
+
+def _restore_sky(renderer, saved: tuple[int, np.ndarray]) -> None:
+    model = renderer._model
+    model.tex_height[0], model.tex_data[:] = saved
+    renderer.make_current()
+    mujoco.mjr_uploadTexture(model, renderer._context, 0)
+
+
+def test_the_composited_background_matches_dcs_own_skybox_upload() -> None:
+    """The cheap path (the frame sampled along each pixel's ray, the floor's share of the sky
+    added) against DCS's: the video's frame at DAVIS's 480p size uploaded as DCS uploads it
+    (texture height 800, the frame squashed to 800 x 800, the one face repeated on all six),
+    rendered with the observer's colours, camera pose and translucent floor. The sky shows
+    through the floor by (1 - alpha)^2."""
     with World("cartpole_swingup", ["C2"]) as world:
         world.reset(seed=2)
         observer = world._observers[0]
         scene = world._scene
         model, data, renderer = scene.model, scene.data, scene.renderer
-        grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
-        errors = []
+        sky_texture = (int(model.tex_height[0]), model.tex_data.copy())
+        errors, through = [], []
         for _ in range(3):
             ours = world.step([0.5]).images[0]
+            frame = scene.backgrounds.frames(observer.video, 480, 854)[observer.background.index]
             saved_rgba, saved_pos, saved_mat = model.mat_rgba.copy(), data.cam_xpos.copy(), data.cam_xmat.copy()
             model.mat_rgba[:, :3] = observer.colours.rgb
-            model.mat_rgba[grid, 3] = scene.floor_alpha
+            model.mat_rgba[scene.floor_material, 3] = scene.floor_alpha
             data.cam_xpos[observer.camera_id] = observer._pose[0]
             data.cam_xmat[observer.camera_id] = observer._pose[1].reshape(-1)
-            renderer.upload_skybox(skybox.texture(observer.background.frame, renderer.skybox_width))
             try:
+                _upload_as_dcs(renderer, frame)
                 dcs, _ = renderer.render(data, observer.camera_id, skybox=True)
+                floor_over_black, depth = renderer.render(data, observer.camera_id, skybox=False, with_depth=True)
+                sky, floor = renderer.background_masks(depth.copy(), scene.floor_geoms, data)
+                sampled = skybox.sample(observer.background.frame, renderer.view_directions())
             finally:
-                renderer.upload_skybox(None)
+                _restore_sky(renderer, sky_texture)
                 model.mat_rgba[:], data.cam_xpos[:], data.cam_xmat[:] = saved_rgba, saved_pos, saved_mat
             errors.append(np.abs(dcs.astype(int) - ours.astype(int)))
+            assert sky.sum() > 500 and floor.sum() > 500  # both show in cartpole's view
+            unsaturated = (dcs[floor] < 250).ravel()
+            shown = dcs[floor].astype(float).ravel() - floor_over_black[floor].astype(float).ravel()
+            behind = sampled[floor].astype(float).ravel()
+            through.append((behind[unsaturated] @ shown[unsaturated]) / (behind[unsaturated] @ behind[unsaturated]))
         error = np.stack(errors)
-        assert error.mean() < 1.5, error.mean()
-        assert np.percentile(error, 99) <= 12, np.percentile(error, 99)
+        assert error.mean() < 1.0, error.mean()
+        assert np.percentile(error, 99) <= 4, np.percentile(error, 99)
+        assert np.allclose(through, (1.0 - scene.floor_alpha) ** 2, atol=0.01), through
+
+
+def test_the_renderers_skybox_upload_is_dcs_own() -> None:
+    """``ViewRenderer.upload_skybox`` of ``skybox.texture`` (the benchmark's reference) renders
+    what DCS's upload renders, and ``upload_skybox(None)`` gives back the model's own sky."""
+    with World("walker_walk", ["C1"]) as world:
+        world.reset(seed=1)
+        observer, scene = world._observers[0], world._scene
+        model, data, renderer = scene.model, scene.data, scene.renderer
+        frame = scene.backgrounds.frames(observer.video, 480, 854)[0]
+        plain, _ = renderer.render(data, observer.camera_id)
+        sky_texture = (int(model.tex_height[0]), model.tex_data.copy())
+        try:
+            _upload_as_dcs(renderer, frame)
+            dcs, _ = renderer.render(data, observer.camera_id)
+        finally:
+            _restore_sky(renderer, sky_texture)
+        renderer.upload_skybox(skybox.texture(frame))
+        ours, _ = renderer.render(data, observer.camera_id)
+        renderer.upload_skybox(None)
+        np.testing.assert_array_equal(ours, dcs)
+        assert np.abs(dcs.astype(int) - plain.astype(int)).mean() > 5.0  # the frame shows
+        np.testing.assert_array_equal(renderer.render(data, observer.camera_id)[0], plain)

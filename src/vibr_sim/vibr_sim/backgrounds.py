@@ -1,7 +1,8 @@
 """Background video sources for the distraction curriculum.
 
 A source names its videos per split (``train`` and ``eval``, disjoint) in a fixed order, and
-gives a video's frames resized to the image size, loaded on first use and cached, so that
+gives a video's frames resized to the size asked for (the observers ask for a square: DCS's
+skybox face at the view's density), loaded on first use and cached, so that
 starting a simulator costs nothing until a background is first shown.
 
 - ``DavisFolder``: a DAVIS-2017-style folder ``<dir>/<video>/<frame>.jpg`` (DCS's source).
@@ -48,7 +49,7 @@ DAVIS17_VAL = (
 ).split()
 
 _IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
-_CACHE_CLIPS = 64  # clips kept in memory (84x84 x 60 frames is 1.3 MB)
+_CACHE_CLIPS = 64  # clips kept in memory (60 frames of a 203 x 203 face are 7.4 MB)
 
 
 class BackgroundError(ValueError):

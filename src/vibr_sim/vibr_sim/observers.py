@@ -225,8 +225,11 @@ class Background(Distraction):
     def reset(self, rng: np.random.Generator) -> None:
         scene = self.scene
         self.video = self.videos[int(rng.integers(len(self.videos)))]
-        width = skybox.face_size(scene.renderer.height, float(scene.model.cam_fovy[self.camera_id]))
-        self.playback = VideoPlayback(scene.backgrounds.frames(self.video, skybox.FRAME_HEIGHT, width), rng)
+        # Square, as DCS squashes every frame onto its 800 x 800 face: at the view's density
+        # (what the GPU's mipmaps of that face give), never finer than the face itself.
+        side = min(skybox.face_size(scene.renderer.height, float(scene.model.cam_fovy[self.camera_id])),
+                   skybox.DCS_FACE)
+        self.playback = VideoPlayback(scene.backgrounds.frames(self.video, side, side), rng)
 
     def step(self) -> None:
         self.playback.step()

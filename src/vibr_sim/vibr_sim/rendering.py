@@ -1,11 +1,12 @@
 """One offscreen MuJoCo renderer shared by all observers of a world, with the two render
 qualities, and the pixel masks that let a background video be composited into a view.
 
-The background goes in by compositing, not by uploading a skybox texture (an upload costs
-3-15 ms per view on this CPU renderer): each view is rendered without the skybox and with the
-floor translucent by DCS's floor alpha, its depth buffer read with the colours; where nothing
-opaque was drawn, the skybox as DCS textures it with the video frame (``skybox.sample`` along
-each pixel's ray) goes in, added through the floor where a floor plane lies on the ray.
+The background goes in by compositing, not by uploading a skybox texture (DCS's upload and
+render cost 38-49 ms per view on this CPU renderer, the composite 2-3 ms): each view is
+rendered without the skybox and with the floor translucent by DCS's floor alpha, its depth
+buffer read with the colours; where nothing opaque was drawn, the skybox as DCS textures it
+with the video frame (``skybox.sample`` along each pixel's ray) goes in, added through the
+floor where a floor plane lies on the ray.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class ViewRenderer:
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._rect = mujoco.MjrRect(0, 0, width, height)
-        self._skybox_original: np.ndarray | None = None
+        self._skybox_original: tuple[int, np.ndarray] | None = None  # height, texels
         self._rgb = np.empty((height, width, 3), np.uint8)
         self._depth = np.empty((height, width), np.float32)
         extent = float(model.stat.extent)
@@ -87,25 +88,37 @@ class ViewRenderer:
         return rgb, (self._depth[::-1] if with_depth else None)
 
     def upload_skybox(self, texture: np.ndarray | None) -> None:
-        """DCS's way to show a background: write ``texture`` (``skybox.texture`` of a frame; None:
-        the model's own) into the skybox texture and upload it. Costs milliseconds per call on
-        a CPU renderer, so the observers composite instead; this is their reference."""
+        """DCS's way to show a background: set the skybox texture's height to its width (so
+        MuJoCo repeats one square face on all six), write ``texture`` (``skybox.texture`` of a
+        frame: ``width x width x 3``, flat) there and upload it; None puts back the model's
+        own texture and height. Costs milliseconds per call on a CPU renderer, so the
+        observers composite instead; this is their reference."""
         model = self._model
-        sky = next(i for i in range(model.ntex) if int(model.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX))
-        start = int(model.tex_adr[sky])
-        size = int(model.tex_width[sky]) * int(model.tex_height[sky]) * int(model.tex_nchannel[sky])
+        sky = self._skybox_texture()
+        start, width = int(model.tex_adr[sky]), int(model.tex_width[sky])
         if self._skybox_original is None:
-            self._skybox_original = model.tex_data[start:start + size].copy()
-        model.tex_data[start:start + size] = self._skybox_original if texture is None else texture
+            height, channels = int(model.tex_height[sky]), int(model.tex_nchannel[sky])
+            self._skybox_original = height, model.tex_data[start:start + width * height * channels].copy()
+        height, original = self._skybox_original
+        if texture is None:
+            model.tex_height[sky] = height
+            model.tex_data[start:start + original.size] = original
+        else:
+            if texture.size != width * width * int(model.tex_nchannel[sky]):
+                raise ValueError(f"a skybox face is {width} x {width} texels; got {texture.size} values")
+            model.tex_height[sky] = width
+            model.tex_data[start:start + texture.size] = texture
         self._gl.make_current()
         mujoco.mjr_uploadTexture(model, self._context, sky)
+
+    def _skybox_texture(self) -> int:
+        model = self._model
+        return next(i for i in range(model.ntex) if int(model.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX))
 
     @property
     def skybox_width(self) -> int:
         """Width of the model's skybox texture (one cube face)."""
-        model = self._model
-        return next(int(model.tex_width[i]) for i in range(model.ntex)
-                    if int(model.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX))
+        return int(self._model.tex_width[self._skybox_texture()])
 
     def _gl_camera(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
         """The GL camera of the last render: its position, its right, up and forward axes (rows
