@@ -40,6 +40,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from experiments.paper_grid import cpu_model
 from experiments.results_doc import REPO, RESULTS_MD, update_section
 from vibr_learner import evaluation as ev
 from vibr_learner.agent.config import AgentConfig
@@ -306,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     efficiency = ev.plot_sample_efficiency(curves, args.out / "figures" / "multiview_gap_curves.png", reps=args.reps,
                                            title="IQM over seeds during training, per evaluation domain",
                                            xlabel="environment steps")
-    machine = f"{platform.machine()} CPU (1 torch thread), {platform.node()}"
+    machine = f"{cpu_model()} ({platform.node()}), 1 torch thread"
     write_text_atomic(args.out / "results" / "multiview_gap.json", json.dumps({
         "config": dataclasses.asdict(cfg), "seeds": args.seeds, "wall_s": round(wall, 1), "machine": machine,
         "domains": {d: {"videos": n, "sigma": sg} for d, (n, sg) in DOMAINS.items()}, "train_domains": TRAIN_DOMAINS,
