@@ -90,6 +90,8 @@ CPU_REASONS = {
     "n_step": "DrQ-v2's 3-step return: the reward reaches the swing-up's early states in fewer updates",
     "initial_steps": "DrQ's 1000 random steps for 100k frames",
 }
+# A niced grid on a shared machine can wait seconds for the CPU; a step is given up only after this.
+STEP_TIMEOUT_S = 60.0
 # --smoke: the whole pipeline in minutes on a CPU (nothing it learns means anything).
 SMOKE = {"batch_size": 16, "updates_per_step": 0.25, "agent.hidden_dim": 64, "replay_capacity": 10_000}
 
@@ -136,7 +138,7 @@ def train_values(args: argparse.Namespace, task: str) -> dict[str, object]:
     values = {**scale, "task": task, "steps": steps, "initial_steps": initial_steps(scale, steps),
               "eval_every": eval_every, "eval_episodes": args.eval_episodes, "eval_domains": ["C0", "C2"],
               "checkpoint_every": max(1, min(eval_every, 1000)), "threads": args.threads, "device": args.device,
-              "progress": args.jobs == 1, "time_limit_s": 0.0}
+              "progress": args.jobs == 1, "time_limit_s": 0.0, "step_timeout_s": STEP_TIMEOUT_S}
     return {**values, **SMOKE} if args.smoke else values
 
 
@@ -222,7 +224,7 @@ def recorded(args: argparse.Namespace, run: Run) -> bool:
     return True
 
 
-UNRECORDED = frozenset({"threads", "device", "progress"})  # how a run was computed, not what it is
+UNRECORDED = frozenset({"threads", "device", "progress", "step_timeout_s"})  # how a run was computed, not what it is
 
 
 def run_settings(args: argparse.Namespace, run: Run) -> dict[str, Any]:
