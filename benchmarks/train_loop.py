@@ -10,9 +10,9 @@ start-up, nor the final checkpoint and export).
 Regimes, each run alternately in-process and over ROS, ``--repeats`` times (the best run of
 each kind counts, as the machine may be shared):
 
-- ``train``: the README's main command (the ``cpu`` preset: 1 update per 4 steps, batch 32, one
-  third of the steps random first) over a shorter budget; its figures are the JSON keys
-  ``ros_steps_per_s`` and ``inprocess_steps_per_s``;
+- ``train``: the README's main command (the ``cpu`` preset, the CPU scale: 1 update per step at
+  batch 64, 64 px, 16 filters) over a shorter budget, a third of its steps random first; its
+  figures are the JSON keys ``ros_steps_per_s`` and ``inprocess_steps_per_s``;
 - ``paper``: the paper's update ratio and batch (1 update per step, batch 128; bf16 to keep it
   short), where the simulator's step runs while the learner updates (DrQ's act-update-step order);
 - ``light``: 1 update per 10 steps, half the steps random: little learner work to hide the
@@ -68,7 +68,8 @@ def settings(args: argparse.Namespace, regime: str) -> dict:
     values = REGIMES[regime]
     return {"task": args.task, "observers": ["C0", "C2"], **values,
             "replay_capacity": max(int(values["steps"]), 1000), "eval_every": 0, "eval_episodes": 1,
-            "eval_domains": [], "checkpoint_every": 0, "image_size": args.image_size, "seed": args.seed,
+            "eval_domains": [], "checkpoint_every": 0, "image_size": args.image_size or PRESETS["cpu"]["image_size"],
+            "seed": args.seed,
             "device": "cpu", "preset": "cpu", "time_limit_s": 0.0, "progress": False}
 
 
@@ -128,7 +129,7 @@ def run_sims(args: argparse.Namespace, tmp: Path) -> dict[int, dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="cartpole_swingup")
-    parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument("--image-size", type=int, default=0, help="image side (0: the cpu preset's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=2, help="alternating runs of each kind; the best counts")
     parser.add_argument("--regimes", nargs="+", default=[*REGIMES, "sims"], choices=[*REGIMES, "sims"])
@@ -189,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     if by_sims:
         result["settings"]["sims"] = {"simulators": list(SIMS), "steps_per_simulator": SIM_STEPS,
                                       "quality": "fast", "actions": "random"}
-    result["settings"].update(task=args.task, observers=["C0", "C2"], image_size=args.image_size)
+    result["settings"].update(task=args.task, observers=["C0", "C2"],
+                              image_size=args.image_size or PRESETS["cpu"]["image_size"])
     result["repeats"] = args.repeats
     print(json.dumps(result))
     return 0
