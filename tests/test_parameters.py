@@ -87,6 +87,31 @@ def test_ros_declares_every_field_with_its_description_and_takes_overrides(ros_e
         rclpy.shutdown(context=context)
 
 
+def test_what_a_node_holds_after_a_set_parameters_is_read_again(ros_env):
+    """A managed node reads its parameters again at each configure: what ``held`` gives is what
+    ``--ros-args`` gave, then what a ``set_parameters`` changed since (each of the declared type)."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from vibr_learner.nodes.policy import PolicyParameters
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["--ros-args", "-p", "policy:=a.pt", "-p", "image_timeout_s:=2.0"])
+    try:
+        node = Node("held_parameters_test", context=context)
+        declared = vibr_params.declare(node, PolicyParameters())
+        assert (declared.policy, declared.image_timeout_s, declared.safe_action) == ("a.pt", 2.0, [])
+        results = node.set_parameters([Parameter("policy", value="b.pt"), Parameter("safe_action", value=[0.5])])
+        assert all(r.successful for r in results), results
+        now = vibr_params.held(node, PolicyParameters())
+        assert (now.policy, now.image_timeout_s, now.safe_action) == ("b.pt", 2.0, [0.5])
+        assert vibr_params.held(node, PolicyParameters(), only=["policy"]).image_timeout_s == 0.5  # only those
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
 def test_old_flat_agent_names_are_told_their_new_ones(tmp_path, capsys):
     from vibr_learner.config import load_yaml, parse_args
 

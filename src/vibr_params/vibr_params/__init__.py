@@ -218,7 +218,6 @@ def declare(node: Any, obj: Any, only: Iterable[str] | None = None, read_only: b
     arrays = {bool: Parameter.Type.BOOL_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
               float: Parameter.Type.DOUBLE_ARRAY, str: Parameter.Type.STRING_ARRAY}
     wanted = None if only is None else set(only)
-    got: dict[str, Any] = {}
     for s in specs(type(obj)):
         if wanted is not None and s.name not in wanted:
             continue
@@ -233,8 +232,22 @@ def declare(node: Any, obj: Any, only: Iterable[str] | None = None, read_only: b
             # int_as_float: a float parameter also takes -p x:=10, which coerce() makes 10.0.
             descriptor.dynamic_typing = int_as_float and s.kind is float
             node.declare_parameter(s.name, _copy(current), descriptor)
-        held = node.get_parameter_or(s.name, Parameter(s.name, value=None)).value
-        got[s.name] = [] if held is None and s.kind is list else held
+    return held(node, obj, only)
+
+
+def held(node: Any, obj: Any, only: Iterable[str] | None = None) -> Any:
+    """``obj`` with the values ``node`` holds now for the parameters ``declare`` declared (or
+    those in ``only``): what ``--ros-args``, a params file or a later ``set_parameters`` gave. A
+    managed node reads its parameters again so at each configure."""
+    from rclpy.parameter import Parameter
+
+    wanted = None if only is None else set(only)
+    got: dict[str, Any] = {}
+    for s in specs(type(obj)):
+        if wanted is not None and s.name not in wanted:
+            continue
+        val = node.get_parameter_or(s.name, Parameter(s.name, value=None)).value
+        got[s.name] = [] if val is None and s.kind is list else val
     return replace(obj, got)
 
 
