@@ -79,6 +79,17 @@ def test_the_control_period_travels_with_the_policy(tmp_path, agent):
             export_policy(agent, tmp_path / "bad.pt", {**META, "control_period_s": bad})
 
 
+def test_the_actuator_names_travel_with_the_policy_in_the_action_order(tmp_path, agent):
+    export_policy(agent, tmp_path / "policy.pt", {**META, "actuator_names": ("right_hip", "left_hip")})
+    policy = load_policy(tmp_path / "policy.pt", "cpu")
+    assert policy.actuator_names == policy.metadata["actuator_names"] == ["right_hip", "left_hip"]
+    export_policy(agent, tmp_path / "old.pt", META)  # as policies exported before they were recorded
+    assert load_policy(tmp_path / "old.pt", "cpu").actuator_names is None
+    for bad in (["right_hip"], ["hip", "hip"], ["right_hip", ""], "right_hip left_hip", ["right_hip", 3]):
+        with pytest.raises(ValueError, match="actuator_names must be 2 distinct non-empty names"):
+            export_policy(agent, tmp_path / "bad.pt", {**META, "actuator_names": bad})
+
+
 def test_bad_metadata_input_and_files_are_clear_errors(tmp_path, agent):
     with pytest.raises(ValueError, match="lacks"):
         export_policy(agent, tmp_path / "policy.pt", {"task": "walker_walk"})

@@ -32,6 +32,9 @@ REQUIRED_METADATA = ("task", "action_low", "action_high", "observer", "step")
 # Seconds between two of the policy's observations in training (action repeat x the task's control
 # timestep): its frame stack encodes velocities at this spacing, so it must act at this period.
 CONTROL_PERIOD = "control_period_s"
+# The name of each entry of the action vector, in its order (the model's actuators): what a
+# controller's joint list is matched against on the robot.
+ACTUATOR_NAMES = "actuator_names"
 
 
 class PolicyModule(nn.Module):
@@ -58,9 +61,10 @@ def export_policy(agent: Any, path: str | os.PathLike, metadata: dict[str, Any])
     """Writes the agent's policy and `metadata` to one TorchScript file (atomically).
 
     `metadata` needs task, action_low, action_high, observer and step, and should hold
-    `control_period_s` (a policy without it is served on every camera frame); image_size,
-    frame_stack and algo are taken from the agent (and must agree when given).
-    Returns the metadata as written.
+    `control_period_s` (a policy without it is served on every camera frame) and
+    `actuator_names` (one distinct name per action entry, in its order; without them a
+    controller's joints cannot be matched by name); image_size, frame_stack and algo are taken
+    from the agent (and must agree when given). Returns the metadata as written.
     """
     missing = [k for k in REQUIRED_METADATA if k not in metadata]
     if missing:
@@ -68,6 +72,11 @@ def export_policy(agent: Any, path: str | os.PathLike, metadata: dict[str, Any])
     period = metadata.get(CONTROL_PERIOD)
     if period is not None and not (isinstance(period, (int, float)) and 0 < period < float("inf")):
         raise ValueError(f"metadata {CONTROL_PERIOD} must be a positive number of seconds, got {period!r}")
+    names = metadata.get(ACTUATOR_NAMES)
+    if names is not None and not (isinstance(names, (list, tuple)) and len(names) == agent.action_dim
+                                  and all(isinstance(n, str) and n for n in names) and len(set(names)) == len(names)):
+        raise ValueError(f"metadata {ACTUATOR_NAMES} must be {agent.action_dim} distinct non-empty names, one per "
+                         f"action entry, got {names!r}")
     channels, height, width = agent.obs_shape
     derived = {"image_size": height, "frame_stack": channels // 3, "algo": agent.config.algo,
                "obs_shape": [channels, height, width], "action_dim": agent.action_dim}
@@ -77,6 +86,8 @@ def export_policy(agent: Any, path: str | os.PathLike, metadata: dict[str, Any])
     meta = {**metadata, **derived}
     meta["action_low"] = np.asarray(meta["action_low"], np.float64).reshape(-1).tolist()
     meta["action_high"] = np.asarray(meta["action_high"], np.float64).reshape(-1).tolist()
+    if names is not None:
+        meta[ACTUATOR_NAMES] = list(names)
     if len(meta["action_low"]) != agent.action_dim or len(meta["action_high"]) != agent.action_dim:
         raise ValueError(f"action bounds must have {agent.action_dim} entries each")
     module = PolicyModule(agent.encoder, agent.actor, agent.critic).eval()
@@ -104,6 +115,9 @@ class ExportedPolicy:
         period = metadata.get(CONTROL_PERIOD)
         # None for policies exported before the period was recorded.
         self.control_period_s: float | None = float(period) if period is not None else None
+        # The action entries' names in order; None for policies exported before they were recorded.
+        names = metadata.get(ACTUATOR_NAMES)
+        self.actuator_names: list[str] | None = list(names) if names is not None else None
 
     @torch.no_grad()
     def act(self, stacks: np.ndarray) -> np.ndarray:
