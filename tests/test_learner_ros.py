@@ -195,6 +195,35 @@ def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_impor
     assert meta["control_period_s"] == pytest.approx(4 * 0.02)  # action repeat 4 x reacher's 20 ms
 
 
+def test_the_environment_learns_the_actuators_names_from_the_reset_response(ros_env):
+    """What a simulator says of its actuators (vibr_msgs/srv/ResetEpisode actuator_names) is what
+    the trainer exports; a count that does not match the action is refused, naming both."""
+    import rclpy
+    from vibr_msgs.srv import ResetEpisode
+
+    from vibr_learner.ros_environment import RosEnvironment
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("environment_test", context=context)
+        env = RosEnvironment(node, "sim0", num_views=1, image_size=IMAGE, timeout_s=1.0, timeout_error=TimeoutError)
+        response = ResetEpisode.Response(success=True, observer_names=["C0"], task="walker_walk",
+                                         action_low=[-1.0, -1.0], action_high=[1.0, 1.0], action_repeat=2,
+                                         control_timestep=0.025, actuator_names=["right_hip", "left_hip"])
+        env._learn(response)
+        assert env.actuator_names == ["right_hip", "left_hip"] and env.action_dim == 2
+        env._learn(ResetEpisode.Response(**{**{f: getattr(response, f) for f in response.get_fields_and_field_types()},
+                                            "actuator_names": []}))
+        assert env.actuator_names == []  # a simulator that does not name them
+        response.actuator_names = ["right_hip"]
+        with pytest.raises(ValueError, match=r"names 1 actuators \(right_hip\) for an action of 2 entries"):
+            env._learn(response)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
 def test_a_camera_that_stops_publishing_is_counted_and_warned_about_never_a_hang(processes, ros_env, tmp_path):
     start_sim(processes, ros_env, ["-r", "camera_1/image_raw:=camera_1/unrelayed"])
     relay = processes.python([str(PEERS / "camera_relay.py"), "/camera_1/unrelayed", "/camera_1/image_raw",

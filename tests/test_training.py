@@ -356,6 +356,18 @@ def test_the_time_limit_ends_training_with_its_results(world, tmp_path):
     assert load_policy(run.policy_path, "cpu").control_period_s == pytest.approx(0.08)
 
 
+def test_the_exported_policy_names_the_environments_actuators_in_the_action_order(world, tmp_path):
+    """An environment that names its actuators (a simulator's reset response) has them recorded in
+    the policy, which the policy node matches a controller's joints to; one that does not, none."""
+    named = SplitStepWorld(world, [], "named")
+    named.actuator_names = ["slide"]
+    config = tiny(steps=20, initial_steps=20, checkpoint_every=0, eval_domains=[])
+    Trainer(config, [named], RunDir(tmp_path / "named")).train()
+    assert load_policy(tmp_path / "named" / "policy.pt", "cpu").actuator_names == ["slide"]
+    Trainer(config, [world], RunDir(tmp_path / "unnamed")).train()  # a World names none (yet)
+    assert "actuator_names" not in load_policy(tmp_path / "unnamed" / "policy.pt", "cpu").metadata
+
+
 def test_recorded_episodes_fill_the_replay_and_count_as_initial_collection(world, tmp_path):
     from vibr_learner.episodes import EpisodeWriter, episode_metadata
 

@@ -2,8 +2,8 @@
 
 The node's ``camera_<k>/image_raw``, ``joint_states`` and ``step_info`` (under a namespace) are
 joined by ``vibr_learner.sync.StepSynchronizer``; ``action`` and the ``reset`` service drive it.
-What the simulator is (task, action bounds and dimension, action repeat, control timestep) comes
-from its ``reset`` response, so anything that speaks the interface is an environment: no task
+What the simulator is (task, action bounds and dimension, the actuators' names, action repeat,
+control timestep) comes from its ``reset`` response, so anything that speaks the interface is an environment: no task
 registry and no dm_control here.
 """
 
@@ -69,6 +69,7 @@ class RosEnvironment:
         self.action_repeat = 1
         self.control_timestep = 0.0
         self.observer_names: list[str] = []
+        self.actuator_names: list[str] = []  # empty when the simulator does not name them
         self.sync = StepSynchronizer(num_views, timeout_s=timeout_s, max_pending=32)
         self._cond = threading.Condition()
         self._ready: deque[SyncedStep] = deque(maxlen=READY_STEPS)
@@ -154,7 +155,12 @@ class RosEnvironment:
             raise ValueError(f"the simulator under {self.name} describes no usable task and action bounds in its "
                              f"reset response (task {response.task!r}, action_low {low.tolist()}, action_high "
                              f"{high.tolist()}); it must fill them (vibr_msgs/srv/ResetEpisode)")
+        names = list(response.actuator_names)
+        if names and len(names) != len(low):
+            raise ValueError(f"the simulator under {self.name} names {len(names)} actuators ({', '.join(names)}) "
+                             f"for an action of {len(low)} entries")
         self.task, self.action_low, self.action_high, self.action_dim = response.task, low, high, len(low)
+        self.actuator_names = names
         self.action_repeat = max(int(response.action_repeat), 1)
         self.control_timestep = float(response.control_timestep)
         self.observer_names = list(response.observer_names)

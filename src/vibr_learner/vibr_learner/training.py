@@ -455,12 +455,15 @@ class Trainer:
 
     def export(self) -> None:
         """The single-view policy of view 0, as the policy node loads it, with the control period
-        it was trained at (the policy node acts at that period)."""
+        it was trained at (the policy node acts at that period) and, when the environment names
+        them, its actuators in the action's order (what a controller's joints are matched to)."""
+        names = list(getattr(self.envs[0], "actuator_names", None) or [])
         export_policy(self.agent, self.run.policy_path, {
             "task": self.config.task, "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(), "image_size": self.config.image_size,
             "frame_stack": self.config.frame_stack, "observer": self.config.observers[0],
             "algo": self.config.agent.algo, "step": self.state.step, "control_period_s": self.control_period_s,
+            **({"actuator_names": names} if names else {}),
         })
 
 
