@@ -25,7 +25,8 @@ from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.export import export_policy, load_policy
 from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import ControlPacer, Observation, ObservationJoiner, PolicyServer, StepMark, Watchdog
+from vibr_learner.serving import (CommandOrder, ControlPacer, Observation, ObservationJoiner, PolicyServer, StepMark,
+                                  Watchdog)
 
 IMAGE_SIZE = 32
 ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
@@ -258,6 +259,43 @@ def test_paced_frame_stacks_hold_the_frames_one_period_apart(policy_file):
     assert all(d is not None for d in marked)
     with pytest.raises(ValueError, match="must exceed the control period"):
         PolicyServer(policy, gap_timeout_s=0.05, control_period_s=0.08)
+
+
+def test_after_a_restart_the_next_frame_is_acted_on_with_a_fresh_frame_stack(policy_file):
+    """What an activation does: the frames from before it are not the robot's present, so the next
+    one starts the stack (the action of a fresh server) and is acted on even where the old grid
+    would have skipped it."""
+    policy = load_policy(policy_file, device="cpu")
+    paced = PolicyServer(policy, control_period_s=0.08)
+    frames = [paced.frame("rgb8", 48, 64, 64 * 3, f.tobytes())[None] for f in camera_frames(3)]
+    stamps = camera_stamps(30.0, 0.1)
+    assert paced.offer(Observation(stamps[0], frames[0]), now_s=0.0) is not None
+    assert paced.offer(Observation(stamps[1], frames[1]), now_s=0.033) is None  # 33 ms: before the grid's next
+    paced.restart()
+    after = paced.offer(Observation(stamps[2], frames[2]), now_s=0.067)
+    assert after is not None and after.restarted
+    np.testing.assert_array_equal(after.action, PolicyServer(policy).act(Observation(0, frames[2]), 0.0).action)
+    assert paced.answer_again(stamps[0], now_s=1.0) is None  # nothing from before is answered again
+
+
+def test_the_command_lists_the_policys_action_in_the_controllers_joint_order():
+    action = np.array([0.1, 0.2, 0.3])
+    order = CommandOrder(["shoulder", "elbow", "wrist"], ["wrist", "shoulder", "elbow"])
+    np.testing.assert_array_equal(order.command(action), [0.3, 0.1, 0.2])
+    for same in (CommandOrder(["shoulder", "elbow", "wrist"], ["shoulder", "elbow", "wrist"]),
+                 CommandOrder(["shoulder", "elbow", "wrist"], []), CommandOrder(None, [])):
+        assert same.command(action) is action  # the policy's order, untouched
+
+
+@pytest.mark.parametrize("actuators, joints, message", [
+    (["shoulder", "elbow"], ["shoulder", "wrist"], r"elbow missing; wrist not among them"),
+    (["shoulder", "elbow"], ["shoulder"], r"\['shoulder', 'elbow'\]: elbow missing$"),
+    (["shoulder", "elbow"], ["shoulder", "elbow", "elbow"], r"elbow named more than once"),
+    (None, ["shoulder"], r"the policy file names no actuators"),
+], ids=["another_joint", "one_missing", "repeated", "policy_without_names"])
+def test_command_joints_that_do_not_name_the_policys_actuators_are_refused(actuators, joints, message):
+    with pytest.raises(ValueError, match=message):
+        CommandOrder(actuators, joints)
 
 
 def test_a_repeated_step_is_answered_again_with_the_same_action(policy_file):

@@ -1,7 +1,8 @@
 """What the policy node does with each observation, without ROS: camera image -> policy input,
 views of one stamp joined, frames picked at the trained control period, frame stack kept (and
 restarted), action computed and guarded, a simulator's repeated step answered again, the
-safe action sent while the camera is silent.
+safe action sent while the camera is silent, the command in the order a controller lists its
+joints.
 
 The node (``vibr_learner.nodes.policy``) only maps topics and parameters onto this, so the
 behaviour a robot sees is tested here directly: every accepted encoding gives the action of
@@ -166,6 +167,12 @@ class ControlPacer:
         interval = self.frame_interval_s
         return interval is not None and interval > self.SLOWER_MARGIN * self.period_s
 
+    def restart(self) -> None:
+        """Forgets the grid and the camera's interval: the next frame is acted on and starts a grid
+        (as at start-up; the node's activation)."""
+        self._intervals.clear()
+        self._last_stamp = self._due = None
+
     def take(self, stamp_ns: int) -> bool:
         """Whether to act on the frame stamped ``stamp_ns`` (called for every frame, in order)."""
         if self._last_stamp is not None and stamp_ns <= self._last_stamp:
@@ -286,6 +293,15 @@ class PolicyServer:
     def action_dim(self) -> int:
         return int(self.action_low.shape[0])
 
+    def restart(self) -> None:
+        """The next observation restarts the frame stack and is acted on (the pacer's grid starts
+        again at it), as the first one after start-up: what came before is not the robot's
+        present (the node was inactive in between)."""
+        self._last_time_s = self._last_stamp_ns = None
+        self._answered = None
+        if self.pacer is not None:
+            self.pacer.restart()
+
     def _checked_safe_action(self, safe_action: Sequence[float] | None) -> np.ndarray:
         if safe_action is None or len(safe_action) == 0:
             return np.clip(np.zeros(self.action_dim), self.action_low, self.action_high)
@@ -360,3 +376,41 @@ class PolicyServer:
         self.failures += 1
         return Decision(self.safe_action.copy(), episode, step, restarted, safe=True,
                         error=f"{why}; sent the safe action {self.safe_action.tolist()}")
+
+
+class CommandOrder:
+    """The policy's action in the order a controller lists its joints.
+
+    ``actuators`` are the policy's names of its action entries, in order (its metadata; None
+    for a policy exported before they were recorded); ``joints`` those a controller expects, in
+    its order (a ros2_control forward command controller's ``joints``). Empty ``joints`` keeps the
+    policy's order. Otherwise both must name the same actuators, each once: a ``ValueError``
+    names what is missing and what is unknown, since a command in another order would drive
+    each joint with another joint's action.
+    """
+
+    def __init__(self, actuators: Sequence[str] | None, joints: Sequence[str]) -> None:
+        self.actuators = list(actuators) if actuators is not None else None
+        self.joints = list(joints)
+        self.index: np.ndarray | None = None  # command[i] = action[index[i]]; None: as it is
+        if not self.joints:
+            return
+        if self.actuators is None:
+            raise ValueError(f"command_joints {self.joints} cannot be matched: the policy file names no actuators "
+                             f"(it was exported before policies recorded them); leave command_joints empty and "
+                             f"list the controller's joints in the policy's action order")
+        repeated = sorted({j for j in self.joints if self.joints.count(j) > 1})
+        missing = [a for a in self.actuators if a not in self.joints]
+        unknown = [j for j in self.joints if j not in self.actuators]
+        if repeated or missing or unknown:
+            problems = ([f"{', '.join(missing)} missing"] if missing else []) + (
+                [f"{', '.join(unknown)} not among them"] if unknown else []) + (
+                [f"{', '.join(repeated)} named more than once"] if repeated else [])
+            raise ValueError(f"command_joints {self.joints} do not name the policy's actuators {self.actuators}: "
+                             f"{'; '.join(problems)}")
+        if self.joints != self.actuators:
+            self.index = np.array([self.actuators.index(j) for j in self.joints])
+
+    def command(self, action: np.ndarray) -> np.ndarray:
+        """``action`` (the policy's order) in the controller's order."""
+        return action if self.index is None else action[self.index]
