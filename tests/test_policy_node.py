@@ -272,7 +272,7 @@ def test_after_a_restart_the_next_frame_is_acted_on_with_a_fresh_frame_stack(pol
     assert paced.offer(Observation(stamps[0], frames[0]), now_s=0.0) is not None
     assert paced.offer(Observation(stamps[1], frames[1]), now_s=0.033) is None  # 33 ms: before the grid's next
     paced.restart()
-    after = paced.offer(Observation(stamps[2], frames[2]), now_s=0.067)
+    after = paced.offer(Observation(stamps[1] + 7_000_000, frames[2]), now_s=0.04)  # 40 ms: the old grid skips it
     assert after is not None and after.restarted
     np.testing.assert_array_equal(after.action, PolicyServer(policy).act(Observation(0, frames[2]), 0.0).action)
     assert paced.answer_again(stamps[0], now_s=1.0) is None  # nothing from before is answered again
