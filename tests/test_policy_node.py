@@ -12,8 +12,10 @@ both cameras), action for action what the core computes.
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,18 +35,21 @@ ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
 
 
 def make_policy(path: Path, nan: bool = False, task: str = "test_task", action_low=ACTION_LOW,
-                action_high=ACTION_HIGH, control_period_s: float | None = None) -> Path:
+                action_high=ACTION_HIGH, control_period_s: float | None = None,
+                actuator_names: list[str] | None = None, seed: int = 0) -> Path:
     """A freshly initialised, small VIBR-SAC agent exported as a deployable policy; with
     ``nan`` its actor's output bias is NaN, so every action it computes is NaN. Without
-    ``control_period_s`` it is like a policy exported before the period was recorded."""
-    config = AgentConfig(hidden_dim=32, feature_dim=16, num_filters=8)
+    ``control_period_s`` (``actuator_names``) it is like a policy exported before the period
+    (the names) was recorded. Its weights are those of ``seed``."""
+    config = AgentConfig(hidden_dim=32, feature_dim=16, num_filters=8, seed=seed)
     agent = VIBRSAC((9, IMAGE_SIZE, IMAGE_SIZE), action_dim=len(action_low), num_views=2, config=config,
                     device="cpu")
     if nan:
         agent.actor.policy[-1].bias.data[0] = math.nan
     export_policy(agent, path, {"task": task, "action_low": action_low, "action_high": action_high,
                                 "observer": "C0-train-cam0-seed0", "step": 0,
-                                **({"control_period_s": control_period_s} if control_period_s else {})})
+                                **({"control_period_s": control_period_s} if control_period_s else {}),
+                                **({"actuator_names": actuator_names} if actuator_names else {})})
     return path
 
 
@@ -388,10 +393,11 @@ class Rig:
         self.node = rclpy.create_node("policy_test_rig", context=self.context)
         self.actions: list[ActionCommand] = []
         self.commands: list[Float64MultiArray] = []
+        self.heard: list[tuple[float, list[float]]] = []  # each command with its arrival (monotonic s)
         self.diagnostics: list[DiagnosticArray] = []
         self.action_sub = self.node.create_subscription(ActionCommand, "action", self.actions.append, 50)
         self.command_sub = self.node.create_subscription(Float64MultiArray, "forward_command_controller/commands",
-                                                         self.commands.append, 50)
+                                                         self._on_command, 50)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
         self.camera = self.node.create_publisher(Image, "camera_0/image_raw", qos_profile_sensor_data)
         self.compressed = self.node.create_publisher(CompressedImage, "camera_0/image_raw/compressed",
@@ -400,6 +406,17 @@ class Rig:
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self.node)
         self.spin = BackgroundSpin(executor, name="camera-rig")
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        self.heard.append((time.monotonic(), msg.data.tolist()))
+        self.commands.append(msg)
+
+    def diagnosed(self) -> dict[str, str]:
+        """The values of the node's last /diagnostics status, with its message as ``message``."""
+        if not self.diagnostics:
+            return {}
+        (status,) = self.diagnostics[-1].status
+        return {"message": status.message, **{kv.key: kv.value for kv in status.values}}
 
     def simulate_steps(self) -> None:
         """Publishes step info as a simulator does, so the node joins each image to its step."""
@@ -737,14 +754,24 @@ def test_node_never_publishes_a_nan_action(nan_policy_file, rig, processes, ros_
     assert "is not a finite action of size 2; sent the safe action [0.0, 0.0]" in log, log
 
 
+@pytest.fixture(scope="module")
+def named_policy_file(tmp_path_factory) -> Path:
+    """A policy whose metadata names its two actuators, cart then pole."""
+    return make_policy(tmp_path_factory.mktemp("policy") / "named.pt", actuator_names=["cart", "pole"])
+
+
 @pytest.mark.parametrize("params, message", [
     ((), "parameter 'policy' (the exported policy file) is required"),
     (("policy:=/nonexistent/policy.pt",), "/nonexistent/policy.pt: not a loadable exported policy"),
     (("policy:=p.pt", "image_timeout_s:=0.0"), "parameter 'image_timeout_s' must be positive, got 0.0"),
     (("policy:=p.pt", "image_timeout_s:=1"), "image_timeout_s"),  # an int where a double is declared
-], ids=["no_policy", "missing_file", "zero_timeout", "wrong_type"])
-def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, message, processes, ros_env):
-    args = ["--ros-args"] + [a for p in params for a in ("-p", p)]
+    (("policy:={named}", "command_joints:=[pole, motor]"),
+     "command_joints ['pole', 'motor'] do not name the policy's actuators ['cart', 'pole']: cart missing; "
+     "motor not among them"),
+], ids=["no_policy", "missing_file", "zero_timeout", "wrong_type", "unknown_joint"])
+def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, message, named_policy_file, processes,
+                                                                  ros_env):
+    args = ["--ros-args"] + [a for p in params for a in ("-p", p.format(named=named_policy_file))]
     proc = processes.executable("vibr_learner", "policy", args, env=ros_env)
     assert proc.wait(timeout=60) == 2
     assert message in proc.stdout.read()
@@ -864,3 +891,249 @@ def test_a_policy_node_started_after_a_waiting_lockstep_simulator_moves_it(tmp_p
             from failure
     finally:
         client.close()
+
+
+# --- the node as a managed (lifecycle) node, driven as an operator does ------------------------
+
+from lifecycle_msgs.msg import Transition, TransitionEvent  # noqa: E402
+from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+
+class Operator:
+    """A plain rclpy client of the node's standard services, as ``ros2 lifecycle set`` and
+    ``ros2 param set`` are: ``<node>/change_state``, ``<node>/get_state``, ``<node>/set_parameters``,
+    and its ``<node>/transition_event``."""
+
+    def __init__(self, node: str = "/policy") -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("lifecycle_operator", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.change_state = self.node.create_client(ChangeState, f"{node}/change_state")
+        self.get_state = self.node.create_client(GetState, f"{node}/get_state")
+        self.set_parameters = self.node.create_client(SetParameters, f"{node}/set_parameters")
+        self.events: list[TransitionEvent] = []
+        self.node.create_subscription(TransitionEvent, f"{node}/transition_event", self.events.append, 20)
+
+    def wait_ready(self, proc, log: LiveLog) -> None:
+        clients = (self.change_state, self.get_state, self.set_parameters)
+        wait_for(lambda: all(c.service_is_ready() for c in clients), 60, "the node's lifecycle services", proc, log)
+
+    def call(self, client, request, timeout: float = 60.0):
+        future = client.call_async(request)
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        assert future.done(), f"no answer from {client.srv_name} within {timeout} s"
+        return future.result()
+
+    def transition(self, label: str) -> bool:
+        """Asks for the transition (configure, activate, deactivate, cleanup, shutdown); its success."""
+        return self.call(self.change_state, ChangeState.Request(transition=Transition(label=label))).success
+
+    def state(self) -> str:
+        return self.call(self.get_state, GetState.Request()).current_state.label
+
+    def set(self, name: str, value) -> None:
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        (result,) = self.call(self.set_parameters, request).results
+        assert result.successful, result.reason
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def operator(ros_env):
+    operator = Operator()
+    yield operator
+    operator.close()
+
+
+class Camera:
+    """A camera streaming one frame at 30 Hz from a thread of its own (so that it goes on while
+    the operator's calls wait), stamped on a regular grid as exposures are; ``sent`` maps each
+    stamp to when it was published (monotonic s)."""
+
+    RATE_HZ = 30.0
+
+    def __init__(self, rig: Rig, frame: np.ndarray) -> None:
+        self.rig, self.data, (self.height, self.width) = rig, frame.tobytes(), frame.shape[:2]
+        self.sent: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="camera", daemon=True)
+
+    def _run(self) -> None:
+        start, start_ns = time.monotonic(), time.time_ns()
+        for i in itertools.count():
+            if self._stop.wait(max(0.0, start + i / self.RATE_HZ - time.monotonic())):
+                return
+            stamp = start_ns + round(i * 1e9 / self.RATE_HZ)
+            self.sent[stamp] = time.monotonic()
+            self.rig.send("rgb8", self.height, self.width, self.width * 3, self.data, stamp)
+
+    def __enter__(self) -> Camera:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def frames_while_inactive(rig: Rig) -> int:
+    return int(rig.diagnosed().get("images_while_inactive", 0))
+
+
+def test_without_autostart_commands_flow_only_while_active_and_deactivation_sends_one_safe_action(
+        paced_policy_file, rig, operator, processes, ros_env):
+    """Every transition from the operator's client, with the camera streaming throughout: nothing
+    on the command topic unconfigured (no publisher) or configured (the frames arrive, none is
+    acted on), actions at the trained 80 ms period once active, exactly one safe action at
+    deactivate and none after it, then cleanup and shutdown; /diagnostics reports each state."""
+    safe = [0.5, 0.25]
+    proc = start_policy_node(processes, ros_env, paced_policy_file, "autostart:=false", f"safe_action:={safe}",
+                             "image_timeout_s:=30.0", "gap_timeout_s:=30.0", "diagnostics_period_s:=0.2")
+    log = LiveLog(proc)
+    operator.wait_ready(proc, log)
+    with Camera(rig, camera_frames(1, 48, 64)[0]) as camera:
+        assert operator.state() == "unconfigured"
+        assert rig.command_sub.get_publisher_count() == 0 and rig.action_sub.get_publisher_count() == 0
+        assert operator.transition("configure") and operator.state() == "inactive"
+        wait_for(lambda: frames_while_inactive(rig) >= 15, 30, "the inactive node to receive 15 frames", proc, log)
+        assert rig.command_sub.get_publisher_count() == 1  # there, and silent
+        assert rig.diagnosed()["lifecycle_state"] == "inactive" and not rig.commands and not rig.actions
+
+        assert operator.transition("activate")
+        wait_for(lambda: len(rig.actions) >= 25, 30, "25 actions once active", proc, log)
+        wait_for(lambda: rig.diagnosed().get("lifecycle_state") == "active", 10, "diagnostics of the active node")
+        acted = sorted(stamp_of(a) for a in list(rig.actions))
+        assert set(acted) <= set(camera.sent)
+        gaps = spacings_ms(acted)
+        # At 30 Hz an 80 ms period takes frames 67 or 100 ms apart; a frame lost on the way
+        # (best effort) moves one choice to the next frame.
+        assert np.mean(np.abs(gaps - 80.0) <= 20.0 + 1e-3) >= 0.9, sorted(np.round(gaps, 1))
+        assert np.median(gaps) <= 100.0 + 1e-3 and safe not in [c.data.tolist() for c in rig.commands]
+
+        assert operator.transition("deactivate") and operator.state() == "inactive"
+        ignored = frames_while_inactive(rig)
+        wait_for(lambda: frames_while_inactive(rig) >= ignored + 15, 30, "15 more frames while inactive", proc, log)
+        commands = [c.data.tolist() for c in list(rig.commands)]
+        assert commands[-1] == safe and safe not in commands[:-1], commands[-3:]  # once, last
+
+        assert operator.transition("cleanup") and operator.state() == "unconfigured"
+        wait_for(lambda: rig.command_sub.get_publisher_count() == 0, 10, "the released command publisher")
+        assert operator.transition("shutdown") and operator.state() == "finalized"
+    assert len(rig.commands) == len(commands)
+    transitions = [(e.start_state.label, e.goal_state.label) for e in operator.events]
+    for start, goal in [("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
+                        ("activating", "active"), ("active", "deactivating"), ("deactivating", "inactive"),
+                        ("inactive", "cleaningup"), ("cleaningup", "unconfigured"),
+                        ("unconfigured", "shuttingdown"), ("shuttingdown", "finalized")]:
+        assert (start, goal) in transitions, transitions
+    processes.stop(proc)
+    text = log.text()
+    assert "sent the safe action [0.5, 0.25] once" in text and "finalized (shut down from unconfigured)" in text
+
+
+def test_a_bad_policy_file_fails_configure_with_its_message_and_the_node_stays_unconfigured(
+        policy_file, tmp_path, rig, operator, processes, ros_env):
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(policy_file.read_bytes()[:1000])
+    proc = start_policy_node(processes, ros_env, broken, "autostart:=false")
+    log = LiveLog(proc)
+    operator.wait_ready(proc, log)
+    assert not operator.transition("configure")
+    assert operator.state() == "unconfigured"
+    log.wait_line(lambda line: f"configure failed: {broken}: not a loadable exported policy" in line, 10,
+                  "the reason configure failed")
+    assert rig.command_sub.get_publisher_count() == 0
+    operator.set("policy", str(policy_file))  # what the operator does next: a good file, configure again
+    assert operator.transition("configure") and operator.state() == "inactive"
+    processes.stop(proc)
+
+
+def test_command_joints_reorder_the_command_and_a_mismatch_fails_configure_naming_it(
+        named_policy_file, rig, operator, processes, ros_env):
+    proc = start_policy_node(processes, ros_env, named_policy_file, "autostart:=false",
+                             "command_joints:=[pole, motor]", "image_timeout_s:=30.0")
+    log = LiveLog(proc)
+    operator.wait_ready(proc, log)
+    assert not operator.transition("configure") and operator.state() == "unconfigured"
+    log.wait_line(lambda line: "configure failed: command_joints ['pole', 'motor'] do not name the policy's "
+                               "actuators ['cart', 'pole']: cart missing; motor not among them" in line, 10,
+                  "the refusal of the joints")
+    operator.set("command_joints", ["pole", "cart"])  # the controller's order
+    assert operator.transition("configure") and operator.transition("activate")
+    log.wait_line(lambda line: "actuators in the policy's action order: cart, pole; the command is reordered to "
+                               "the controller's joints pole, cart" in line, 10, "the actuators at configure")
+    wait_for(lambda: rig.command_sub.get_publisher_count() > 0 and "/forward_command_controller/commands: a "
+             "subscriber matched" in log.text(), 30, "the command topic to match", proc, log)
+    frame = camera_frames(1, 48, 64)[0]
+    action = rig.exchange("rgb8", 48, 64, 64 * 3, frame.tobytes(), 1_700_000_000_000_000_000)
+    wait_for(lambda: rig.commands, 10, "the command")
+    assert rig.commands[0].data.tolist() == action.data.tolist()[::-1]  # pole, cart
+    processes.stop(proc)
+
+
+def test_a_policy_swapped_while_the_robot_waits_leaves_the_safe_action_between_and_acts_within_a_period(
+        paced_policy_file, tmp_path, rig, operator, processes, ros_env):
+    """The swap of docs/deployment.md with the camera streaming: deactivate, cleanup, set policy,
+    configure, activate. The controller's last command before the new policy's first is the safe
+    action (sent once); the new policy acts on a frame sent within one control period (80 ms) of
+    its activation, and its actions are its own; a SIGINT to the active node ends with the safe
+    action too."""
+    second = make_policy(tmp_path / "second.pt", control_period_s=0.08, seed=1)
+    frame = camera_frames(1, 48, 64)[0]
+    # One frame throughout: every action of a policy is that of its fresh core on it.
+    expected = {}
+    for name, path in (("first", paced_policy_file), ("second", second)):
+        server = PolicyServer(load_policy(path, device="cpu"))
+        expected[name] = server.act(Observation(0, server.frame("rgb8", 48, 64, 64 * 3, frame.tobytes())[None]),
+                                    0.0).action.tolist()
+    assert not np.allclose(expected["first"], expected["second"], atol=1e-3)
+    safe = [0.5, 0.25]
+
+    def which(data: list[float]) -> str:
+        return next((n for n, a in expected.items() if np.allclose(data, a, rtol=1e-5, atol=1e-6)),
+                    "safe" if data == safe else f"unknown {data}")
+
+    proc = start_policy_node(processes, ros_env, paced_policy_file, f"safe_action:={safe}",
+                             "image_timeout_s:=30.0", "gap_timeout_s:=30.0")  # autostart: active at once
+    log = rig.wait_for_node(proc)
+    operator.wait_ready(proc, log)
+    with Camera(rig, frame) as camera:
+        wait_for(lambda: [which(d) for _, d in list(rig.heard)].count("first") >= 5, 30, "the first policy's actions")
+        for label in ("deactivate", "cleanup"):
+            assert operator.transition(label), label
+        operator.set("policy", str(second))
+        matched = log.text().count("/forward_command_controller/commands: a subscriber matched")
+        assert operator.transition("configure")
+        # The new publishers match the controller within milliseconds; a controller hears
+        # nothing that is published before they do (the node logs when they have).
+        wait_for(lambda: log.text().count("/forward_command_controller/commands: a subscriber matched") > matched,
+                 30, "the new command publisher to match", proc, log)
+        activating = time.monotonic()
+        assert operator.transition("activate")
+        activated = time.monotonic()
+        wait_for(lambda: [which(d) for _, d in list(rig.heard)].count("second") >= 5, 30,
+                 "the second policy's actions")
+    heard = list(rig.heard)
+    kinds = [which(d) for _, d in heard]
+    first_second = kinds.index("second")
+    assert kinds[:first_second] == ["first"] * (first_second - 1) + ["safe"], kinds  # one safe action between
+    assert set(kinds[first_second:]) == {"second"}, kinds
+    answered = min(stamp_of(a) for a in list(rig.actions) if which(a.data.tolist()) == "second")
+    sent_after = camera.sent[answered] - activated
+    print(f"swap: the second policy's first action answers a frame sent {sent_after * 1e3:.1f} ms after the "
+          f"activation's answer (the request went {(activated - activating) * 1e3:.1f} ms before it), and was heard "
+          f"{(heard[first_second][0] - activated) * 1e3:.1f} ms after it", file=sys.stderr)
+    assert sent_after <= 0.08, sent_after
+    assert processes.stop(proc) == 0  # SIGINT while active: the shutdown transition
+    wait_for(lambda: rig.heard[-1][1] == safe, 10, "the safe action at shutdown")
+    assert [which(d) for _, d in list(rig.heard)[len(heard):]] == ["second"] * (len(rig.heard) - len(heard) - 1) + [
+        "safe"]
+    assert "finalized (shut down from active): sent the safe action" in log.text()

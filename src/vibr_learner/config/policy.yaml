@@ -6,7 +6,8 @@
 # applies to them.
 /**:
   ros__parameters:
-    policy: ''  # path of the exported policy file (vibr_learner.export); required
+    policy: ''  # path of the exported policy file (vibr_learner.export); required; read at each configure, so a new one takes effect after cleanup and configure
+    autostart: true  # configure and activate at start, as a plain node; false: start unconfigured and wait for the lifecycle transitions (configure, activate) from an operator or a launch file
     image_topics: [camera_0/image_raw]  # camera image topics (base names, as image_transport's), one per view; one normally, several are joined by header.stamp and ensembled as the learner acts
     image_transport: raw  # raw: sensor_msgs/Image on each topic; compressed: sensor_msgs/CompressedImage (JPEG or PNG) on <topic>/compressed
     control_period_s: 0.0  # seconds between two actions on camera frames; 0 takes the period the policy was trained at (its metadata), and acts on every frame for a policy that does not record one
@@ -20,3 +21,4 @@
     diagnostics_period_s: 1.0  # period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics
     latency_window: 1000  # number of most recent observations the latency percentiles cover
     num_threads: 1  # torch intra-op threads for inference
+    # command_joints:  # the joints of the controller on command_topic, in its order (a ros2_control forward command controller's joints): the command is reordered to them from the policy's actuator order (its metadata), and configure fails when they do not name the same actuators; empty: the policy's order

@@ -1,13 +1,19 @@
 """The policy node (executable ``policy``): serves an exported policy from camera images.
 
-Thin by design: it maps parameters, topics and timers onto ``vibr_learner.serving`` (frame
-preparation, joining, frame stack, guarded action) and ``vibr_learner.latency``; see
-docs/deployment.md for running it beside real cameras.
+A managed (lifecycle) node, as nodes that command actuators are: ``configure`` loads and checks
+the policy and the parameters, ``activate`` acts, ``deactivate`` sends the safe action once and
+stops the commands, ``cleanup`` releases the policy, ``shutdown`` (also on SIGINT or SIGTERM)
+ends with the safe action when it was active; ``autostart`` configures and activates at start.
+Thin by design: it maps the transitions, parameters, topics and timers onto
+``vibr_learner.serving`` (frame preparation, joining, frame stack, guarded action, command
+order) and ``vibr_learner.latency``; see docs/deployment.md for running it beside real cameras.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -16,10 +22,13 @@ import numpy as np
 import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
+from rclpy.signals import SignalHandlerOptions
+from rclpy.timer import Timer
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float64MultiArray, Header
 from vibr_msgs.msg import ActionCommand, StepInfo
@@ -28,7 +37,8 @@ from vibr_interface import ACTION_TOPIC, STEP_INFO_TOPIC, camera_topic, compress
 from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE
 from vibr_learner.export import load_policy
 from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import Decision, Observation, ObservationJoiner, PolicyServer, StepMark, Watchdog
+from vibr_learner.serving import (CommandOrder, Decision, Observation, ObservationJoiner, PolicyServer, StepMark,
+                                  Watchdog)
 import vibr_params
 from vibr_params import param
 
@@ -49,7 +59,11 @@ class PolicyParameters:
     POSITIVE: ClassVar[tuple[str, ...]] = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s",
                                            "diagnostics_period_s", "latency_window", "num_threads")
 
-    policy: str = param("", "path of the exported policy file (vibr_learner.export); required")
+    policy: str = param("", "path of the exported policy file (vibr_learner.export); required; read at each "
+                        "configure, so a new one takes effect after cleanup and configure")
+    autostart: bool = param(True, "configure and activate at start, as a plain node; false: start unconfigured "
+                            "and wait for the lifecycle transitions (configure, activate) from an operator or a "
+                            "launch file")
     image_topics: list[str] = param([camera_topic(0)], "camera image topics (base names, as "
                                     "image_transport's), one per view; one normally, several are joined by "
                                     "header.stamp and ensembled as the learner acts")
@@ -77,6 +91,10 @@ class PolicyParameters:
     diagnostics_period_s: float = param(1.0, "period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics")
     latency_window: int = param(1000, "number of most recent observations the latency percentiles cover")
     num_threads: int = param(1, "torch intra-op threads for inference")
+    command_joints: list[str] = param([], "the joints of the controller on command_topic, in its order (a "
+                                      "ros2_control forward command controller's joints): the command is reordered "
+                                      "to them from the policy's actuator order (its metadata), and configure fails "
+                                      "when they do not name the same actuators; empty: the policy's order")
 
     def validate(self) -> None:
         """ValueError naming the first bad parameter."""
@@ -93,27 +111,56 @@ class PolicyParameters:
                              f"got {self.image_transport!r}")
 
 
-class PolicyNode(Node):
+class PolicyNode(LifecycleNode):
     """Subscribes to the image topics (and a simulator's step info), publishes guarded actions,
-    a watchdog's safe action and latency diagnostics."""
+    a watchdog's safe action and latency diagnostics, as a managed node: actions go out only
+    while it is active (the standard ``lifecycle_msgs`` services and ``transition_event`` under
+    its name move it; ``autostart`` does at start)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
-        p = vibr_params.declare(self, PolicyParameters())
+        # Declared once (a value of the wrong type ends the node here); read again at each configure.
+        self.autostart = vibr_params.declare(self, PolicyParameters()).autostart
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.server: PolicyServer | None = None  # the loaded policy, from configure to cleanup
+        self._active = False
+        self._entities: list[Any] = []  # what configure made and cleanup destroys
+        self._watchdog_timer: Any = None
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The label of the current state (rclpy's LifecycleNode has no public getter for it)."""
+        return self._state_machine.current_state[1]
+
+    # --- transitions --------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._configure(vibr_params.held(self, PolicyParameters()))
+        except (ValueError, OSError, RuntimeError) as err:
+            self._release()
+            self.get_logger().error(f"configure failed: {err}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self, p: PolicyParameters) -> None:
+        """Loads and checks the policy and the parameters, and makes the subscriptions (so that the
+        cameras are matched by the time it is activated) and the publishers (silent until then)."""
         p.validate()
         torch.set_num_threads(p.num_threads)
-
+        self.params = p
         self.image_topics: list[str] = list(p.image_topics)
         transport = p.image_transport
         self.image_timeout_s = p.image_timeout_s
         policy = load_policy(p.policy)
+        self.order = CommandOrder(policy.actuator_names, p.command_joints)
         self.server = PolicyServer(policy, gap_timeout_s=p.gap_timeout_s, safe_action=p.safe_action or None,
                                    control_period_s=self._control_period(policy.control_period_s,
                                                                          p.control_period_s))
         self.joiner = ObservationJoiner(len(self.image_topics))
         self.latency = LatencyStats(p.latency_window)
-        self.counts = {"images": 0, "images_rejected": 0, "actions": 0, "safe_actions_watchdog": 0,
-                       "answers_repeated": 0}
+        self.counts = {"images": 0, "images_rejected": 0, "images_while_inactive": 0, "actions": 0,
+                       "safe_actions_watchdog": 0, "answers_repeated": 0}
         self._rejected: set[tuple[str, str]] = set()
         self.watchdog = Watchdog(self.image_timeout_s, time.monotonic())
         self._camera_slower = False
@@ -125,31 +172,108 @@ class PolicyNode(Node):
         self.action_pub = self._output(ActionCommand, p.action_topic, STATE_PROFILE)
         command_topic = p.command_topic
         self.command_pub = self._output(Float64MultiArray, command_topic, 10) if command_topic else None
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for view, topic in enumerate(self.image_topics):
             msg_type = CompressedImage if transport == "compressed" else Image
             if transport == "compressed":
                 topic = compressed_topic(topic)  # image_transport's name for it
-            self.create_subscription(msg_type, topic, lambda msg, v=view, t=topic: self._on_image(v, t, msg),
-                                     IMAGE_PROFILE)
+            self._entities.append(self.create_subscription(
+                msg_type, topic, lambda msg, v=view, t=topic: self._on_image(v, t, msg), IMAGE_PROFILE))
             self.image_topics[view] = topic
         step_info_topic = p.step_info_topic
         self.step_info_sub = (self.create_subscription(StepInfo, step_info_topic, self._on_step_info,
                                                         STATE_PROFILE)
                               if step_info_topic else None)
-        self.create_timer(p.watchdog_period_s, self._watchdog)
-        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
-        meta = self.server.policy.metadata
+        self._entities += [self.step_info_sub, self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)]
+        meta = policy.metadata
         pacer = self.server.pacer
         pace = f"acting every {pacer.period_s * 1e3:g} ms on the newest frame" if pacer else "acting on every frame"
         self.get_logger().info(
-            f"serving {p.policy} (task {meta.get('task')}, image {self.server.policy.image_size}, "
-            f"frame stack {self.server.policy.frame_stack}) from {', '.join(self.image_topics)} ({transport}); "
+            f"serving {p.policy} (task {meta.get('task')}, image {policy.image_size}, "
+            f"frame stack {policy.frame_stack}) from {', '.join(self.image_topics)} ({transport}); "
             f"{pace} (every step beside a simulator)")
+        if policy.actuator_names is None:
+            self.get_logger().info("the policy file names no actuators (exported before policies recorded them): "
+                                   "list the controller's joints in the policy's action order")
+        elif self.order.index is not None:
+            self.get_logger().info(f"actuators in the policy's action order: {', '.join(policy.actuator_names)}; "
+                                   f"the command is reordered to the controller's joints "
+                                   f"{', '.join(self.order.joints)}")
+        else:
+            self.get_logger().info(f"actuators in the policy's action order (the command's): "
+                                   f"{', '.join(policy.actuator_names)}")
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)  # the publishers first: the safe action may go out at once
+        self.server.restart()
+        self.watchdog = Watchdog(self.image_timeout_s, time.monotonic())  # silence counts from now
+        self._last_decision = None
+        self._watchdog_timer = self.create_timer(self.params.watchdog_period_s, self._watchdog)
+        self._active = True
+        self.get_logger().info(f"active: commanding on {self._outputs()}")
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_acting()
+        self._send_safe_action()
+        self.get_logger().info(f"inactive: sent the safe action {self.server.safe_action.tolist()} once; "
+                               f"no commands until activated")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        policy = self.params.policy
+        self._release()
+        self.get_logger().info(f"unconfigured: released {policy}; the parameters are read again at configure")
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if state.label == "active":  # the controller keeps the last command: make it the safe action
+            self._stop_acting()
+            self._send_safe_action()
+            for pub in (self.action_pub, self.command_pub):
+                if pub is not None:
+                    pub.wait_for_all_acked(Duration(seconds=1.0))
+        self._release()
+        self.get_logger().info(f"finalized (shut down from {state.label})"
+                               + (": sent the safe action" if state.label == "active" else ""))
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised (rclpy logs nothing of it): nothing of the configuration is kept."""
+        self.get_logger().error(f"a transition from {state.label} failed; releasing the policy (unconfigured)")
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def shut_down(self) -> None:
+        """The shutdown transition from whatever state the node is in (SIGINT, SIGTERM)."""
+        if self.lifecycle_state in ("unconfigured", "inactive", "active"):
+            self.trigger_shutdown()
+
+    def _stop_acting(self) -> None:
+        self._active = False
+        if self._watchdog_timer is not None:
+            self.destroy_timer(self._watchdog_timer)
+            self._watchdog_timer = None
+
+    def _release(self) -> None:
+        """Destroys what configure made and drops the policy."""
+        self._stop_acting()
+        for entity in self._entities:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif entity is not None:
+                self.destroy_subscription(entity)
+        self._entities = []
+        self.server = None
+
+    def _outputs(self) -> str:
+        return ", ".join(self.resolve_topic_name(pub.topic) for pub in (self.action_pub, self.command_pub) if pub)
 
     def _output(self, msg_type: type, topic: str, qos: Any) -> Any:
-        """A publisher of actions that logs each subscriber that matches or leaves it: an action
-        published before its controller matched went nowhere, and the log says when that ended."""
+        """A publisher of actions, silent unless the node is active, that logs each subscriber that
+        matches or leaves it: an action published before its controller matched went nowhere, and
+        the log says when that ended."""
         name = self.resolve_topic_name(topic)
 
         def matched(info: QoSPublisherMatchedInfo) -> None:
@@ -158,7 +282,10 @@ class PolicyNode(Node):
             elif info.current_count == 0:
                 self.get_logger().warn(f"{name}: no subscriber left; what is published there goes nowhere")
 
-        return self.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=matched))
+        pub = self.create_lifecycle_publisher(msg_type, topic, qos,
+                                              event_callbacks=PublisherEventCallbacks(matched=matched))
+        self._entities.append(pub)
+        return pub
 
     def _control_period(self, trained: float | None, requested: float) -> float | None:
         """The period to act at: the trained one, or the parameter (with a warning when they
@@ -183,6 +310,9 @@ class PolicyNode(Node):
     # --- inputs -------------------------------------------------------------------------------
 
     def _on_image(self, view: int, topic: str, msg: Image | CompressedImage) -> None:
+        if not self._active:
+            self.counts["images_while_inactive"] += 1
+            return
         received = time.perf_counter()
         compressed = isinstance(msg, CompressedImage)
         kind = msg.format if compressed else msg.encoding
@@ -206,6 +336,8 @@ class PolicyNode(Node):
             self._act(observation, msg.header, received)
 
     def _on_step_info(self, msg: StepInfo) -> None:
+        if not self._active:
+            return
         received = time.perf_counter()
         mark = StepMark(int(msg.episode_index), int(msg.step_index), bool(msg.first))
         observation = self.joiner.add_step(stamp_ns(msg.header.stamp), mark)
@@ -261,18 +393,16 @@ class PolicyNode(Node):
             self.action_pub.publish(ActionCommand(
                 header=Header(stamp=header.stamp, frame_id=header.frame_id),
                 episode_index=answers.episode_index, step_index=answers.step_index, data=data))
-        if self.command_pub is not None:
-            self.command_pub.publish(Float64MultiArray(data=data))
+        if self.command_pub is not None:  # in the order of the controller's joints
+            self.command_pub.publish(Float64MultiArray(
+                data=data if self.order.index is None else self.order.command(action).tolist()))
 
     def _watchdog(self) -> None:
         was_silent = self.watchdog.silent
         silent_s = self.watchdog.check(time.monotonic())
         if silent_s is None:
             return
-        # Beside a simulator an ActionCommand answers a step: the safe action would advance a
-        # lockstep simulator on a step the policy never saw, so it goes to the command topic only.
-        beside_simulator = self._beside_simulator or (
-            self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0)
+        beside_simulator = self._send_safe_action()
         if not was_silent:
             self.get_logger().warn(f"no usable image for {silent_s:.2f} s (timeout {self.image_timeout_s} s); "
                                    f"publishing the safe action {self.server.safe_action.tolist()}"
@@ -281,9 +411,18 @@ class PolicyNode(Node):
         else:
             self.get_logger().warn(f"still no image for {silent_s:.1f} s; publishing the safe action",
                                    throttle_duration_sec=5.0)
+        self.counts["safe_actions_watchdog"] += 1
+
+    def _send_safe_action(self) -> bool:
+        """Publishes the safe action; returns whether it went to the command topic only. Beside a
+        simulator an ActionCommand answers a step: the safe action would advance a lockstep
+        simulator on a step the policy never saw. Beside a camera the ActionCommand carries the
+        indices of the last observation answered, and goes out only once there is one."""
+        beside_simulator = self._beside_simulator or (
+            self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0)
         self._publish(self.server.safe_action, Header(stamp=self.get_clock().now().to_msg()),
                       None if beside_simulator else self._last_decision)
-        self.counts["safe_actions_watchdog"] += 1
+        return beside_simulator
 
     def _pace_values(self) -> dict[str, str]:
         pacer = self.server.pacer
@@ -295,7 +434,10 @@ class PolicyNode(Node):
 
     def _publish_diagnostics(self) -> None:
         summary = self.latency.summary()
-        if self.watchdog.silent:
+        state = self.lifecycle_state
+        if not self._active:
+            level, message = DiagnosticStatus.OK, f"{state}: the policy is loaded, no commands until activated"
+        elif self.watchdog.silent:
             level, message = DiagnosticStatus.WARN, "no image within the timeout: publishing the safe action"
         elif self.server.failures > self._failures_reported:
             level = DiagnosticStatus.ERROR
@@ -303,6 +445,7 @@ class PolicyNode(Node):
         else:
             level, message = DiagnosticStatus.OK, "serving"
         values = {
+            "lifecycle_state": state,
             "latency_p50_ms": f"{summary.p50_ms:.3f}", "latency_p99_ms": f"{summary.p99_ms:.3f}",
             "latency_max_ms": f"{summary.max_ms:.3f}", "latency_samples": str(summary.count),
             **{name: str(count) for name, count in self.counts.items()},
@@ -315,28 +458,46 @@ class PolicyNode(Node):
         }
         self._failures_reported = self.server.failures
         status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: policy",
-                                  message=message, hardware_id=str(self.get_parameter("policy").value),
+                                  message=message, hardware_id=self.params.policy,
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
         self.diagnostics_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()),
                                                      status=[status]))
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM only raise a flag: the node then goes through its shutdown transition,
+    # which sends the safe action while the context is still up (rclpy's own handlers would shut
+    # the context down first, and the controller would keep the policy's last command).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         node = PolicyNode()
-    except (ValueError, OSError, RuntimeError, ParameterException) as err:
+    except (ValueError, ParameterException) as err:  # a parameter of the wrong type
         print(f"policy: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    code = 0
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        if node.autostart:  # as a plain node: a failed configure ends it, the reason logged
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                code = 2
+                return code
+            node.trigger_activate()
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
         pass
     finally:
+        if rclpy.ok():
+            node.shut_down()
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 if __name__ == "__main__":
