@@ -67,6 +67,35 @@ def fits(value: Any, declared: type) -> bool:
     return isinstance(value, declared)
 
 
+def launch_nodes(path: Path, overrides: dict[str, str] | None = None) -> list[tuple[dict, dict[str, Any]]]:
+    """Each node of the launch file with its parameters as set there, the arguments at their
+    defaults (or ``overrides``, as ``name:=value`` on the command line gives them)."""
+    args, nodes = {}, []
+    for action in yaml.safe_load(path.read_text())["launch"]:
+        ((kind, body),) = action.items()
+        if kind == "arg":
+            args[body["name"]] = str(body.get("default", REQUIRED_ARG))
+        elif kind == "node":
+            nodes.append(body)
+    args.update(overrides or {})
+    return [(node, {e["name"]: substitute(e["value"], args) for e in node.get("param", [])}) for node in nodes]
+
+
+def test_the_rig_launch_file_brings_the_policy_node_up_unconfigured_and_the_others_start_it():
+    """Beside a robot an operator (or autostart:=true) activates the policy node; beside a
+    simulator it starts as a plain node does (autostart's default)."""
+    from vibr_learner.nodes.policy import PolicyParameters
+
+    def autostart(name: str, overrides: dict[str, str] | None = None) -> list[bool]:
+        path = REPO / "src" / "vibr_learner" / "launch" / f"{name}.launch.yaml"
+        return [params.get("autostart", PolicyParameters().autostart) for node, params in launch_nodes(path, overrides)
+                if (node["pkg"], node["exec"]) == ("vibr_learner", "policy")]
+
+    assert autostart("rig_policy") == [False]
+    assert autostart("rig_policy", {"autostart": "true"}) == [True]
+    assert autostart("sim_policy") == [True] and PolicyParameters().autostart is True
+
+
 def test_each_package_has_its_launch_files_installed():
     assert {(p.parts[-3], p.name.removesuffix(".launch.yaml")) for p in LAUNCH_FILES} == {
         (pkg, name) for pkg, names in EXPECTED.items() for name in names}
