@@ -6,6 +6,7 @@ the policy node (the installed ``policy`` executable, a separate process). Image
 time (the next after the answer to the previous one), so the figure is latency, not queueing.
 The policy is a freshly initialised VIBR-SAC agent of the paper's network size, exported as a
 deployed policy would be (untrained weights cost the same to run), unless ``--policy`` names one.
+The node runs in its active lifecycle state (autostart), which the JSON line reports.
 
 With ``--camera-hz R`` the images stream at R Hz instead (stamped at their exposure times, as a
 camera does) to a policy exported with an 80 ms control period, which acts on the newest frame
@@ -239,6 +240,8 @@ def main() -> int:
         summary[f"unacted_{key}" if args.camera_hz else f"lost_{key}"] = lost
     if args.camera_hz:
         summary["camera_hz"] = args.camera_hz
+    # The node is a lifecycle node, active by autostart: its diagnostics say the state measured in.
+    summary["lifecycle_state"] = results["84"][2].get("lifecycle_state", "?")
     print("(node p50/p99: inside the policy node, from the image callback to the publication of the action;\n"
           " node CPU: the policy node's CPU time per image, less sensitive than wall time to other processes)")
     print(json.dumps(summary))
