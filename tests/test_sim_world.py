@@ -263,7 +263,7 @@ def test_actions_are_clipped_and_bad_actions_refused() -> None:
 
 def test_unknown_names_list_the_valid_choices(tmp_path) -> None:
     with pytest.raises(ValueError, match="valid tasks: cartpole_swingup, walker_walk"):
-        World("cartpole_balance", ["C0"])
+        World("cartpole_bogus", ["C0"])  # (cartpole_balance is a task: dm_control's suite has it)
     with pytest.raises(ValueError, match="valid domains: C0, C1, C2, C3, C4"):
         World("cartpole_swingup", ["C9"])
     with pytest.raises(ValueError, match="valid splits: train, eval"):

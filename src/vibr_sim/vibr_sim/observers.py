@@ -84,7 +84,7 @@ class Scene:
     floor_material: int   # the floor planes' material (DCS sets its alpha); -1: none
     floor_alpha: float
     camera_upper_half: bool
-    agent_body: int = 1  # DCS centres moving cameras on the first body's subtree
+    agent_body: int = 1  # moving cameras centre on this body's subtree (DCS: the first body)
 
 
 @dataclass
@@ -169,7 +169,12 @@ class CameraMotion(Distraction):
 
     def __init__(self, scene: Scene, camera_id: int, spec: ObserverSpec) -> None:
         super().__init__(scene, camera_id, spec)
-        self._fixed = int(scene.model.cam_mode[camera_id]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+        model = scene.model
+        # Still: a fixed camera of a body welded to the world (every DCS task's fixed camera is in
+        # the worldbody). A rig's camera fixed to a moving link moves, so it walks as DCS's
+        # tracking cameras do, around the agent's centre.
+        self._fixed = (int(model.cam_mode[camera_id]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+                       and int(model.body_weldid[model.cam_bodyid[camera_id]]) == 0)
         self._saved: tuple[np.ndarray, np.ndarray] | None = None
         self._task_pose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._pose: tuple[np.ndarray, np.ndarray] | None = None

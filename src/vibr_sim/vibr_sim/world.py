@@ -1,6 +1,6 @@
-"""One dm_control task, one physics state, K observers: each agent step advances the physics
-and the observers' distractions by the task's action repeat (control steps) and renders all K
-views of that one state once (no ROS here)."""
+"""One dm_control task (DCS, suite or plug-in: ``vibr_sim.tasks``), one physics state, K
+observers: each agent step advances the physics and the observers' distractions by the task's
+action repeat (control steps) and renders all K views of that one state once (no ROS here)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from .backgrounds import open_background_source
 from .curriculum import check_split
 from .observers import Observer, ObserverSpec, Scene
 from .rendering import ViewRenderer, check_quality
-from .tasks import get_task
+from .cameras import CameraIntrinsics, intrinsics
+from .tasks import camera_body_id, load_task
 
 
 @dataclass
@@ -60,9 +61,6 @@ class World:
 
     def __init__(self, task: str, observers: Sequence[ObserverSpec | str], image_size: int | tuple[int, int] = 84,
                  quality: str = "fast", seed: int = 0, background_dir: str | None = None) -> None:
-        from dm_control import suite  # heavy import, only when a world is made
-
-        self.spec = get_task(task)
         self.task = task
         self.quality = check_quality(quality)
         specs = parse_observers(observers)
@@ -70,7 +68,9 @@ class World:
         if height < 1 or width < 1:
             raise ValueError(f"image size must be positive, got {image_size!r}")
         self.seed = int(seed)
-        self._env = suite.load(self.spec.domain, self.spec.task, task_kwargs={"random": np.random.RandomState(0)})
+        loaded = load_task(task)  # a DCS, suite or plug-in task, checked (TaskError says what is wrong)
+        self.settings = loaded.settings
+        self._env = loaded.environment
         physics = self._env.physics
         model: mujoco.MjModel = physics.model.ptr
         data: mujoco.MjData = physics.data.ptr
@@ -80,7 +80,8 @@ class World:
                   if model.geom_matid[g] == grid and int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
         self._renderer = ViewRenderer(model, int(height), int(width), quality)
         self._scene = Scene(model, data, self._renderer, backgrounds, floors, grid if floors else -1,
-                            self.spec.floor_alpha, self.spec.camera_upper_half)
+                            self.settings.floor_alpha, self.settings.camera_upper_half,
+                            camera_body_id(model, self.settings))
         try:
             self._observers = [Observer(s, self._scene) for s in specs]
         except Exception:
@@ -90,7 +91,7 @@ class World:
         self.action_low = np.asarray(spec.minimum, np.float64).copy()
         self.action_high = np.asarray(spec.maximum, np.float64).copy()
         self.action_dim = int(spec.shape[0])
-        self.action_repeat = self.spec.action_repeat
+        self.action_repeat = self.settings.action_repeat
         self.control_timestep = float(self._env.control_timestep())  # seconds per physics control step
         # Simulated seconds per agent step: what a policy trained here expects between its frames.
         self.control_period_s = self.action_repeat * self.control_timestep
@@ -111,6 +112,20 @@ class World:
     @property
     def observers(self) -> list[ObserverSpec]:
         return [o.spec for o in self._observers]
+
+    @property
+    def camera_intrinsics(self) -> list[CameraIntrinsics]:
+        """Each view's pinhole intrinsics, as its camera_info carries them (from its camera's fovy
+        and the image size; the camera walk moves a camera, it does not zoom its lens)."""
+        model = self._scene.model
+        height, width = self.image_size
+        return [intrinsics(float(model.cam_fovy[o.camera_id]), width, height) for o in self._observers]
+
+    @property
+    def camera_names(self) -> list[str]:
+        """The model's name of each view's camera (its index as text when it has none)."""
+        model = self._scene.model
+        return [model.camera(o.camera_id).name or str(o.camera_id) for o in self._observers]
 
     @property
     def num_views(self) -> int:
