@@ -34,8 +34,8 @@ def test_task_defaults_follow_the_paper_table():
     for task in ("cartpole_swingup", "cheetah_run", "finger_spin", "reacher_easy"):
         assert task_defaults(task).beta == 1.0
     assert task_defaults("walker_walk", algo="erm").algo == "erm"
-    with pytest.raises(ValueError, match="unknown task"):
-        task_defaults("humanoid_run")
+    for task in ("humanoid_run", "walker_bot.task:make"):  # a suite or plug-in task: the table's default
+        assert task_defaults(task).beta == 1.0
     config = AgentConfig()
     assert (config.lr, config.init_temperature, config.tau, config.hidden_dim, config.feature_dim,
             config.target_encoder, config.critic_grad_clip, config.precision) == (

@@ -77,8 +77,8 @@ class AgentConfig:
             raise ValueError(f"aug_copies={self.aug_copies}: must be at least 1")
 
     def for_task(self, task: str | None) -> AgentConfig:
-        """This config with a negative beta replaced by the paper's value for ``task`` (without a
-        task: the table's default); an unknown task is an error."""
+        """This config with a negative beta replaced by the paper's value for ``task``'s DCS domain
+        (the table's default for any other task: a suite or plug-in task, or none)."""
         beta = TASK_BETA.get(task_domain(task), DEFAULT_BETA) if task is not None else DEFAULT_BETA
         return self if self.beta >= 0 else dataclasses.replace(self, beta=beta)
 
@@ -102,12 +102,15 @@ class AgentConfig:
         return cls(**values)
 
 
-def task_domain(task: str) -> str:
-    """'ball_in_cup_catch' -> 'ball_in_cup', 'walker_walk' -> 'walker'."""
+def task_domain(task: str) -> str | None:
+    """'ball_in_cup_catch' -> 'ball_in_cup', 'walker_run' -> 'walker'; None for a task of no DCS
+    domain (the simulator checks task names; the learner takes any)."""
+    if ":" in task:
+        return None  # a plug-in entry point, whatever its module is called
     for domain in ("ball_in_cup", "cartpole", "walker", "cheetah", "finger", "reacher"):
         if task == domain or task.startswith(domain + "_"):
             return domain
-    raise ValueError(f"unknown task {task!r}: expected a DCS task such as 'walker_walk'")
+    return None
 
 
 def task_defaults(task: str, **overrides: Any) -> AgentConfig:
