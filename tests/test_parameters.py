@@ -70,15 +70,15 @@ def test_ros_declares_every_field_with_its_description_and_takes_overrides(ros_e
         node = Node("parameters_test", context=context)
         own = set(node.list_parameters([], 0).names)  # rclpy's (use_sim_time, ...)
         config = vibr_params.declare(node, TrainConfig(), int_as_float=True)
-        sim = vibr_params.declare(node, SimParameters(), only=["rate_hz", "cameras"], read_only=True)
+        sim = vibr_params.declare(node, SimParameters(), only=["rate_hz"], read_only=True)
         assert (config.agent.lr, config.agent.hidden_dim, config.steps, config.attach) == (1e-3, 64, None, [])
         assert config.agent.tau == 1.0 and isinstance(config.agent.tau, float)  # an integer for a float
-        assert (sim.rate_hz, sim.cameras) == (10.0, [1, 0])
+        assert (sim.rate_hz, config.cameras) == (10.0, ["1", "0"])  # cameras by index or name: as text
         with pytest.raises(Exception, match="republish_period_s"):  # ROS's own typing: no integer for a double
             vibr_params.declare(node, SimParameters(), only=["republish_period_s"])
         declared = set(node.list_parameters([], 0).names) - own
-        assert declared >= set(vibr_params.names(TrainConfig)) | {"rate_hz", "cameras"}
-        assert declared - set(vibr_params.names(TrainConfig)) <= {"rate_hz", "cameras", "republish_period_s"}
+        assert declared >= set(vibr_params.names(TrainConfig)) | {"rate_hz"}
+        assert declared - set(vibr_params.names(TrainConfig)) <= {"rate_hz", "republish_period_s"}
         described = node.describe_parameter("agent.lr")
         assert described.description.startswith("Adam learning rate") and not described.read_only
         assert node.describe_parameter("rate_hz").read_only

@@ -13,6 +13,7 @@ import pytest
 import rclpy  # noqa: F401 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_sim.client import SimClient
 
+from tests.plugin_rig import write_plugin
 from tests.waiting import LiveLog, wait_for
 
 PEERS = Path(__file__).resolve().parent / "ros_peers"
@@ -216,7 +217,8 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
 
 def test_bad_start_parameters_stop_the_node_with_the_choices(processes, ros_env, tmp_path) -> None:
     cases = {
-        "task:=cartpole_balance": "valid tasks: cartpole_swingup",
+        "task:=cartpole_bogus": "valid tasks: cartpole_swingup",
+        f"task:={write_plugin(tmp_path)}:no_cameras": "its model has no cameras",
         "observers:=[C0, C7]": "valid domains: C0, C1, C2, C3, C4",
         "cameras:=[3]": "valid cameras: 0 (fixed), 1 (lookatcart)",
         f"background_dir:={tmp_path / 'nope'}": "does not exist",

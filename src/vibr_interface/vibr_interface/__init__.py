@@ -2,8 +2,9 @@
 topics and service (relative to its namespace), their message types and QoS, stamp
 conversions, and :class:`StepInfo`, the twin of ``vibr_msgs/StepInfo``.
 
-Per step a simulator publishes K images on ``camera_<k>/image_raw`` (best effort, as camera
-drivers do), then ``joint_states`` and ``step_info`` (reliable), all with one ``header.stamp``;
+Per step a simulator publishes K images on ``camera_<k>/image_raw``, each with its intrinsics on
+``camera_<k>/camera_info`` (best effort, as camera drivers do), then ``joint_states`` and
+``step_info`` (reliable), all with one ``header.stamp``;
 it takes ``action`` and serves ``reset``. A recorder may store the images as image_transport's
 compressed transport sends them, on ``camera_<k>/image_raw/compressed``.
 
@@ -19,6 +20,7 @@ import re
 import typing
 from dataclasses import dataclass, field
 from functools import cache
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 # --- topics and service, relative to a simulator's namespace ------------------------------
@@ -29,13 +31,16 @@ RESET_SERVICE = "reset"
 STATE_TOPICS = (JOINT_STATES_TOPIC, STEP_INFO_TOPIC, ACTION_TOPIC)
 COMPRESSED_SUFFIX = "/compressed"  # image_transport's compressed transport: <image topic>/compressed
 
-# A camera topic, under any namespace, raw or compressed.
+# A camera topic, under any namespace, raw or compressed; a camera's intrinsics beside it.
 _CAMERA_RE = re.compile(r"^(?P<ns>.*?)/camera_(?P<view>\d+)/image_raw(?P<compressed>/compressed)?$")
+_CAMERA_INFO_RE = re.compile(r"^(?P<ns>.*?)/camera_(?P<view>\d+)/camera_info$")
 
 # --- message types, as ROS names them (and MCAP schemas record them) ----------------------
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 IMAGE_TYPES = (IMAGE_TYPE, COMPRESSED_IMAGE_TYPE)
+SENSOR_TYPES = (*IMAGE_TYPES, CAMERA_INFO_TYPE)  # what travels with sensor-data QoS
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 STEP_INFO_TYPE = "vibr_msgs/msg/StepInfo"
 ACTION_TYPE = "vibr_msgs/msg/ActionCommand"
@@ -52,6 +57,18 @@ def camera_topic(view: int, compressed: bool = False) -> str:
     """Topic of view ``view`` (``.../compressed``: its ``sensor_msgs/CompressedImage`` stream)."""
     topic = f"{camera_name(view)}/image_raw"
     return compressed_topic(topic) if compressed else topic
+
+
+def camera_info_topic(view: int) -> str:
+    """Topic of view ``view``'s intrinsics (``sensor_msgs/CameraInfo``), beside its images, as
+    a camera driver names it."""
+    return f"{camera_name(view)}/camera_info"
+
+
+def camera_info_of(relative: str) -> int | None:
+    """The view of a camera_info topic given relative to its namespace; None for others."""
+    match = _CAMERA_INFO_RE.match("/" + relative.lstrip("/"))
+    return int(match["view"]) if match and not match["ns"] else None
 
 
 def compressed_topic(image_topic: str) -> str:
@@ -79,6 +96,9 @@ def split_topic(topic: str) -> tuple[str, str] | None:
     match = _CAMERA_RE.match(topic)
     if match:
         return match["ns"].strip("/"), camera_topic(int(match["view"]), compressed=bool(match["compressed"]))
+    match = _CAMERA_INFO_RE.match(topic)
+    if match:
+        return match["ns"].strip("/"), camera_info_topic(int(match["view"]))
     for relative in STATE_TOPICS:
         if topic == "/" + relative or topic.endswith("/" + relative):
             return topic[: -len(relative) - 1].strip("/"), relative
@@ -90,10 +110,35 @@ def topic_type(relative: str) -> str:
     camera = camera_of(relative)
     if camera is not None:
         return COMPRESSED_IMAGE_TYPE if camera[1] else IMAGE_TYPE
+    if camera_info_of(relative) is not None:
+        return CAMERA_INFO_TYPE
     if relative not in _STATE_TYPES:
         raise ValueError(f"{relative!r} is not one of the simulator's topics "
-                         f"(camera_<k>/image_raw[/compressed], {', '.join(STATE_TOPICS)})")
+                         f"(camera_<k>/image_raw[/compressed], camera_<k>/camera_info, {', '.join(STATE_TOPICS)})")
     return _STATE_TYPES[relative]
+
+
+# --- task names -----------------------------------------------------------------------------
+# A task is named as the simulator takes it (``vibr_sim.tasks``): a DCS or dm_control suite task
+# (``walker_walk``), or a plug-in entry point ``package.module:factory`` / ``path/file.py:factory``.
+# The learner only passes names on (its config, run directory, exported policy, reset response).
+def canonical_task(name: str) -> str:
+    """``name`` as it is passed on and stored: a plug-in's ``.py`` file path made absolute (a run
+    evaluated or resumed from another directory finds it), anything else as given."""
+    target, sep, factory = name.rpartition(":")
+    if not sep or not target.endswith(".py"):
+        return name
+    return f"{Path(target).expanduser().absolute()}:{factory}"
+
+
+def task_label(name: str) -> str:
+    """A short, path-safe name of a task for file and folder names: ``walker_walk`` as it is, a
+    plug-in as its module (or file stem) and factory (``two_link_rig.task-make_task``)."""
+    target, sep, factory = name.rpartition(":")
+    if sep:
+        stem = Path(target).stem if target.endswith(".py") else target
+        name = f"{stem}-{factory}"
+    return re.sub(r"[^\w.-]+", "_", name).strip("._") or "task"
 
 
 # --- QoS ----------------------------------------------------------------------------------
@@ -107,12 +152,13 @@ class Qos:
 
 
 IMAGE_QOS = Qos(best_effort=True, depth=5)    # ROS's sensor-data profile: a late frame is worth nothing
+# (camera_info travels with it, as camera drivers send it)
 STATE_QOS = Qos(best_effort=False, depth=10)  # joint_states, step_info, action: every one counts
 
 
 def type_qos(type_name: str) -> Qos:
     """The QoS that messages of ``type_name`` travel with."""
-    return IMAGE_QOS if type_name in IMAGE_TYPES else STATE_QOS
+    return IMAGE_QOS if type_name in SENSOR_TYPES else STATE_QOS
 
 
 # --- stamps -------------------------------------------------------------------------------

@@ -230,8 +230,9 @@ def declare(node: Any, obj: Any, only: Iterable[str] | None = None, read_only: b
         elif current is None:
             node.declare_parameter(s.name, types[s.kind], descriptor)  # unset (a budget left to its preset)
         else:
-            # int_as_float: a float parameter also takes -p x:=10, which coerce() makes 10.0.
-            descriptor.dynamic_typing = int_as_float and s.kind is float
+            # int_as_float: a float parameter also takes -p x:=10, which coerce() makes 10.0; a list
+            # of strings takes a list of numbers too (-p cameras:=[1, 0] names cameras by index).
+            descriptor.dynamic_typing = int_as_float and s.kind is float or s.kind is list and s.item is str
             node.declare_parameter(s.name, _copy(current), descriptor)
         held = node.get_parameter_or(s.name, Parameter(s.name, value=None)).value
         got[s.name] = [] if held is None and s.kind is list else held

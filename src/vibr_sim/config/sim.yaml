@@ -4,10 +4,10 @@
 # docs/sim.md, describes each.
 /**:
   ros__parameters:
-    task: cartpole_swingup  # DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, reacher_easy, ball_in_cup_catch
+    task: cartpole_swingup  # a DCS task (cartpole_swingup, walker_walk, cheetah_run, finger_spin, reacher_easy, ball_in_cup_catch), any dm_control suite task as domain_task, or a plug-in entry point package.module:factory or path/file.py:factory (docs/own_robot.md)
     observers: [C0, C2]  # one curriculum domain per view (C0..C4), or full observer names like C2-eval-cam1-seed7
     split: train  # background video split of observers that do not name one: train or eval
-    cameras: [0]  # MuJoCo camera index per observer; a single value applies to all observers
+    cameras: ['0']  # MuJoCo camera per observer, by name or index; a single value applies to all observers
     seed: 0  # world seed; episode e without a reset seed is seeded from (seed, e)
     image_size: 84  # width and height of every image, pixels
     quality: fast  # render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard (DMC look)

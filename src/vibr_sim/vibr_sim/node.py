@@ -1,6 +1,7 @@
 """The ``sim`` node: a World on ROS 2 topics.
 
-Per step it publishes ``camera_<k>/image_raw`` (rgb8, sensor-data QoS), then ``joint_states``,
+Per step it publishes ``camera_<k>/image_raw`` (rgb8) and its ``camera_<k>/camera_info`` (the
+view's intrinsics, as a camera driver sends them; both sensor-data QoS), then ``joint_states``,
 then ``step_info`` (reliable), all with one ``header.stamp``. ``lockstep`` mode steps when the
 ActionCommand answering the current (episode_index, step_index) arrives. The step waiting for
 its action goes out again, under the stamp it first went out with, whenever someone may lack
@@ -28,14 +29,16 @@ from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
 
-from vibr_interface import ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic
+from vibr_interface import (ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_info_topic,
+                            camera_topic)
 from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, fill_step_info, to_stamp
 import vibr_params
+from .cameras import DISTORTION_MODEL
 from .observers import ObserverSpec
 from vibr_params import param
 from .world import ActionError, World, WorldStep
@@ -56,12 +59,14 @@ class SimParameters:
         "checks it). Override with --ros-args -p name:=value or --params-file; ros2 param describe, or\n"
         "docs/sim.md, describes each.")
 
-    task: str = param("cartpole_swingup", "DCS task: cartpole_swingup, walker_walk, cheetah_run, finger_spin, "
-                      "reacher_easy, ball_in_cup_catch")
+    task: str = param("cartpole_swingup", "a DCS task (cartpole_swingup, walker_walk, cheetah_run, finger_spin, "
+                      "reacher_easy, ball_in_cup_catch), any dm_control suite task as domain_task, or a plug-in "
+                      "entry point package.module:factory or path/file.py:factory (docs/own_robot.md)")
     observers: list[str] = param(["C0", "C2"], "one curriculum domain per view (C0..C4), or full observer names "
                                  "like C2-eval-cam1-seed7")
     split: str = param("train", "background video split of observers that do not name one: train or eval")
-    cameras: list[int] = param([0], "MuJoCo camera index per observer; a single value applies to all observers")
+    cameras: list[str] = param(["0"], "MuJoCo camera per observer, by name or index; a single value applies to "
+                               "all observers")
     seed: int = param(0, "world seed; episode e without a reset seed is seeded from (seed, e)")
     image_size: int = param(84, "width and height of every image, pixels")
     quality: str = param("fast", "render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard "
@@ -90,7 +95,7 @@ class SimParameters:
             raise ValueError(f"republish_period_s must be >= 0, got {self.republish_period_s}")
 
 
-def observer_specs(observers: list[str], split: str, cameras: list[int]) -> list[ObserverSpec]:
+def observer_specs(observers: list[str], split: str, cameras: list[str | int]) -> list[ObserverSpec]:
     """Specs from the node's parameters: a bare domain takes ``split``, ``cameras[k]`` (or the
     single camera) and seed k+1; a full name keeps what it names."""
     if len(cameras) not in (1, len(observers)):
@@ -104,6 +109,7 @@ def observer_specs(observers: list[str], split: str, cameras: list[int]) -> list
         if not any(p in ("train", "eval") for p in parts[1:]):
             spec = ObserverSpec(spec.domain, split, spec.camera, spec.seed)
         if not any(p.startswith("cam") for p in parts[1:]):
+            camera = int(camera) if isinstance(camera, str) and camera.isdigit() else camera
             spec = ObserverSpec(spec.domain, spec.split, camera, spec.seed)
         spec.validate()
         specs.append(spec)
@@ -122,14 +128,19 @@ class SimNode(Node):
         self.world = World(p.task, specs, image_size=p.image_size, quality=p.quality, seed=p.seed,
                            background_dir=p.background_dir or None)
         height, width = self.world.image_size
-        # Reused per step: only the stamp and the pixels change.
+        # Reused per step: only the stamp and the pixels change; a view's camera_info shares its header.
         self._image_msgs = [Image(header=Header(frame_id=f"{p.frame_id_prefix}{k}"), height=height, width=width,
                                   encoding="rgb8", is_bigendian=0, step=3 * width)
                             for k in range(self.world.num_views)]
+        self._info_msgs = [CameraInfo(header=Header(frame_id=image.header.frame_id), height=c.height, width=c.width,
+                                      distortion_model=DISTORTION_MODEL, d=c.d, k=c.k, r=c.r, p=c.p)
+                           for image, c in zip(self._image_msgs, self.world.camera_intrinsics)]
         self._info_msg = StepInfo()
         matched = PublisherEventCallbacks(matched=self._on_matched)
         self._image_pubs = [self.create_publisher(Image, camera_topic(k), IMAGE_PROFILE, event_callbacks=matched)
                             for k in range(self.world.num_views)]
+        self._camera_info_pubs = [self.create_publisher(CameraInfo, camera_info_topic(k), IMAGE_PROFILE)
+                                  for k in range(self.world.num_views)]
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_PROFILE)
         self._info_pub = self.create_publisher(StepInfo, STEP_INFO_TOPIC, STATE_PROFILE, event_callbacks=matched)
         self.create_subscription(ActionCommand, ACTION_TOPIC, self._on_action, STATE_PROFILE)
@@ -168,7 +179,8 @@ class SimNode(Node):
             if self._republish_period > 0:
                 self.create_timer(self._republish_period / 4, self._republish_if_waiting)
         self.get_logger().info(
-            f"{p.task} with {self.world.num_views} views ({', '.join(self.world.observer_names)}), "
+            f"{p.task} with {self.world.num_views} views ({', '.join(self.world.observer_names)}; cameras "
+            f"{', '.join(self.world.camera_names)}), "
             f"{p.image_size} px, quality {p.quality}, {self.mode}"
             + (f" at {rate:g} Hz" if self.mode == "realtime" else ""))
 
@@ -193,12 +205,14 @@ class SimNode(Node):
             self._publish_pending.trigger()
 
     def _publish(self, step: WorldStep, stamp: Time) -> None:
-        """The K images, the joint state, then step_info, all stamped ``stamp``."""
+        """The K images, each with its camera_info, the joint state, then step_info, all stamped ``stamp``."""
         started, started_cpu = time.perf_counter(), time.process_time()
-        for pub, msg, image in zip(self._image_pubs, self._image_msgs, step.images):
-            msg.header.stamp = stamp
+        for k, image in enumerate(step.images):
+            msg, info = self._image_msgs[k], self._info_msgs[k]
+            msg.header.stamp = info.header.stamp = stamp
             msg.data = image.tobytes()
-            pub.publish(msg)
+            self._image_pubs[k].publish(msg)
+            self._camera_info_pubs[k].publish(info)
         header = Header(stamp=stamp)
         self._joint_pub.publish(JointState(header=header, name=step.joint_names,
                                            position=step.joint_positions.tolist(),
