@@ -408,6 +408,43 @@ def test_recorder_core_can_record_camera_images_as_jpeg(tmp_path, cartpole):
         EpisodeRecorder(tmp_path, num_views=2, image_codec="webp")
 
 
+def test_recorder_core_records_each_cameras_camera_info_beside_its_images(tmp_path, cartpole):
+    """camera_<k>/camera_info goes to its own channel as it came (sensor-data QoS, as the images);
+    once a camera has sent one, a step without it counts it missing; reading episodes skips it."""
+    from sensor_msgs.msg import CameraInfo
+
+    from vibr_interface import CAMERA_INFO_TYPE
+
+    def info(stamp_ns: int, k: int) -> bytes:
+        msg = CameraInfo(height=84, width=84, distortion_model="plumb_bob", k=[101.4, 0, 41.5, 0, 101.4, 41.5, 0, 0, 1])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+        msg.header.frame_id = f"camera_{k}"
+        return serialize_message(msg)
+
+    steps, actions = cartpole
+    recorder = EpisodeRecorder(tmp_path, num_views=2, namespace="sim0", seed=4, chunk_size=16 * 1024)
+    for topic, data, stamp in raw_messages(steps, actions):
+        recorder.add(topic, data, log_time_ns=stamp + 1)
+        if topic.endswith("image_raw") and not (topic == "camera_1/image_raw" and stamp == steps[5].stamp_ns):
+            recorder.add(topic.replace("image_raw", "camera_info"), info(stamp, int(topic[7])), stamp + 1)
+    [path] = recorder.close()
+    assert recorder.stats.missing == {"camera_1/camera_info": 1}
+    types = channel_types(path)
+    assert types["/sim0/camera_0/camera_info"] == types["/sim0/camera_1/camera_info"] == CAMERA_INFO_TYPE
+    decode = DecoderFactory().decoder_for
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        stamps = {}
+        for schema, channel, message in reader.iter_messages(topics=["/sim0/camera_0/camera_info"]):
+            msg = decode("cdr", schema)(message.data)
+            stamps[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (msg.header.frame_id, list(msg.k))
+            assert "best_effort" in channel.metadata["offered_qos_profiles"]
+    assert sorted(stamps) == [s.stamp_ns for s in steps]
+    assert all(v == ("camera_0", [101.4, 0, 41.5, 0, 101.4, 41.5, 0, 0, 1]) for v in stamps.values())
+    [episode] = read_episodes(path)
+    assert_same_steps(episode.steps, steps)
+
+
 def test_fill_replay_adds_transitions_and_restarts_after_a_gap(tmp_path, cartpole):
     steps, actions = cartpole
     path = write_episode(tmp_path / "ep", steps, actions)

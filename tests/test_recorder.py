@@ -59,9 +59,9 @@ def rig(ros_env, processes, tmp_path):
         made.append(client)
         client.wait_ready(alive=lambda: sim.poll() is None)
         # The recorder must be subscribed to every topic before anything worth keeping is sent: it
-        # has recorded the simulator's first step (all four messages; a waiting lockstep simulator
+        # has recorded the simulator's first step (all six messages; a waiting lockstep simulator
         # publishes it again every second) and our action publisher has matched it.
-        wait_for(lambda: latest(log)["messages"] >= 4 and client.action_pub.get_subscription_count() >= 2, 60,
+        wait_for(lambda: latest(log)["messages"] >= 6 and client.action_pub.get_subscription_count() >= 2, 60,
                  "the recorder to record the simulator's first step", recorder, log)
         return sim, recorder, client, out, log
 
@@ -100,7 +100,7 @@ def drive(client, lengths: tuple[int, ...], log):
         assert response.success
         for t in range(length):
             received[(step.info.episode_index, t)] = step
-            recorded(4 + (t > 0))  # two images, the joint state, step_info and the action before
+            recorded(6 + (t > 0))  # two images, their camera_info, the joint state, step_info, the action before
             if t == length - 1:
                 break
             action = rng.uniform(-1, 1, size=1)
@@ -138,10 +138,11 @@ def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(r
     assert stats["step_gaps"] == 0 and stats["late"] == 0
     # The simulator publishes a waiting step again for subscribers that match late (the client,
     # the recorder); the recorder keeps the first copy of each message (the read-back above) and
-    # counts the others as repeated: at most 2 images, the joint state and step_info per copy.
+    # counts the others as repeated: at most 2 images, their camera_info, the joint state and
+    # step_info per copy.
     assert processes.stop(sim) == 0
     copies = int(re.search(r"(\d+) steps re-published", sim.stdout.read()).group(1))
-    assert stats["repeated"] <= 4 * copies
+    assert stats["repeated"] <= 6 * copies
 
 
 def test_a_recorder_stopped_while_episodes_go_on_counts_every_step_it_lost(rig, processes):

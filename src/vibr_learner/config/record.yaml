@@ -7,7 +7,7 @@
 /**:
   ros__parameters:
     output: episodes  # folder the MCAP files are written to, one file per episode (created if missing)
-    cameras: 2  # number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw
+    cameras: 2  # number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw, each with its camera_<k>/camera_info
     compression: none  # camera images as recorded: none (sensor_msgs/Image as sent), jpeg or png (sensor_msgs/CompressedImage on camera_<k>/image_raw/compressed, as image_transport sends them)
     jpeg_quality: 90  # JPEG quality 1..100 when compression is jpeg
     record_action: true  # also record the action topic (vibr_msgs/ActionCommand); needed to train from the files

@@ -16,8 +16,8 @@ import numpy as np
 from mcap.records import Channel
 from mcap_ros2.decoder import DecoderFactory
 
-from vibr_interface import (JOINT_STATES_TOPIC, STATE_TOPICS, STEP_INFO_TOPIC, camera_of, camera_topic,
-                            full_topic, split_topic, stamp_ns, topic_type)
+from vibr_interface import (JOINT_STATES_TOPIC, STATE_TOPICS, STEP_INFO_TOPIC, camera_info_of, camera_of,
+                            camera_topic, full_topic, split_topic, stamp_ns, topic_type)
 from vibr_learner.images import decode_compressed, decode_image
 from vibr_learner.sync import StepSynchronizer, SyncedStep
 
@@ -89,6 +89,8 @@ def _assemble_namespace(path: Path, raw: RawFile, ns: str, chans: dict[str, Chan
     factory = DecoderFactory()
     role = {}
     for relative, channel in chans.items():
+        if camera_info_of(relative) is not None:
+            continue  # a camera's intrinsics: recorded beside its images, no part of a step
         view, compressed = camera_of(relative) or (None, False)
         if view is not None and (view >= views or (compressed and camera_topic(view) in chans)):
             continue  # a view beyond those used, or a compressed copy of a raw stream that is read instead

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_TYPE, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, STEP_INFO_TYPE, StepInfo,
-                            camera_topic, compressed_topic, full_topic, stamp_ns, topic_type)
+                            camera_info_topic, camera_topic, compressed_topic, full_topic, stamp_ns, topic_type)
 from vibr_learner.images import decode_image
 
 from .cdr import cdr_stamp_ns, decoder, encode_compressed_image
@@ -67,6 +67,8 @@ class EpisodeRecorder:
     ``<prefix>[<namespace>-]episode_<index>.mcap`` in ``output_dir``. With ``image_codec``
     (jpeg or png) camera images are stored as ``sensor_msgs/CompressedImage`` on
     ``camera_<k>/image_raw/compressed``, as image_transport's compressed transport sends them.
+    Each camera's ``camera_<k>/camera_info`` is recorded beside its images as it came (and
+    counted missing from a step once that camera has sent one).
     """
 
     def __init__(self, output_dir: str | os.PathLike, num_views: int, namespace: str = "",
@@ -99,12 +101,16 @@ class EpisodeRecorder:
         self._expected.append(JOINT_STATES_TOPIC)
         if record_action:
             self._expected.append(ACTION_TOPIC)
+        # A camera's intrinsics are expected once it has sent them: a rig's camera may have none.
+        self._camera_infos = {camera_info_topic(k) for k in range(num_views)}
 
     def add(self, relative_topic: str, cdr: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Takes one message of ``relative_topic`` (e.g. ``camera_0/image_raw``) as CDR bytes."""
         if topic_type(relative_topic) == IMAGE_TYPE and self.image_codec is not None:
             relative_topic, cdr = compressed_topic(relative_topic), self._compress(cdr)
         self.poll(log_time_ns)
+        if relative_topic in self._camera_infos and relative_topic not in self._expected:
+            self._expected.append(relative_topic)
         stamp = cdr_stamp_ns(cdr)
         item = (relative_topic, bytes(cdr), log_time_ns, log_time_ns if publish_time_ns is None else publish_time_ns)
         if relative_topic == STEP_INFO_TOPIC:

@@ -1,7 +1,7 @@
 """The recorder node (executable ``record``): a simulator's topics -> one MCAP file per episode.
 
-Thin by design: it subscribes to the K camera topics (sensor-data QoS), ``joint_states``,
-``step_info`` and ``action`` with ``raw=True``, so the CDR bytes go to the file as they came
+Thin by design: it subscribes to the K camera topics and their ``camera_info`` (sensor-data
+QoS), ``joint_states``, ``step_info`` and ``action`` with ``raw=True``, so the CDR bytes go to the file as they came
 off the wire (no deserialize/serialize), and hands them to ``vibr_learner.episodes.
 EpisodeRecorder``, which routes them to per-episode files and counts what is missing. The
 file layout is in docs/data.md.
@@ -22,10 +22,11 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 
-from vibr_interface import ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, STATE_QOS, STEP_INFO_TOPIC, camera_topic
+from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, STATE_QOS, STEP_INFO_TOPIC, camera_info_topic,
+                            camera_topic)
 from vibr_interface.ros import qos_profile
 from vibr_learner.episodes import IMAGE_CODECS, EpisodeRecorder
 import vibr_params
@@ -45,7 +46,8 @@ class RecordParameters:
 
     output: str = param("episodes", "folder the MCAP files are written to, one file per episode (created if "
                         "missing)")
-    cameras: int = param(2, "number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw")
+    cameras: int = param(2, "number of camera topics K: camera_0/image_raw .. camera_<K-1>/image_raw, each with "
+                         "its camera_<k>/camera_info")
     compression: str = param("none", "camera images as recorded: none (sensor_msgs/Image as sent), jpeg or png "
                              "(sensor_msgs/CompressedImage on camera_<k>/image_raw/compressed, as image_transport "
                              "sends them)")
@@ -91,6 +93,7 @@ class RecorderNode(Node):
         depth = p.queue_depth
         images_qos, state_qos = qos_profile(IMAGE_QOS, depth), qos_profile(STATE_QOS, depth)
         topics: list[tuple[str, type, QoSProfile]] = [(camera_topic(k), Image, images_qos) for k in range(cameras)]
+        topics += [(camera_info_topic(k), CameraInfo, images_qos) for k in range(cameras)]
         topics += [(JOINT_STATES_TOPIC, JointState, state_qos), (STEP_INFO_TOPIC, StepInfo, state_qos)]
         if p.record_action:
             topics.append((ACTION_TOPIC, ActionCommand, state_qos))
