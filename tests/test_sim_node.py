@@ -131,6 +131,41 @@ def _wait_line(proc, pattern: str, timeout: float) -> tuple[re.Match, float]:
     pytest.fail(f"no line matching {pattern!r} within {timeout} s")
 
 
+def test_a_plug_in_rigs_views_each_publish_their_camera_info_with_the_images_stamp_and_frame(
+        processes, ros_env, client_factory, tmp_path) -> None:
+    """A plug-in task's two named cameras: each camera_<k>/image_raw has its camera_<k>/camera_info
+    beside it, same stamp and frame_id, the pinhole of the camera's fovy, sensor-data QoS."""
+    from rclpy.qos import ReliabilityPolicy
+
+    from vibr_interface import camera_info_topic, full_topic
+
+    plugin = write_plugin(tmp_path)
+    proc = _start(processes, ros_env, f"task:={plugin}:make", "observers:=[C0, C2]", "cameras:=[front_left, top]",
+                  "image_size:=40", "frame_id_prefix:=rig/")
+    client = client_factory()
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    response, first = client.reset(seed=2)
+    assert list(response.observer_names) == ["C0-train-camfront_left-seed1", "C2-train-camtop-seed2"]
+    assert (response.task, response.action_repeat) == (f"{plugin}:make", 2)
+    client.act(first, [0.5])
+    second = client.wait_step(response.episode_index, 1)
+    for step in (first, second):  # best effort: a lost one comes again with the waiting step's copies
+        wait_for(lambda s=step: len(client.camera_infos.get(s.stamp_ns, {})) == 2, 20,
+                 f"camera_info of both views at step {step.info.step_index}", proc)
+        for k, fovy in enumerate((50.0, 70.0)):
+            info, image = client.camera_infos[step.stamp_ns][k], step.images[k]
+            assert info.header.frame_id == image.header.frame_id == f"rig/{k}"
+            assert (info.header.stamp.sec, info.header.stamp.nanosec) == (image.header.stamp.sec,
+                                                                         image.header.stamp.nanosec)
+            focal = 20.0 / np.tan(np.radians(fovy) / 2)
+            assert (info.width, info.height, info.distortion_model) == (40, 40, "plumb_bob")
+            np.testing.assert_allclose(info.k, [focal, 0, 19.5, 0, focal, 19.5, 0, 0, 1])
+            np.testing.assert_allclose(info.p, [focal, 0, 19.5, 0, 0, focal, 19.5, 0, 0, 0, 1, 0])
+    for k in range(2):
+        [publisher] = client.node.get_publishers_info_by_topic(full_topic("", camera_info_topic(k)))
+        assert publisher.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+
+
 @pytest.mark.parametrize("period", ["0.0", "1.0"], ids=["on-match-only", "default"])
 def test_a_client_that_joins_a_waiting_lockstep_simulator_late_moves_it(processes, ros_env, period) -> None:
     sim = _start(processes, ros_env, "observers:=[C0]", "image_size:=16", f"republish_period_s:={period}",

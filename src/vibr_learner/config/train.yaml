@@ -8,8 +8,9 @@
 /**:
   ros__parameters:
     preset: auto  # budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), paper (appendix F budget), auto (paper on CUDA, cpu otherwise) (auto | cpu | paper)
-    task: cartpole_swingup  # DCS task
+    task: cartpole_swingup  # task: a DCS task, any dm_control suite task (domain_task), or a plug-in entry point package.module:factory or path/file.py:factory (docs/own_robot.md)
     observers: [C0, C2]  # curriculum domain of each training observer (K = their number)
+    cameras: ['0']  # MuJoCo camera of each training observer, by name or index (one value applies to all): the own simulators' cameras; attached simulators have their own
     split: train  # curriculum split of the training observers (train | eval)
     agent:
       algo: vibr  # critic objective (vibr: the paper's method; erm: vibr at beta 0; drq: each view's own Bellman residual, no cross-view term; fm, curl, spr, dbc: drq plus the representation loss of feature matching, CURL, SPR, DBC between views of different observers) (vibr | erm | minmax | drq | fm | curl | spr | dbc)

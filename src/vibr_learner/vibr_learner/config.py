@@ -56,8 +56,11 @@ class TrainConfig:
     preset: str = param("auto", "budget preset: cpu (a short run that ends in ~10 min on 2 CPU cores), "
                         "paper (appendix F budget), auto (paper on CUDA, cpu otherwise)",
                         choices=("auto", "cpu", "paper"))
-    task: str = param("cartpole_swingup", "DCS task")
+    task: str = param("cartpole_swingup", "task: a DCS task, any dm_control suite task (domain_task), or a plug-in "
+                      "entry point package.module:factory or path/file.py:factory (docs/own_robot.md)")
     observers: list[str] = param(["C0", "C2"], "curriculum domain of each training observer (K = their number)")
+    cameras: list[str] = param(["0"], "MuJoCo camera of each training observer, by name or index (one value applies "
+                               "to all): the own simulators' cameras; attached simulators have their own")
     split: str = param("train", "curriculum split of the training observers", choices=("train", "eval"))
     agent: AgentConfig = param(AgentConfig(), "the agent's hyperparameters")
     n_step: int = param(1, "steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)")
@@ -109,6 +112,9 @@ class TrainConfig:
         self.agent.validate()
         if not self.observers:
             raise ValueError("observers: at least one observer is needed")
+        if len(self.cameras) not in (1, len(self.observers)):
+            raise ValueError(f"cameras: {len(self.cameras)} cameras for {len(self.observers)} observers (give 1 or "
+                             f"{len(self.observers)})")
         for name in ("steps", "batch_size", "replay_capacity", "eval_episodes", "frame_stack", "image_size",
                      "max_failures", "n_step", "sims"):
             value = getattr(self, name)

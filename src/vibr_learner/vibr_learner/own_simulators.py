@@ -45,8 +45,9 @@ def start_simulator(config: TrainConfig, namespace: str, seed: int, log_path: Pa
     """One ``sim`` node under ``namespace``: config's task and observers, lockstep, on this
     process's DDS domain, its output appended to ``log_path``."""
     observers = "[" + ", ".join(config.observers) + "]"
+    cameras = "[" + ", ".join(f"'{c}'" for c in config.cameras) + "]"  # quoted: names and indices alike are text
     args = [str(sim_executable()), "--ros-args", "-r", f"__ns:=/{namespace}",
-            "-p", f"task:={config.task}", "-p", f"observers:={observers}",
+            "-p", f"task:={config.task}", "-p", f"observers:={observers}", "-p", f"cameras:={cameras}",
             "-p", f"split:={config.split}", "-p", f"mode:={config.sim_mode}", "-p", f"image_size:={config.image_size}",
             "-p", f"quality:={config.quality}", "-p", f"seed:={seed}"]
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -58,13 +59,34 @@ def start_simulator(config: TrainConfig, namespace: str, seed: int, log_path: Pa
         log.close()
 
 
+def simulator_logs(run_path: Path, count: int) -> list[Path]:
+    """Where the own simulators log: ``<run>/sim.log`` for one, ``<run>/sim<k>.log`` for more."""
+    return [run_path / "sim.log"] if count == 1 else [run_path / f"sim{k}.log" for k in range(count)]
+
+
 def start_simulators(config: TrainConfig, run_path: Path) -> tuple[list[str], list[subprocess.Popen]]:
-    """``config.sims`` simulators, started together (they import dm_control side by side); logs
-    ``<run>/sim.log`` for one, ``<run>/sim<k>.log`` for more. Returns namespaces and processes."""
+    """``config.sims`` simulators, started together (they import dm_control side by side), logging
+    to ``simulator_logs``. Returns namespaces and processes."""
     namespaces = own_namespaces(config.sims)
-    logs = [run_path / "sim.log"] if config.sims == 1 else [run_path / f"sim{k}.log" for k in range(config.sims)]
+    logs = simulator_logs(run_path, config.sims)
     return namespaces, [start_simulator(config, ns, config.seed + k, log)
                         for k, (ns, log) in enumerate(zip(namespaces, logs))]
+
+
+def start_errors(run_path: Path, procs: list[subprocess.Popen]) -> list[str]:
+    """What the own simulators that exited said last: the sim node's one-line start-up error (a bad
+    task, camera or parameter), else the last line of its log."""
+    errors = []
+    for proc, log in zip(procs, simulator_logs(run_path, len(procs))):
+        if proc.poll() is None:
+            continue
+        try:
+            lines = [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
+        except OSError:
+            lines = []
+        said = [line for line in lines if line.startswith("vibr_sim sim:")] or lines[-1:]
+        errors.append(f"{log.name} (exit code {proc.returncode}): {said[-1] if said else 'nothing logged'}")
+    return errors
 
 
 def stop_simulators(procs: list[subprocess.Popen]) -> None:

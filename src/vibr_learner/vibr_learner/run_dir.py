@@ -29,6 +29,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
 
+from vibr_interface import task_label
 from vibr_learner.checkpoint import atomic_write
 from vibr_learner.config import TrainConfig, from_mapping, load_yaml
 
@@ -110,7 +111,7 @@ class RunDir:
     @staticmethod
     def default_path(config: TrainConfig, root: str | os.PathLike = "runs") -> Path:
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        return Path(root) / f"{config.task}-{config.agent.algo}-seed{config.seed}-{stamp}"
+        return Path(root) / f"{task_label(config.task)}-{config.agent.algo}-seed{config.seed}-{stamp}"
 
     # --- configuration -------------------------------------------------------------------
     @property

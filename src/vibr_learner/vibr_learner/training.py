@@ -97,6 +97,10 @@ class Trainer:
         self.action_high = np.asarray(first.action_high, dtype=np.float64)
         self.action_repeat = int(first.action_repeat)
         self.control_period_s = float(first.control_period_s)
+        # The training observers as the simulator names them (their cameras among it): the export
+        # records view 0's, so evaluate and a user know which of the rig's cameras it was trained on.
+        names = list(getattr(first, "observer_names", None) or [])
+        self.observer_names = names if len(names) == self.num_views else list(config.observers)
         self.streams = [Stream(i, env, str(getattr(env, "name", f"environment {i}")), config.frame_stack)
                         for i, env in enumerate(self.envs)]
         self.device = resolve_device(config.device)
@@ -459,7 +463,7 @@ class Trainer:
         export_policy(self.agent, self.run.policy_path, {
             "task": self.config.task, "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(), "image_size": self.config.image_size,
-            "frame_stack": self.config.frame_stack, "observer": self.config.observers[0],
+            "frame_stack": self.config.frame_stack, "observer": self.observer_names[0],
             "algo": self.config.agent.algo, "step": self.state.step, "control_period_s": self.control_period_s,
         })
 

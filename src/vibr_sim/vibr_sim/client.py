@@ -13,12 +13,12 @@ from typing import Callable, Sequence
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 from vibr_msgs.msg import ActionCommand, StepInfo
 from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, RESET_SERVICE, STATE_QOS, STEP_INFO_TOPIC,
-                            camera_topic, full_topic, stamp_ns)
+                            camera_info_topic, camera_topic, full_topic, stamp_ns)
 from vibr_interface.ros import STATE_PROFILE, BackgroundSpin, qos_profile, wait_for_simulator
 
 
@@ -62,6 +62,11 @@ class SimClient:
         self._subs = [self.node.create_subscription(Image, full_topic(namespace, camera_topic(k)),
                                                     lambda m, k=k: self._add(m.header.stamp, "image", m, k),
                                                     image_qos) for k in range(num_views)]
+        # Each camera's camera_info, by stamp (kept apart: a step is complete without them).
+        self.camera_infos: dict[int, dict[int, CameraInfo]] = {}
+        self._info_subs = [self.node.create_subscription(CameraInfo, full_topic(namespace, camera_info_topic(k)),
+                                                         lambda m, k=k: self._add_camera_info(m, k), image_qos)
+                           for k in range(num_views)]
         reliable = qos_profile(STATE_QOS, depth=100)
         self._subs.append(self.node.create_subscription(JointState, full_topic(namespace, JOINT_STATES_TOPIC),
                                                         lambda m: self._add(m.header.stamp, "joint", m), reliable))
@@ -89,6 +94,11 @@ class SimClient:
                 del self._partial[ns]
                 self.steps.append(step)
                 self._cond.notify_all()
+
+    def _add_camera_info(self, msg: CameraInfo, view: int) -> None:
+        with self._cond:
+            self.camera_infos.setdefault(stamp_ns(msg.header.stamp), {})[view] = msg
+            self._cond.notify_all()
 
     def wait_ready(self, timeout: float = 30.0, alive: Callable[[], bool] = lambda: True) -> None:
         """Until the reset service answers and every topic is matched both ways."""

@@ -22,10 +22,11 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+from vibr_interface import canonical_task
 from vibr_interface.dds import isolate_dds
 from vibr_interface.ros import BackgroundSpin
 from vibr_learner.config import FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml, moved_error
-from vibr_learner.own_simulators import start_simulators, stop_simulators
+from vibr_learner.own_simulators import start_errors, start_simulators, stop_simulators
 from vibr_learner.ros_environment import RosEnvironment
 import vibr_params
 
@@ -49,6 +50,7 @@ def configure(node: Node, explicit: dict[str, Any], cuda_available: bool, load_r
     config = vibr_params.declare(node, config, only=["preset"]).resolve(cuda_available)
     config = vibr_params.declare(node, config, only=[name for name in FIELD_NAMES if name != "preset"],
                                  int_as_float=True)
+    config = dataclasses.replace(config, task=canonical_task(config.task))  # a plug-in file found from anywhere
     config.validate()
     if resume:
         changed = [n for n in FIELD_NAMES
@@ -81,7 +83,7 @@ def connect(envs: Sequence[RosEnvironment], config: TrainConfig, alive: Callable
 
 def with_simulators_task(config: TrainConfig, envs: Sequence[RosEnvironment], explicit: dict[str, Any]) -> TrainConfig:
     """The config with the attached simulators' task; a task given or resumed that differs is an error."""
-    tasks = sorted({env.task for env in envs})
+    tasks = sorted({canonical_task(env.task) for env in envs})
     if len(tasks) > 1:
         raise ValueError("the simulators run different tasks: " + ", ".join(f"{e.name} {e.task}" for e in envs))
     chosen = "task" in explicit or config.task != TrainConfig().task or config.resume
@@ -138,7 +140,11 @@ def main(args: list[str] | None = None) -> int:
                                StepTimeout) for ns in namespaces]
         executor.add_node(node)
         spin = BackgroundSpin(executor, name="ros-executor")
-        connect(envs, config, alive=lambda: all(p.poll() is None for p in sims))
+        try:
+            connect(envs, config, alive=lambda: all(p.poll() is None for p in sims))
+        except RuntimeError as err:
+            said = start_errors(run.path, sims) if run is not None else []
+            raise RuntimeError("; ".join([str(err), *said])) from err
         if not own_simulators:
             config = with_simulators_task(config, envs, explicit)
             run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
