@@ -15,6 +15,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros_ws" / "install"
 LAUNCH_FILES = sorted(REPO.glob("src/*/launch/*.launch.yaml"))
+EXAMPLE_LAUNCH_FILES = sorted(REPO.glob("examples/*/*.launch.yaml"))  # the worked examples' (docs/own_robot.md)
 EXPECTED = {"vibr_learner": {"train", "sim_policy", "rig_policy", "record"}, "vibr_sim": {"sim"}}
 NODE_KEYS = {"pkg", "exec", "name", "namespace", "output", "param", "remap", "args"}
 _SUBSTITUTION = re.compile(r"\$\((?P<kind>[\w-]+) (?P<arg>[^)]*)\)")
@@ -76,7 +77,7 @@ def test_each_package_has_its_launch_files_installed():
         assert installed.is_file(), f"{path.name} is not installed to {installed.parent} (setup.py data_files)"
 
 
-@pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: f"{p.parts[-3]}/{p.name}")
+@pytest.mark.parametrize("path", LAUNCH_FILES + EXAMPLE_LAUNCH_FILES, ids=lambda p: f"{p.parts[-3]}/{p.name}")
 def test_launch_file_starts_installed_nodes_with_declared_parameters(path: Path):
     document = yaml.safe_load(path.read_text())
     assert list(document) == ["launch"], f"{path.name}: a launch file has one top-level key, launch"

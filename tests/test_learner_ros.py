@@ -303,3 +303,64 @@ def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):
         _configure(["--resume", str(tmp_path), "--agent.algo", "vibr"])
     with pytest.raises(ValueError, match="cannot change batch_size"):
         _configure(["--resume", str(tmp_path), "--ros-args", "-p", "batch_size:=3"])
+
+
+def test_train_attached_to_a_dm_control_suite_task_takes_it_by_its_domain_task_name(processes, ros_env, tmp_path):
+    """A suite task beyond the six (cartpole_balance: the cartpole domain's action repeat 8)."""
+    start_sim(processes, ros_env, ["-r", "__ns:=/balance", "-p", "task:=cartpole_balance", "-p", "observers:=[C0, C2]"])
+    run = tmp_path / "run"
+    log = tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--task", "cartpole_balance", "--attach", "balance", "--run-dir",
+                                                 str(run), "--steps", "30", "--initial-steps", "20",
+                                                 "--agent.hidden-dim", "32", "--eval-domains"])
+    out = wait_exit(proc, log, 240)
+    assert proc.returncode == 0, out[-3000:]
+    from vibr_learner.export import load_policy
+
+    meta = load_policy(run / "policy.pt", device="cpu").metadata
+    assert (meta["task"], meta["observer"], meta["control_period_s"]) == ("cartpole_balance", "C0-train-cam0-seed1",
+                                                                          pytest.approx(8 * 0.01))
+    assert json.loads((run / "summary.json").read_text())["steps"] == 30
+
+
+def test_train_runs_the_worked_example_by_its_entry_point_and_evaluate_reads_its_policy(processes, ros_env,
+                                                                                         tmp_path):
+    """``train --task examples.two_link_rig.task:make_task`` with its three named cameras, its own
+    simulator started with them, the learner importing no simulator code; ``evaluate`` then runs
+    the exported policy from the camera it was trained on, in C0 and C2."""
+    run, report = tmp_path / "run", tmp_path / "eval"
+    proc = processes.python([str(PEERS / "learner_modules.py"), *COMMON, "--task",
+                             "examples.two_link_rig.task:make_task", "--observers", "C0", "C2", "C2", "--cameras",
+                             "front", "side", "overhead", "--run-dir", str(run), "--steps", "30", "--initial-steps",
+                             "20", "--agent.hidden-dim", "32", "--eval-domains"], env=ros_env, cwd=REPO)
+    out, _ = proc.communicate(timeout=300)
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["code"] == 0 and result["modules"] == [], out[-3000:]
+    sim_log = (run / "sim.log").read_text()
+    assert "3 views (C0-train-camfront-seed1, C2-train-camside-seed2, C2-train-camoverhead-seed3; cameras " \
+           "front, side, overhead)" in sim_log, sim_log[-2000:]
+    from vibr_learner.export import load_policy
+
+    meta = load_policy(run / "policy.pt", device="cpu").metadata
+    assert (meta["task"], meta["observer"], meta["action_dim"]) == ("examples.two_link_rig.task:make_task",
+                                                                    "C0-train-camfront-seed1", 2)
+    assert meta["control_period_s"] == pytest.approx(4 * 0.02)
+    evaluate = processes.executable("vibr_learner", "evaluate", [str(run), "--episodes", "1", "--domains", "C0", "C2",
+                                                                 "--out", str(report), "--reps", "100"],
+                                    env=ros_env, cwd=REPO)
+    out, _ = evaluate.communicate(timeout=300)
+    assert evaluate.returncode == 0, out[-3000:]
+    [evaluated] = json.loads((report / "episodes.json").read_text())["runs"]
+    assert (evaluated["task"], evaluated["camera"]) == ("examples.two_link_rig.task:make_task", "front")
+    assert set(evaluated["returns"]) == {"C0", "C2"}
+    assert all(0.0 <= r[0] <= 1000.0 for r in evaluated["returns"].values())
+
+
+def test_a_bad_task_stops_train_with_the_simulators_own_error(processes, ros_env, tmp_path):
+    log = tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--task", "examples.two_link_rig.task:make_robot", "--run-dir",
+                                                 str(tmp_path / "run")])
+    out = wait_exit(proc, log, 120)
+    assert proc.returncode == 1
+    assert "exited while starting; sim.log (exit code 2): vibr_sim sim: task " \
+           "'examples.two_link_rig.task:make_robot': examples.two_link_rig.task has no 'make_robot' (it has" in out, out
