@@ -24,6 +24,7 @@ machine holding ``runs/``, skips the finished runs and evaluates.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -42,6 +43,7 @@ import yaml
 from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
+from vibr_interface import task_label
 from vibr_params import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
@@ -73,10 +75,12 @@ class Run:
         return f"{self.task}/{self.algo}-seed{self.seed}"
 
 
+@functools.cache
 def action_repeat(task: str) -> int:
-    from vibr_sim.tasks import get_task
+    """The task's action repeat: a DCS or suite task's from its table, a plug-in's from its factory."""
+    from vibr_sim.tasks import task_settings
 
-    return get_task(task).action_repeat
+    return task_settings(task).action_repeat
 
 
 def initial_steps(steps: int) -> int:
@@ -128,7 +132,7 @@ def cpu_model() -> str:
 
 
 def grid(args: argparse.Namespace) -> list[Run]:
-    return [Run(task, algo, seed, args.runs / task / f"{algo}-seed{seed}")
+    return [Run(task, algo, seed, args.runs / task_label(task) / f"{algo}-seed{seed}")
             for task in args.tasks for seed in args.seeds for algo in args.algos]
 
 
@@ -204,7 +208,7 @@ def evaluated(episodes_json: Path, run_dirs: list[Path], episodes: int, quality:
 
 def evaluate(args: argparse.Namespace, task: str, runs: list[Run], domain_id: int) -> Path:
     """``evaluate`` of the task's runs on C0-C4 into ``<out>/<task>``, merging those done before."""
-    out = args.out / task
+    out = args.out / task_label(task)
     earlier = out / "episodes.json"
     run_dirs = [run.path for run in runs]
     done = evaluated(earlier, run_dirs, args.final_episodes, PAPER["quality"])
@@ -386,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
         if stopped.is_set():
             return
         try:
-            log = None if args.jobs == 1 else args.runs / f"{run.task}-{run.algo}-seed{run.seed}.log"
+            log = None if args.jobs == 1 else args.runs / f"{task_label(run.task)}-{run.algo}-seed{run.seed}.log"
             if train(run, train_values(args, run.task), domain_id, log):
                 bar.update(1)
         except BaseException:
