@@ -18,8 +18,8 @@ import pytest
 import yaml
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, RESET_SERVICE, STATE_QOS, STEP_INFO_TOPIC,
-                            StepInfo, camera_of, camera_topic, full_topic, split_topic, stamp_fields, stamp_ns,
-                            topic_type)
+                            StepInfo, camera_info_of, camera_info_topic, camera_of, camera_topic, full_topic,
+                            split_topic, stamp_fields, stamp_ns, topic_type, type_qos)
 
 REPO = Path(__file__).resolve().parents[1]
 TWIN_FIELDS = [f.name for f in dataclasses.fields(StepInfo)]
@@ -79,13 +79,29 @@ def test_every_twin_field_reaches_the_synced_step_and_an_mcap_file(tmp_path):
     assert [StepInfo.of(s) for s in episode.steps] == [StepInfo.of(s) for s in written]
 
 
+def test_task_names_pass_on_with_a_plug_in_file_made_absolute_and_label_folders(tmp_path, monkeypatch):
+    from vibr_interface import canonical_task, task_label
+
+    monkeypatch.chdir(tmp_path)
+    assert canonical_task("walker_walk") == "walker_walk" and task_label("walker_walk") == "walker_walk"
+    assert canonical_task("rigs.arm:make") == "rigs.arm:make" and task_label("rigs.arm:make") == "rigs.arm-make"
+    assert canonical_task("rigs/arm.py:make") == f"{tmp_path}/rigs/arm.py:make"
+    assert task_label(canonical_task("rigs/arm.py:make")) == "arm-make"
+    assert task_label("my rig/arm v2.py:make") == "arm_v2-make"
+
+
 def test_topic_names_resolve_and_split_back():
     assert camera_topic(3) == "camera_3/image_raw"
     assert camera_topic(1, compressed=True) == "camera_1/image_raw/compressed"
     assert camera_of("camera_3/image_raw/compressed") == (3, True) and camera_of("robot/camera_3/image_raw") is None
+    assert camera_info_topic(2) == "camera_2/camera_info" and camera_info_of("camera_2/camera_info") == 2
+    assert camera_of(camera_info_topic(2)) is None and camera_info_of(camera_topic(2)) is None
+    assert topic_type(camera_info_topic(0)) == "sensor_msgs/msg/CameraInfo"
+    assert type_qos(topic_type(camera_info_topic(0))) == type_qos(topic_type(camera_topic(0)))  # sensor data
     assert full_topic("", STEP_INFO_TOPIC) == "/step_info" and full_topic("/a/b/", ACTION_TOPIC) == "/a/b/action"
     for ns in ("", "sim0", "robots/sim1"):
-        for relative in (camera_topic(0), camera_topic(2, True), JOINT_STATES_TOPIC, STEP_INFO_TOPIC, ACTION_TOPIC):
+        for relative in (camera_topic(0), camera_topic(2, True), camera_info_topic(1), JOINT_STATES_TOPIC,
+                         STEP_INFO_TOPIC, ACTION_TOPIC):
             assert split_topic(full_topic(ns, relative)) == (ns, relative)
             topic_type(relative)
     assert split_topic(full_topic("sim0", RESET_SERVICE)) is None

@@ -55,6 +55,15 @@ def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):
     assert len(domains) == 4  # every run on a DDS domain of its own
 
 
+def test_a_plug_in_task_takes_its_factorys_action_repeat_and_a_folder_named_by_its_label(tmp_path):
+    task = "examples.two_link_rig.task:make_task"
+    args = _args("--runs", str(tmp_path), "--tasks", task, "cartpole_balance", "--seeds", "0", "--algos", "vibr")
+    assert paper_grid.train_values(args, task)["steps"] == 100_000 // 4  # the factory's action repeat 4
+    assert paper_grid.train_values(args, "cartpole_balance")["steps"] == 100_000 // 8  # the cartpole domain's
+    assert [run.path for run in paper_grid.grid(args)] == [tmp_path / "examples.two_link_rig.task-make_task" /
+                                                           "vibr-seed0", tmp_path / "cartpole_balance" / "vibr-seed0"]
+
+
 def test_a_finished_run_is_skipped_and_a_started_one_resumed(tmp_path, capsys):
     args = _args("--runs", str(tmp_path), "--seeds", "0", "--algos", "vibr", "erm")
     done, started = paper_grid.grid(args)
