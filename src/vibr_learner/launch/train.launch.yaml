@@ -4,7 +4,7 @@
 # (defaults: share/vibr_learner/config/train.yaml, docs/training.md).
 launch:
 - arg: {name: namespace, default: sim0, description: "namespace of the simulator the learner attaches to"}
-- arg: {name: task, default: cartpole_swingup, description: "one of the six DCS tasks"}
+- arg: {name: task, default: cartpole_swingup, description: "a DCS or dm_control suite task, or a plug-in entry point (docs/own_robot.md)"}
 - arg: {name: observers, default: "[C0, C2]", description: "one curriculum domain per view (K views)"}
 - arg: {name: algo, default: vibr, description: "vibr, erm, minmax, drq, fm, curl, spr or dbc"}
 - arg: {name: preset, default: auto, description: "budget preset: auto, cpu or paper"}
