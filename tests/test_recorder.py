@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 import rclpy  # noqa: E402,F401 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_sim.client import SimClient  # noqa: E402
@@ -134,6 +135,11 @@ def test_recorded_episodes_read_back_as_sent_and_sigterm_finishes_the_open_one(r
         assert sorted(episode.actions) == list(range(length - 1))
         for t in range(length - 1):
             np.testing.assert_array_equal(episode.actions[t], sent[(index, t)])
+        # Each camera's camera_info went into the file beside its images, one per step.
+        with open(episode.path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
+        assert counts["/sim0/camera_0/camera_info"] == counts["/sim0/camera_1/camera_info"] == length
     stats = final_stats(log, len(episodes))
     assert stats["step_gaps"] == 0 and stats["late"] == 0
     # The simulator publishes a waiting step again for subscribers that match late (the client,
