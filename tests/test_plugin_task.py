@@ -144,3 +144,18 @@ def test_each_bad_task_is_one_clear_error_naming_it(plugin, tmp_path, entry, mes
         World(entry, ["C0"], image_size=16)
     assert message in str(error.value)
     assert repr(entry) in str(error.value)  # it names the task
+
+
+def test_the_worked_example_runs_its_rig_of_three_cameras_for_250_agent_steps_out_of_1000() -> None:
+    """examples.two_link_rig: three named cameras, action repeat 4 over 1000 control steps (returns
+    out of 1000, as evaluate normalizes them), the reward within [0, 1] per control step."""
+    with World("examples.two_link_rig.task:make_task", ["C0-camfront", "C2-camside", "C2-camoverhead"],
+               image_size=24) as world:
+        assert world.camera_names == ["front", "side", "overhead"] and world.joint_names == ["shoulder", "elbow"]
+        assert (world.action_repeat, world.control_period_s, world.action_dim) == (4, pytest.approx(0.08), 2)
+        step, total, steps = world.reset(seed=1), 0.0, 0
+        while not step.last:
+            step = world.step([0.3, -0.3])
+            assert 0.0 <= step.reward <= 4.0
+            total, steps = total + step.reward, steps + 1
+        assert steps == 250 and step.discount == 1.0 and 0.0 <= total <= 1000.0
