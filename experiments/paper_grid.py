@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import functools
 import json
 import os
 import platform
@@ -53,6 +54,7 @@ import yaml
 from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
+from vibr_interface import task_label
 from vibr_learner.presets import PRESETS
 from vibr_params import nest
 
@@ -112,10 +114,12 @@ class Run:
         return f"{self.algo}-seed{self.seed}"
 
 
+@functools.cache
 def action_repeat(task: str) -> int:
-    from vibr_sim.tasks import get_task
+    """The task's action repeat: a DCS or suite task's from its table, a plug-in's from its factory."""
+    from vibr_sim.tasks import task_settings
 
-    return get_task(task).action_repeat
+    return task_settings(task).action_repeat
 
 
 def initial_steps(scale: dict[str, Any], steps: int) -> int:
@@ -193,13 +197,13 @@ def commit_of(repo: Path) -> str:
 
 
 def grid(args: argparse.Namespace) -> list[Run]:
-    return [Run(task, algo, seed, args.runs / task / f"{algo}-seed{seed}")
+    return [Run(task, algo, seed, args.runs / task_label(task) / f"{algo}-seed{seed}")
             for task in args.tasks for seed in args.seeds for algo in args.algos]
 
 
 def results_dir(args: argparse.Namespace, task: str) -> Path:
     """Where a task's committed results live: ``<results repo>/docs/results/paper_grid/<scale>/<task>``."""
-    return args.results_repo / "docs" / "results" / SECTION / args.scale / task
+    return args.results_repo / "docs" / "results" / SECTION / args.scale / task_label(task)
 
 
 def result_path(args: argparse.Namespace, run: Run) -> Path:
@@ -625,7 +629,7 @@ def main(argv: list[str] | None = None) -> int:
         if stopped.is_set() or recorded(args, run):
             return
         try:
-            log = None if args.jobs == 1 else args.runs / f"{run.task}-{run.algo}-seed{run.seed}.log"
+            log = None if args.jobs == 1 else args.runs / f"{task_label(run.task)}-{run.algo}-seed{run.seed}.log"
             train(run, train_values(args, run.task), domain_id, log)
             files = record(args, run, domain_id)
             c0 = statistics.fmean(json.loads(files[0].read_text())["evaluation"]["returns"]["C0"])
