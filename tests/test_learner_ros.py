@@ -100,7 +100,9 @@ def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(p
     # Exported with the period it was trained at (cartpole: action repeat 8 x 10 ms), which the policy node acts at.
     from vibr_learner.export import load_policy
 
-    assert load_policy(run / "policy.pt", "cpu").control_period_s == pytest.approx(0.08)
+    policy = load_policy(run / "policy.pt", "cpu")
+    assert policy.control_period_s == pytest.approx(0.08)
+    assert policy.actuator_names == ["slide"]  # the simulator's model names its one actuator
 
     ref_out = wait_exit(ref_proc, ref_log, 240)
     assert ref_proc.returncode == 0, ref_out
@@ -193,6 +195,7 @@ def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_impor
     assert (meta["task"], meta["action_dim"], meta["action_low"], meta["action_high"]) == (
         "reacher_easy", 2, [-1.0, -1.0], [1.0, 1.0])
     assert meta["control_period_s"] == pytest.approx(4 * 0.02)  # action repeat 4 x reacher's 20 ms
+    assert meta["actuator_names"] == ["shoulder", "wrist"]  # from the attached simulator's reset response
 
 
 def test_the_environment_learns_the_actuators_names_from_the_reset_response(ros_env):

@@ -470,3 +470,13 @@ def test_the_renderers_skybox_upload_is_dcs_own() -> None:
         np.testing.assert_array_equal(ours, dcs)
         assert np.abs(dcs.astype(int) - plain.astype(int)).mean() > 5.0  # the frame shows
         np.testing.assert_array_equal(renderer.render(data, observer.camera_id)[0], plain)
+
+
+def test_the_world_names_each_action_entry_by_the_actuator_it_drives():
+    """dm_control's action vector is the model's actuators in order: what a controller's joints
+    are matched against by name on the robot (the policy's metadata carries these)."""
+    for task, names in (("cartpole_swingup", ["slide"]),
+                        ("walker_walk", ["right_hip", "right_knee", "right_ankle", "left_hip", "left_knee",
+                                         "left_ankle"])):
+        with World(task, ["C0"], image_size=16) as world:
+            assert world.actuator_names == names and len(names) == world.action_dim

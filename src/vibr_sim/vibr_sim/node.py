@@ -307,6 +307,7 @@ class SimNode(Node):
         response.task, response.action_repeat = world.task, world.action_repeat
         response.action_low, response.action_high = world.action_low.tolist(), world.action_high.tolist()
         response.control_timestep = world.control_timestep
+        response.actuator_names = world.actuator_names
         try:
             self._current = world.reset(seed=None if request.seed < 0 else int(request.seed),
                                         domains=list(request.domains) or None, split=request.split or None)

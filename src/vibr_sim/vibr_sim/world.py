@@ -91,6 +91,10 @@ class World:
         self.action_low = np.asarray(spec.minimum, np.float64).copy()
         self.action_high = np.asarray(spec.maximum, np.float64).copy()
         self.action_dim = int(spec.shape[0])
+        # The name of each action entry: a dm_control environment's action vector is the model's
+        # actuators in order (empty when a task maps its actions otherwise).
+        self.actuator_names = ([model.actuator(i).name or f"actuator_{i}" for i in range(model.nu)]
+                               if model.nu == self.action_dim else [])
         self.action_repeat = self.settings.action_repeat
         self.control_timestep = float(self._env.control_timestep())  # seconds per physics control step
         # Simulated seconds per agent step: what a policy trained here expects between its frames.
