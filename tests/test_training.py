@@ -364,7 +364,7 @@ def test_help_lists_every_parameter_with_its_default():
         assert "--" + name.replace("_", "-") in text
     assert "(paper: 512; DrQ uses 1024) (default: 512)" in " ".join(text.split())  # under --agent.hidden-dim
     assert "cpu: 12500, smoke: 1000, paper: 525000" in " ".join(text.split())
-    assert "cpu: 300.0, paper: 0.0" in " ".join(text.split())
+    assert "cpu: 0.0, smoke: 300.0, paper: 0.0" in " ".join(text.split())  # the training time limits
 
 
 def test_the_time_limit_ends_training_with_its_results(world, tmp_path):
@@ -381,11 +381,15 @@ def test_the_exported_policy_names_the_environments_actuators_in_the_action_orde
     """An environment that names its actuators (a simulator's reset response) has them recorded in
     the policy, which the policy node matches a controller's joints to; one that does not, none."""
     named = SplitStepWorld(world, [], "named")
-    named.actuator_names = ["slide"]
+    named.actuator_names = ["cart_force"]
     config = tiny(steps=20, initial_steps=20, checkpoint_every=0, eval_domains=[])
     Trainer(config, [named], RunDir(tmp_path / "named")).train()
-    assert load_policy(tmp_path / "named" / "policy.pt", "cpu").actuator_names == ["slide"]
-    Trainer(config, [world], RunDir(tmp_path / "unnamed")).train()  # a World names none (yet)
+    assert load_policy(tmp_path / "named" / "policy.pt", "cpu").actuator_names == ["cart_force"]
+    Trainer(config, [world], RunDir(tmp_path / "world")).train()  # a World names its model's actuators
+    assert load_policy(tmp_path / "world" / "policy.pt", "cpu").actuator_names == ["slide"]
+    unnamed = SplitStepWorld(world, [], "unnamed")
+    unnamed.actuator_names = []  # a simulator that does not say
+    Trainer(config, [unnamed], RunDir(tmp_path / "unnamed")).train()
     assert "actuator_names" not in load_policy(tmp_path / "unnamed" / "policy.pt", "cpu").metadata
 
 
