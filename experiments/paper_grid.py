@@ -292,6 +292,7 @@ def train(run: Run, values: dict[str, object], domain_id: int, log: Path | None)
 
 
 _RENDER = threading.Lock()  # the view disagreement renders in this process: one world at a time
+_REPORT = threading.Lock()  # one rebuild of a task's section at a time
 
 
 def evaluate_run(args: argparse.Namespace, run: Run, domain_id: int) -> dict[str, Any]:
@@ -634,10 +635,12 @@ def main(argv: list[str] | None = None) -> int:
             files = record(args, run, domain_id)
             c0 = statistics.fmean(json.loads(files[0].read_text())["evaluation"]["returns"]["C0"])
             print(f"[{run.name}] recorded: final C0 return {c0:.1f} -> {files[0].parent}", flush=True)
+            with _REPORT:  # the section follows every recorded run, not only the grid's end
+                files += report(args, run.task)
             if args.commit:
                 commit(args.results_repo, files, f"results: {run.task} {run.key} at the {args.scale} scale\n\n"
                        f"Final C0 return {c0:.1f} over {args.final_episodes} episodes; recorded by "
-                       f"experiments/paper_grid.py at {commit_of(REPO)}.")
+                       f"experiments/paper_grid.py at {commit_of(REPO)}; the section rebuilt.")
             bar.update(1)
         except BaseException:
             stopped.set()
