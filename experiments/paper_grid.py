@@ -360,7 +360,8 @@ def commit(repo: Path, paths: list[Path], message: str) -> None:
     rel = [os.path.relpath(p, repo) for p in paths]
     git = ["git", "-C", str(repo)]
     for _ in range(20):
-        added = subprocess.run([*git, "add", "--", *rel], capture_output=True, text=True)
+        # -f: these files are named one by one to be committed, whatever an ignore pattern says
+        added = subprocess.run([*git, "add", "-f", "--", *rel], capture_output=True, text=True)
         if added.returncode == 0:
             if subprocess.run([*git, "diff", "--cached", "--quiet", "--", *rel]).returncode == 0:
                 return  # nothing new

@@ -182,9 +182,10 @@ def test_commit_commits_exactly_the_files_it_is_given(tmp_path):
     git("init", "-q")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "--allow-empty", "-m", "start")
     (tmp_path / "mine.txt").write_text("staged by someone else\n")
+    (tmp_path / ".gitignore").write_text("runs/\n")  # run directories, as a checkout ignores them
     git("add", "mine.txt")
-    result = tmp_path / "docs" / "result.json"
-    result.parent.mkdir()
+    result = tmp_path / "docs" / "runs" / "result.json"  # a result's folder of that name is committed all the same
+    result.parent.mkdir(parents=True)
     result.write_text("{}\n")
     env = {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"}
     with pytest.MonkeyPatch.context() as mp:
@@ -193,7 +194,7 @@ def test_commit_commits_exactly_the_files_it_is_given(tmp_path):
         paper_grid.commit(tmp_path, [result], "results: one run")
         paper_grid.commit(tmp_path, [result], "results: nothing new")  # unchanged: no empty commit
     assert git("log", "--format=%s").splitlines() == ["results: one run", "start"]
-    assert git("show", "--name-only", "--format=", "HEAD").split() == ["docs/result.json"]
+    assert git("show", "--name-only", "--format=", "HEAD").split() == ["docs/runs/result.json"]
     assert git("diff", "--cached", "--name-only").split() == ["mine.txt"]  # still staged, not committed
 
 
