@@ -428,8 +428,8 @@ def report(args: argparse.Namespace, task: str) -> list[Path]:
 
 
 def runs_table(results: list[dict[str, Any]]) -> str:
-    rows = ["| run | C0 | C1 | C2 | C3 | C4 | random policy | training (min, last start) | updates/s | commit | machine |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| run | C0 | C1 | C2 | C3 | C4 | random policy | training (min, last start) | updates/s | commit "
+            "| machine |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         means = [f"{statistics.fmean(r['evaluation']['returns'][d]):.1f}" for d in DOMAINS]
         t = r["training"]
