@@ -36,8 +36,8 @@ class TrainConfig:
     YAML_HEADER: ClassVar[str]  # of config/train.yaml, below
 
     preset: str = param("auto", "budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, "
-                        "~30 min on 2 cores, learns to swing up), smoke (that scale, minutes, learns nothing), "
-                        "paper (appendix F), auto (paper on CUDA, cpu otherwise)",
+                        "meant for ~30 min on 2 cores; does not swing up yet), smoke (that scale, minutes, learns "
+                        "nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise)",
                         choices=("auto", "cpu", "smoke", "paper"))
     task: str = param("cartpole_swingup", "task: a DCS task, any dm_control suite task (domain_task), or a plug-in "
                       "entry point package.module:factory or path/file.py:factory (docs/own_robot.md)")

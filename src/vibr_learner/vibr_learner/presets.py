@@ -16,7 +16,8 @@ PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "re
 # rate and the n-step return; a parameter given explicitly (flag, YAML, ROS) always wins.
 CPU_SCALE: dict[str, Any] = {"image_size": 64, "agent.num_filters": 16, "agent.lr": 1e-3, "agent.tau": 0.01,
                              "n_step": 3}
-# cpu: cartpole_swingup's 100k frames at that scale; a policy that swings up (C0 >= 600).
+# cpu: cartpole_swingup's 100k frames at that scale; the aim, a policy that swings up (C0 >= 600), is
+# not met yet (its first run: C0 249, docs/results.md).
 # smoke: the same scale, a budget of minutes that runs the whole pipeline and learns nothing.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps); the scale is the defaults, the paper's.
