@@ -651,11 +651,7 @@ def main(argv: list[str] | None = None) -> int:
         jobs = [pool.submit(one, run, 101 + i % 100) for i, run in enumerate(runs)]
         for job in jobs:
             job.result()
-    bar.close()
-    for task in args.tasks:
-        written = report(args, task)
-        if args.commit and written:
-            commit(args.results_repo, written, f"results: {task} at the {args.scale} scale, the section rebuilt")
+    bar.close()  # each recorded run rebuilt its task's section; --report rebuilds one by hand
     return 0
 
 

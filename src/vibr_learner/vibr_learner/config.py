@@ -83,7 +83,8 @@ class TrainConfig:
                 "from_mapping records them", "parameter": False})
 
     def resolve(self, cuda_available: bool) -> TrainConfig:
-        """A copy with the preset chosen and every budget field filled."""
+        """A copy with the preset chosen, every budget field filled and the preset's scale set where
+        no parameter was given."""
         preset = self.preset if self.preset != "auto" else ("paper" if cuda_available else "cpu")
         values = {name: value for name, value in PRESETS[preset].items()
                   if (getattr(self, name) is None if name in PRESET_FIELDS else name not in self.given)}
