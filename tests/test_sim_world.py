@@ -311,6 +311,26 @@ def test_standard_and_fast_quality_differ_slightly() -> None:
             assert 0.0 < diff.mean() < 25.0
 
 
+@pytest.mark.parametrize(("size", "expected_map"), [(64, 512), (84, 1024)])
+def test_standard_quality_scales_the_shadow_map_and_keeps_dmc_pixels(
+        size: int, expected_map: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The scaled shadow map changes only shadow-edge pixels of DMC's look (its 2048 map)."""
+    from vibr_sim import rendering
+
+    with World("cartpole_swingup", ["C0", "C0"], image_size=size, quality="standard") as scaled:
+        assert int(scaled._env.physics.model.vis.quality.shadowsize) == expected_map
+        frames = _run(scaled, 6)
+    monkeypatch.setattr(rendering, "shadow_map_size", lambda model_size, height, width: model_size)
+    with World("cartpole_swingup", ["C0", "C0"], image_size=size, quality="standard") as dmc:
+        assert int(dmc._env.physics.model.vis.quality.shadowsize) == 2048
+        reference = _run(dmc, 6)
+    diff = np.abs(np.stack([v for step in frames for v in step]).astype(int)
+                  - np.stack([v for step in reference for v in step]).astype(int))
+    changed = (diff.max(-1) > 0).mean()
+    assert 0.0 < changed < 1e-3  # shadows are drawn, and only their edges move
+    assert diff.mean() < 0.05
+
+
 def test_compositing_replaces_the_sky_and_adds_the_skybox_through_the_floor() -> None:
     from vibr_sim.observers import _composite
 

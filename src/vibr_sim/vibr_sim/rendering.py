@@ -16,6 +16,17 @@ import numpy as np
 from mujoco import gl_context
 
 QUALITIES = ("fast", "standard")
+# Shadow-map texels per image pixel of DMC's own look: its 2048 map over its default 320-px render.
+SHADOW_TEXELS_PER_PIXEL = 2048 / 320
+
+
+def shadow_map_size(model_size: int, height: int, width: int) -> int:
+    """The shadow map ``standard`` renders with: the power of two that keeps DMC's texels per
+    image pixel at this image size, never above the model's own. Rendering the map is most of
+    a small view's cost on a CPU renderer (a 64x64 view: 2048 -> 512 cuts it ~3x), while the
+    pixels stay DMC's but for shadow-edge pixels (tests/test_sim_world.py measures how few)."""
+    needed = SHADOW_TEXELS_PER_PIXEL * max(height, width)
+    return min(model_size, 1 << max(0, int(np.ceil(np.log2(needed)))))
 
 def check_quality(quality: str) -> str:
     """``quality`` if it is one of QUALITIES; otherwise ValueError listing them."""
@@ -40,6 +51,8 @@ class ViewRenderer:
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
         if quality == "fast":
             model.vis.quality.offsamples = 0
+        else:
+            model.vis.quality.shadowsize = shadow_map_size(int(model.vis.quality.shadowsize), height, width)
         self._gl = gl_context.GLContext(width, height)
         self._gl.make_current()
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
