@@ -89,7 +89,12 @@ CPU_REASONS = {
     "agent.lr": "DrQ's and RAD's for 100k-frame budgets; the paper's 3e-4 is for 500k steps",
     "agent.tau": "DrQ's and DrQ-v2's; at 5e-3 the critic's Q rises at the EMA's pace, too slowly for "
                  "12.5k updates (docs/results.md, the earlier runs)",
-    "n_step": "DrQ-v2's 3-step return: the reward reaches the swing-up's early states in fewer updates",
+    "updates_per_step": "at equal samples per frame, 2 updates of batch 128 reached C0 648 at 100k frames and 1 "
+                        "update of batch 256 C0 408 (docs/results.md, the earlier runs 7 and 8)",
+    "agent.hidden_dim": "DrQ's and RAD's 1024; at 512 the critic's second layer had 77% dead ReLUs and a Q spread "
+                        "over actions of 3.4 at Q 147 (the 64 px run at 512, experiments/critic_health.py)",
+    "agent.critic_grad_clip": "without it the critic collapsed at 61k frames (earlier run 3); 100 is its median "
+                              "gradient norm",
     "initial_steps": "DrQ's 1000 random steps for 100k frames",
 }
 # A niced grid on a shared machine can wait seconds for the CPU; a step is given up only after this.
@@ -488,9 +493,10 @@ rebuilt from those files by `python -m experiments.paper_grid --scale {args.scal
 Recorded runs per algo: {counts}. Machines, commits and times per run: the table below.
 Training: `train` over ROS with its own `sim` node, K = 2 observers C0 + C2 (train split),
 {values['steps']} agent steps ({args.frames:,} frames), batch {values['batch_size']},
-{values['updates_per_step']:g} update per step, {values['image_size']} px, {values['agent.num_filters']} filters,
+{values['updates_per_step']:g} update(s) per step, {values['image_size']} px, {values['agent.num_filters']} filters,
 Adam {values['agent.lr']:g}, tau {values['agent.tau']:g}, {values['n_step']}-step returns, hidden
-{values['agent.hidden_dim']}, beta the task's (cartpole: 1), {values['quality']} rendering, fp32.
+{values['agent.hidden_dim']}, critic gradient norm clipped at {values['agent.critic_grad_clip'] or 'no value'}, beta the
+task's (cartpole: 1), {values['quality']} rendering, fp32.
 Evaluation: `evaluate` on C0-C4, eval split, camera 0, {args.final_episodes} episodes per domain (seeds
 0-{args.final_episodes - 1}, the same for every run); IQM of normalized return with 95% stratified
 bootstrap intervals over runs, gaps by a paired bootstrap ({args.reps} reps).
