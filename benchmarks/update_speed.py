@@ -42,10 +42,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.presets import PRESETS
+from vibr_learner.presets import CPU_SCALE, PRESETS
 
 OBS = (9, 84, 84)  # main() sets OBS and NETWORK from --scale, --image-size and --num-filters
-NETWORK: dict[str, int] = {"num_filters": 32}
+NETWORK: dict[str, float] = {"num_filters": 32}
 ACTION_DIM = 6  # walker / cheetah
 RUNS = {"K1": (1, "fp32"), "K2": (2, "fp32"), "K2_bf16": (2, "bf16")}
 ALGOS = ("vibr", "curl", "spr", "dbc")  # vibr and the representation baselines, for algo_ms
@@ -289,6 +289,8 @@ def main() -> None:
     global OBS
     scale = {"image_size": 84, "agent.num_filters": 32, "batch_size": 128} if args.scale == "paper" else PRESETS["cpu"]
     OBS = (9, args.image_size or scale["image_size"], args.image_size or scale["image_size"])
+    if args.scale == "cpu":  # the scale's agent: its heads' width and clipping too, not only its filters
+        NETWORK.update({k.split(".", 1)[1]: v for k, v in CPU_SCALE.items() if k.startswith("agent.")})
     NETWORK["num_filters"] = args.num_filters or scale["agent.num_filters"]
     args.batch = args.batch or scale["batch_size"]
     device = torch.device(args.device)
@@ -307,7 +309,7 @@ def main() -> None:
     load_after = os.getloadavg()[0]
 
     print(f"{describe(device)}; threads={args.threads} batch={args.batch} images {OBS[1]} px, "
-          f"{NETWORK['num_filters']} filters; best of {args.reps} after "
+          f"{NETWORK['num_filters']} filters, hidden {NETWORK.get('hidden_dim', 512)}; best of {args.reps} after "
           f"{args.warmup} warm-up updates; load average {load_before:.1f} before, {load_after:.1f} after")
     print("peaks (GFLOP/s, before / after):  " + ",  ".join(
         f"{name[:-7].replace('_', ' ')} {peak[name]:.0f} / {peak_after[name]:.0f}" for name in peak))
@@ -361,7 +363,7 @@ def main() -> None:
     summary |= {name: round(v, 1) for name, v in peak.items()}
     summary |= {f"{name[:-7]}_after_gflops": round(v, 1) for name, v in peak_after.items()}
     summary |= {"device": describe(device), "threads": args.threads, "batch": args.batch, "image_size": OBS[1],
-                "num_filters": NETWORK["num_filters"],
+                "num_filters": NETWORK["num_filters"], "hidden_dim": NETWORK.get("hidden_dim", 512),
                 "load_average": round(load_before, 2), "load_average_after": round(load_after, 2)}
     print(json.dumps(summary))
 
