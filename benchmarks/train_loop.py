@@ -10,8 +10,8 @@ start-up, nor the final checkpoint and export).
 Regimes, each run alternately in-process and over ROS, ``--repeats`` times (the best run of
 each kind counts, as the machine may be shared):
 
-- ``train``: the README's main command (the ``cpu`` preset, the CPU scale: 1 update per step at
-  batch 64, 64 px, 16 filters) over a shorter budget, a third of its steps random first; its
+- ``train``: the README's main command (the ``cpu`` preset, the CPU scale: its updates per step,
+  batch, image size and agent) over a shorter budget, a third of its steps random first; its
   figures are the JSON keys ``ros_steps_per_s`` and ``inprocess_steps_per_s``;
 - ``paper``: the paper's update ratio and batch (1 update per step, batch 128; bf16 to keep it
   short), where the simulator's step runs while the learner updates (DrQ's act-update-step order);
@@ -184,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
                                           for n, s in by_sims.items()}
         print("the bar: 2 simulators >= 1.5 x the steps/s of 1")
         result["load_average"] = list(os.getloadavg())
-    print(f"the bar: ROS / in-process >= 0.9 (train); machine: {os.cpu_count()} CPUs, shared, so figures are noisy")
+    print(f"the bar: ROS / in-process >= 0.95 (train); machine: {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f}, shared, so figures are noisy")
     result["settings"] = {regime: {k: v for k, v in settings(args, regime).items() if k in (
         "steps", "initial_steps", "updates_per_step", "batch_size", "precision")} for regime in regimes}
     if by_sims:
