@@ -1,0 +1,54 @@
+"""The CPU-scale pilot's figure: each candidate's C0 learning curve (cartpole_swingup, seed 0).
+
+Reads only committed files (each candidate's ``eval.csv``: ``docs/results/cpu_pilot/`` and the
+runs it refers to) and writes ``docs/results/cpu_pilot/c0_curves.png``; the table is in
+``docs/results.md``, "A CPU scale: the pilot".
+
+    source ros_ws/env.bash && python -m experiments.cpu_pilot
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from vibr_learner.evaluation import plot_sample_efficiency
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "docs" / "results"
+PILOT = RESULTS / "cpu_pilot"
+# label -> eval.csv (steps of 8 frames; returns of 5 episodes per evaluation, 10 at the end).
+CANDIDATES = {
+    "A: b64, 1 upd/step, h512, 3-step": RESULTS / "paper_grid/cpu-b64-utd1-h512/cartpole_swingup/runs/vibr-seed0"
+                                                  / "eval.csv",
+    "E vibr: b64, 2 upd/step, h1024, clip": PILOT / "E-vibr-seed0-eval.csv",
+    "E erm": PILOT / "E-erm-seed0-eval.csv",
+    "F vibr: b128, 2 upd/step, h1024, clip": PILOT / "F-vibr-seed0-eval.csv",
+    "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
+    "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
+}
+
+
+def c0_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(frames [P], mean C0 return / 1000 [1, 1, P]) of one eval.csv."""
+    by_frames: dict[int, list[float]] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            if row["domain"] == "C0":
+                by_frames.setdefault(int(row["frames"]), []).append(float(row["return"]))
+    frames = np.array(sorted(by_frames))
+    return frames, np.array([[[np.mean(by_frames[x]) / 1000.0 for x in frames]]])
+
+
+def main() -> int:
+    curves = {label: {"C0": c0_curve(path)} for label, path in CANDIDATES.items() if path.exists()}
+    out = plot_sample_efficiency(curves, PILOT / "c0_curves.png", reps=10, xlabel="frames",
+                                 title="cartpole_swingup, K = 2 (C0 + C2), seed 0: C0 return / 1000")
+    print(f"wrote {out.relative_to(REPO)} ({len(curves)} candidates)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
