@@ -10,7 +10,7 @@ from typing import Any
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
 
-# The CPU scale: what a 2-core CPU trains in about half an hour, K = 2 (docs/results.md, "A CPU
+# The CPU scale: what a 2-core CPU trains in about an hour, K = 2 (docs/results.md, "A CPU
 # scale", has the pilot that chose it and each departure from the paper with its measured reason).
 # Beyond the budget it sets the image size, the conv filters, the learning rate, the target's EMA
 # rate, the heads' width and the critic's gradient clipping; a parameter given explicitly (flag,
@@ -18,7 +18,7 @@ PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "re
 CPU_SCALE: dict[str, Any] = {"image_size": 64, "agent.num_filters": 16, "agent.lr": 1e-3, "agent.tau": 0.01,
                              "agent.hidden_dim": 1024, "agent.critic_grad_clip": 100.0}
 # cpu: cartpole_swingup's 100k frames at that scale; the aim, a policy that swings up (C0 >= 600), is
-# not met yet (its first run: C0 249, docs/results.md).
+# not met yet (its runs, and the former scale's, plateau near C0 200-250: docs/results.md).
 # smoke: the same scale, a budget of minutes that runs the whole pipeline and learns nothing.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps); the scale is the defaults, the paper's.
