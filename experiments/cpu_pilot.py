@@ -26,6 +26,7 @@ CANDIDATES = {
     "E vibr: b64, 2 upd/step, h1024, clip": PILOT / "E-vibr-seed0-eval.csv",
     "E erm": PILOT / "E-erm-seed0-eval.csv",
     "F vibr: b128, 2 upd/step, h1024, clip": PILOT / "F-vibr-seed0-eval.csv",
+    "H: E with K = 1 (C0 only)": PILOT / "H-vibr-k1-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
