@@ -292,6 +292,7 @@ def main() -> None:
     if args.scale == "cpu":  # the scale's agent: its heads' width and clipping too, not only its filters
         NETWORK.update({k.split(".", 1)[1]: v for k, v in CPU_SCALE.items() if k.startswith("agent.")})
     NETWORK["num_filters"] = args.num_filters or scale["agent.num_filters"]
+    hidden = AgentConfig(**NETWORK).hidden_dim  # the agent's default where the scale sets none
     args.batch = args.batch or scale["batch_size"]
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
@@ -309,7 +310,7 @@ def main() -> None:
     load_after = os.getloadavg()[0]
 
     print(f"{describe(device)}; threads={args.threads} batch={args.batch} images {OBS[1]} px, "
-          f"{NETWORK['num_filters']} filters, hidden {NETWORK.get('hidden_dim', 512)}; best of {args.reps} after "
+          f"{NETWORK['num_filters']} filters, hidden {hidden}; best of {args.reps} after "
           f"{args.warmup} warm-up updates; load average {load_before:.1f} before, {load_after:.1f} after")
     print("peaks (GFLOP/s, before / after):  " + ",  ".join(
         f"{name[:-7].replace('_', ' ')} {peak[name]:.0f} / {peak_after[name]:.0f}" for name in peak))
@@ -363,7 +364,7 @@ def main() -> None:
     summary |= {name: round(v, 1) for name, v in peak.items()}
     summary |= {f"{name[:-7]}_after_gflops": round(v, 1) for name, v in peak_after.items()}
     summary |= {"device": describe(device), "threads": args.threads, "batch": args.batch, "image_size": OBS[1],
-                "num_filters": NETWORK["num_filters"], "hidden_dim": NETWORK.get("hidden_dim", 512),
+                "num_filters": NETWORK["num_filters"], "hidden_dim": hidden,
                 "load_average": round(load_before, 2), "load_average_after": round(load_after, 2)}
     print(json.dumps(summary))
 

@@ -46,7 +46,7 @@ def c0_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def main() -> int:
     curves = {label: {"C0": c0_curve(path)} for label, path in CANDIDATES.items() if path.exists()}
     out = plot_sample_efficiency(curves, PILOT / "c0_curves.png", reps=10, xlabel="frames",
-                                 title="cartpole_swingup, K = 2 (C0 + C2), seed 0: C0 return / 1000")
+                                 title="cartpole_swingup, seed 0, K = 2 (C0 + C2) unless named: C0 return / 1000")
     print(f"wrote {out.relative_to(REPO)} ({len(curves)} candidates)")
     return 0
 

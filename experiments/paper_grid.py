@@ -475,6 +475,8 @@ def write_section(args: argparse.Namespace, task: str, results: list[dict[str, A
     docs = args.results_repo / "docs"
     rel = out.relative_to(docs)
     values = train_values(args, task)
+    clip = (f"critic gradient norm clipped at {values['agent.critic_grad_clip']:g}" if values["agent.critic_grad_clip"]
+            else "no gradient clipping")
     table = "\n".join(f"| {s} | {p} | {o} | {w} |" for s, p, o, w in deviations(args, task))
     counts = ", ".join(f"{a}: {len(v)}" for a, v in per_algo.items())
     wanted = len(args.algos) * len(args.seeds)
@@ -495,8 +497,7 @@ Training: `train` over ROS with its own `sim` node, K = 2 observers C0 + C2 (tra
 {values['steps']} agent steps ({args.frames:,} frames), batch {values['batch_size']},
 {values['updates_per_step']:g} update(s) per step, {values['image_size']} px, {values['agent.num_filters']} filters,
 Adam {values['agent.lr']:g}, tau {values['agent.tau']:g}, {values['n_step']}-step returns, hidden
-{values['agent.hidden_dim']}, critic gradient norm clipped at {values['agent.critic_grad_clip'] or 'no value'}, beta the
-task's (cartpole: 1), {values['quality']} rendering, fp32.
+{values['agent.hidden_dim']}, {clip}, beta the task's (cartpole: 1), {values['quality']} rendering, fp32.
 Evaluation: `evaluate` on C0-C4, eval split, camera 0, {args.final_episodes} episodes per domain (seeds
 0-{args.final_episodes - 1}, the same for every run); IQM of normalized return with 95% stratified
 bootstrap intervals over runs, gaps by a paired bootstrap ({args.reps} reps).
