@@ -10,6 +10,7 @@ runs it refers to) and writes ``docs/results/cpu_pilot/c0_curves.png``; the tabl
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +28,15 @@ CANDIDATES = {
     "E erm": PILOT / "E-erm-seed0-eval.csv",
     "F vibr: b128, 2 upd/step, h1024, clip": PILOT / "F-vibr-seed0-eval.csv",
     "H: E with K = 1 (C0 only)": PILOT / "H-vibr-k1-seed0-eval.csv",
+    "J: E with tau 0.025": PILOT / "J-vibr-tau0.025-seed0-eval.csv",
+    "I: E at 84 px": PILOT / "I-vibr-84px-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
+
+
+# The same agent and settings as E from cartpole's state instead of pixels (experiments.state_control's output).
+STATE_CONTROL = {"E's agent from the state (no pixels)": PILOT / "state-control-seed0.log"}
 
 
 def c0_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -43,8 +50,16 @@ def c0_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return frames, np.array([[[np.mean(by_frames[x]) / 1000.0 for x in frames]]])
 
 
+def state_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The same for the JSON line that ends an ``experiments.state_control`` log."""
+    curve = json.loads(path.read_text().strip().splitlines()[-1])["curve"]
+    return (np.array([row["frames"] for row in curve]),
+            np.array([[[row["return"] / 1000.0 for row in curve]]]))
+
+
 def main() -> int:
     curves = {label: {"C0": c0_curve(path)} for label, path in CANDIDATES.items() if path.exists()}
+    curves |= {label: {"C0": state_curve(path)} for label, path in STATE_CONTROL.items() if path.exists()}
     out = plot_sample_efficiency(curves, PILOT / "c0_curves.png", reps=10, xlabel="frames",
                                  title="cartpole_swingup, seed 0, K = 2 (C0 + C2) unless named: C0 return / 1000")
     print(f"wrote {out.relative_to(REPO)} ({len(curves)} candidates)")

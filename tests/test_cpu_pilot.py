@@ -15,6 +15,15 @@ def test_the_c0_curve_is_the_mean_c0_return_per_evaluation_normalized(tmp_path):
     assert scores.shape == (1, 1, 2) and np.allclose(scores[0, 0], [0.2, 0.5])  # C2 is not C0's
 
 
+def test_the_state_curve_is_read_from_the_json_line_that_ends_the_log(tmp_path):
+    path = tmp_path / "state.log"
+    path.write_text('frames 10000 return 213.3\n{"curve": [{"frames": 10000, "return": 213.3}, '
+                    '{"frames": 20000, "return": 724.5}]}\n')
+    frames, scores = cpu_pilot.state_curve(path)
+    assert frames.tolist() == [10_000, 20_000] and np.allclose(scores[0, 0], [0.2133, 0.7245])
+
+
 def test_every_committed_candidate_file_is_found():
-    missing = [label for label, path in cpu_pilot.CANDIDATES.items() if not path.exists()]
+    files = {**cpu_pilot.CANDIDATES, **cpu_pilot.STATE_CONTROL}
+    missing = [label for label, path in files.items() if not path.exists()]
     assert not missing, missing

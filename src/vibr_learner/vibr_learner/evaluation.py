@@ -277,7 +277,10 @@ def plot_sample_efficiency(curves: Mapping[str, Mapping[str, tuple[np.ndarray, n
         ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}")  # no overlap
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("IQM (normalized return)")
-    axes[0][0].legend(fontsize=8)
+    if len(curves) > 4:  # many lines: the legend beside the panels, not over the curves
+        axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    else:
+        axes[0][0].legend(fontsize=8)
     if title:
         fig.suptitle(title, y=1.03)
     return save_figure(fig, path)
