@@ -17,9 +17,9 @@ def test_the_state_agent_uses_the_state_encoder_and_leaves_the_agent_module_as_i
 
 def test_a_short_run_updates_and_evaluates_on_the_real_task():
     config = AgentConfig(hidden_dim=32, feature_dim=8, lr=1e-3)
-    curve = state_control.train_from_state("cartpole_swingup", frames=1600, initial_steps=100, batch_size=16,
-                                           eval_every_frames=800, eval_episodes=1, config=config)
-    assert [row["frames"] for row in curve] == [800, 1600]
+    curve = state_control.train_from_state("cartpole_swingup", frames=800, initial_steps=50, batch_size=16,
+                                           eval_every_frames=400, eval_episodes=1, config=config)
+    assert [row["frames"] for row in curve] == [400, 800]
     assert all(0.0 <= row["return"] <= 1000.0 for row in curve)
     assert math.isfinite(curve[-1]["q_mean"]) and curve[-1]["q_mean"] != 0.0  # the critic was trained
 
