@@ -2,7 +2,7 @@
 perception that holds a pixel run on a plateau?
 
 The pilot's pixel runs of cartpole_swingup sit near C0 200-250 (the pole spinning:
-`experiments.cartpole_behaviour`). This trains the same VIBRSAC update (its critic, actor,
+`experiments.cartpole_behaviour`). This trains the same VIBRSAC update (`update_views`: its critic, actor,
 temperature and target phases, networks, initialisation and hyperparameters) from the
 physics state (dm_control's observation vector) through an encoder that only scales each
 state entry, at the task's action repeat, with the pixel runs' budget: uniform random actions
@@ -121,13 +121,10 @@ def train_from_state(task: str = "cartpole_swingup", frames: int = 30_000, seed:
                                   action=torch.as_tensor(actions[index]), reward=torch.as_tensor(rewards[index]),
                                   discount=torch.ones(batch_size), batch_size=batch_size, num_views=1,
                                   alpha=agent.log_alpha.detach().exp(), batch={})
-                metrics, conv = agent.update_critic(views)
-                _, log_prob = agent.update_actor(conv, views.alpha)
-                agent.update_temperature(log_prob)
-                agent.update_target()
+                metrics = agent.update_views(views)
         done_frames = (i + 1) * repeat
         if done_frames % eval_every_frames < repeat:
-            row = {"frames": done_frames, "return": evaluate(), "q_mean": float(metrics.get("q_mean", 0.0)),
+            row = {"frames": done_frames, "return": evaluate(), "q_mean": metrics.get("q_mean", 0.0),
                    "alpha": float(agent.log_alpha.detach().exp()), "wall_s": time.perf_counter() - start}
             curve.append(row)
             print(f"frames {row['frames']:7d}  return {row['return']:6.1f}  Q {row['q_mean']:6.1f}  "

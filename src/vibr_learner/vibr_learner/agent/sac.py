@@ -267,7 +267,10 @@ class VIBRSAC:
 
     def update(self, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
         """One gradient step of critic (and encoder), actor and temperature; then the EMA."""
-        views = self.augment(batch)
+        return self.update_views(self.augment(batch))
+
+    def update_views(self, views: Views) -> dict[str, float]:
+        """`update` on a batch already on the device (what `augment` makes of a sampled one)."""
         metrics, conv = self.update_critic(views)
         conv = conv[: views.batch_size // views.copies * views.num_views]  # the actor sees the first copy, as DrQ's
         actor_metrics, log_prob = self.update_actor(conv, views.alpha)
