@@ -31,6 +31,7 @@ CANDIDATES = {
     "J: E with tau 0.025": PILOT / "J-vibr-tau0.025-seed0-eval.csv",
     "I: E at 84 px": PILOT / "I-vibr-84px-seed0-eval.csv",
     "K: H with 32 filters": PILOT / "K-vibr-k1-32filters-seed0-eval.csv",
+    "M: E with lr 3e-4": PILOT / "M-vibr-lr3e-4-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
