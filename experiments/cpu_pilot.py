@@ -32,6 +32,7 @@ CANDIDATES = {
     "I: E at 84 px": PILOT / "I-vibr-84px-seed0-eval.csv",
     "K: H with 32 filters": PILOT / "K-vibr-k1-32filters-seed0-eval.csv",
     "M: E with lr 3e-4": PILOT / "M-vibr-lr3e-4-seed0-eval.csv",
+    "N: E at 84 px, 32 filters": PILOT / "N-vibr-84px-32filters-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
