@@ -33,6 +33,7 @@ CANDIDATES = {
     "K: H with 32 filters": PILOT / "K-vibr-k1-32filters-seed0-eval.csv",
     "M: E with lr 3e-4": PILOT / "M-vibr-lr3e-4-seed0-eval.csv",
     "N: E at 84 px, 32 filters": PILOT / "N-vibr-84px-32filters-seed0-eval.csv",
+    "O: K at run 8's commit": PILOT / "O-vibr-k1-32filters-7cc22fa-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
