@@ -34,6 +34,7 @@ CANDIDATES = {
     "M: E with lr 3e-4": PILOT / "M-vibr-lr3e-4-seed0-eval.csv",
     "N: E at 84 px, 32 filters": PILOT / "N-vibr-84px-32filters-seed0-eval.csv",
     "O: K at run 8's commit": PILOT / "O-vibr-k1-32filters-7cc22fa-seed0-eval.csv",
+    "P: K at batch 128": PILOT / "P-vibr-k1-32filters-b128-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
@@ -64,8 +65,12 @@ def state_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def main() -> int:
     curves = {label: {"C0": c0_curve(path)} for label, path in CANDIDATES.items() if path.exists()}
     curves |= {label: {"C0": state_curve(path)} for label, path in STATE_CONTROL.items() if path.exists()}
-    out = plot_sample_efficiency(curves, PILOT / "c0_curves.png", reps=10, xlabel="frames",
-                                 title="cartpole_swingup, seed 0, K = 2 (C0 + C2) unless named: C0 return / 1000")
+    import matplotlib
+
+    # More candidates than the default cycle's 10 colours: each its own.
+    with matplotlib.rc_context({"axes.prop_cycle": matplotlib.cycler(color=matplotlib.colormaps["tab20"].colors)}):
+        out = plot_sample_efficiency(curves, PILOT / "c0_curves.png", reps=10, xlabel="frames",
+                                     title="cartpole_swingup, seed 0, K = 2 (C0 + C2) unless named: C0 return / 1000")
     print(f"wrote {out.relative_to(REPO)} ({len(curves)} candidates)")
     return 0
 
