@@ -5,12 +5,14 @@ update and through the simulator's World, saved by each checkout, then compared.
 fp32, seed 0), runs five updates on seeded random batches of 64 and saves its initial and
 updated parameters and its losses; then it steps cartpole_swingup's World (C0, 64 px, standard
 rendering, episode seed 123) through 30 seeded random actions and saves the images, rewards and
-joint positions. Run it once with each checkout's environment (it imports only the installed
-packages, so an older checkout runs this file from here), then ``compare`` the two files:
+joint positions. Run it once with each checkout's environment, then ``compare`` the two files.
+It imports only the installed packages, and only names both checkouts have (hence its own
+batches, not ``benchmarks/update_speed.py``'s), so an older checkout runs this file from here:
 
-    (cd /work/old && source ros_ws/env.bash && python /work/main/experiments/code_equivalence.py probe old.npz)
-    (source ros_ws/env.bash && python -m experiments.code_equivalence probe new.npz)
-    python -m experiments.code_equivalence compare old.npz new.npz
+    git worktree add ../old 7cc22fa && ../old/ros_ws/setup
+    (cd ../old && source ros_ws/env.bash && python "$OLDPWD/experiments/code_equivalence.py" probe /tmp/old.npz)
+    (source ros_ws/env.bash && python -m experiments.code_equivalence probe /tmp/new.npz)
+    python -m experiments.code_equivalence compare /tmp/old.npz /tmp/new.npz
 """
 
 from __future__ import annotations
