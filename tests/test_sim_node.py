@@ -237,10 +237,21 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     client = client_factory(num_views=1)
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
-    wait_for(lambda: client.produced() - start >= 40, 60, "40 steps")
-    # The rate by the node's own stamps of the steps received (the test's timing does not enter).
-    steps = list(client.steps)
-    rate = (len(steps) - 1) / ((steps[-1].stamp_ns - steps[0].stamp_ns) / 1e9)
+
+    def span() -> tuple[int, int]:
+        """Steps and nanoseconds between the first and last complete step of the latest episode.
+        Best-effort images may drop on a loaded machine, so the rate is taken from step indices
+        over the node's own stamps (the test's timing does not enter), never from a count."""
+        steps = list(client.steps)
+        episode = [s for s in steps if s.info.episode_index == steps[-1].info.episode_index] if steps else []
+        if len(episode) < 2:
+            return 0, 0
+        return (episode[-1].info.step_index - episode[0].info.step_index,
+                episode[-1].stamp_ns - episode[0].stamp_ns)
+
+    wait_for(lambda: client.produced() - start >= 40 and span()[0] >= 10, 60, "40 steps, 10 of them complete")
+    indices, nanoseconds = span()
+    rate = indices / (nanoseconds / 1e9)
     assert 10.0 <= rate <= 22.0, rate  # never faster than 20 Hz; a loaded machine may slow it
     last = client.steps[-1]
     client.act(last, [1.0])
