@@ -35,6 +35,7 @@ CANDIDATES = {
     "N: E at 84 px, 32 filters": PILOT / "N-vibr-84px-32filters-seed0-eval.csv",
     "O: K at run 8's commit": PILOT / "O-vibr-k1-32filters-7cc22fa-seed0-eval.csv",
     "P: K at batch 128": PILOT / "P-vibr-k1-32filters-b128-seed0-eval.csv",
+    "R: P at K = 2 (C0 + C2)": PILOT / "R-vibr-32filters-b128-seed0-eval.csv",
     "run 8 vibr (84 px, 32 filters, b128)": RESULTS / "cartpole_swingup/vibr-seed0-eval.csv",
     "run 8 beta 0": RESULTS / "cartpole_swingup/drq-seed0-eval.csv",
 }
