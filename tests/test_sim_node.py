@@ -28,6 +28,21 @@ def _start(processes, ros_env, *params: str, namespace: str = ""):
     return processes.executable("vibr_sim", "sim", args, env=ros_env)
 
 
+def _most_received_episode(client: SimClient) -> list:
+    """The complete steps of the episode of which this subscriber got the most (best-effort
+    images drop on a loaded machine, or when the node runs free)."""
+    by_episode: dict[int, list] = {}
+    for step in list(client.steps):
+        by_episode.setdefault(step.info.episode_index, []).append(step)
+    return max(by_episode.values(), key=len, default=[])
+
+
+def _rate_by_stamps(steps: list) -> float:
+    """Steps per second by the node's own step indices and stamps: dropped steps and the
+    test's timing do not enter."""
+    return (steps[-1].info.step_index - steps[0].info.step_index) / ((steps[-1].stamp_ns - steps[0].stamp_ns) / 1e9)
+
+
 @pytest.fixture
 def client_factory(ros_env):
     clients = []
@@ -238,20 +253,12 @@ def test_realtime_mode_runs_at_its_rate_and_holds_the_action(processes, ros_env,
     client.wait_ready(alive=lambda: proc.poll() is None)
     start = client.produced()
 
-    def span() -> tuple[int, int]:
-        """Steps and nanoseconds between the first and last complete step of the latest episode.
-        Best-effort images may drop on a loaded machine, so the rate is taken from step indices
-        over the node's own stamps (the test's timing does not enter), never from a count."""
-        steps = list(client.steps)
-        episode = [s for s in steps if s.info.episode_index == steps[-1].info.episode_index] if steps else []
-        if len(episode) < 2:
-            return 0, 0
-        return (episode[-1].info.step_index - episode[0].info.step_index,
-                episode[-1].stamp_ns - episode[0].stamp_ns)
+    def indices() -> int:
+        steps = _most_received_episode(client)
+        return steps[-1].info.step_index - steps[0].info.step_index if steps else 0
 
-    wait_for(lambda: client.produced() - start >= 40 and span()[0] >= 10, 60, "40 steps, 10 of them complete")
-    indices, nanoseconds = span()
-    rate = indices / (nanoseconds / 1e9)
+    wait_for(lambda: client.produced() - start >= 40 and indices() >= 10, 60, "40 steps, 10 of them complete")
+    rate = _rate_by_stamps(_most_received_episode(client))
     assert 10.0 <= rate <= 22.0, rate  # never faster than 20 Hz; a loaded machine may slow it
     last = client.steps[-1]
     client.act(last, [1.0])
@@ -289,12 +296,9 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     wait_for(lambda: client.produced() - start >= 100, 60, "100 steps")
     # As fast as it goes (batches of ~10 ms; ~300/s when idle), by the node's own step indices
     # and stamps: far above any rate it would be held to (the task's 12.5 Hz).
-    by_episode: dict[int, list] = {}
-    for step in list(client.steps):
-        by_episode.setdefault(step.info.episode_index, []).append(step)
-    steps = max(by_episode.values(), key=len)  # the episode of which this subscriber got the most
-    assert len(steps) >= 2, {e: len(v) for e, v in by_episode.items()}
-    rate = (steps[-1].info.step_index - steps[0].info.step_index) / ((steps[-1].stamp_ns - steps[0].stamp_ns) / 1e9)
+    steps = _most_received_episode(client)
+    assert len(steps) >= 2, len(steps)
+    rate = _rate_by_stamps(steps)
     assert rate > 25.0, rate
     # Running free, the node outpaces this Python subscriber, which drops best-effort images:
     # check the new episode through step_info.
