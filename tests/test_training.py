@@ -220,6 +220,17 @@ def test_a_finished_run_continued_for_more_steps_does_not_evaluate_its_last_step
     assert sorted({int(r["step"]) for r in run2.eval_log.rows()}) == [160, 300]
 
 
+def test_a_finished_run_continued_evaluates_a_whole_interval_after_its_final_evaluation(world, tmp_path):
+    """Its last periodic evaluation (250) left the next due at 380; the final one (260) moves it to 390."""
+    config = dict(eval_every=130, checkpoint_every=130, agent={"hidden_dim": 64})
+    Trainer(tiny(steps=260, **config), [world], RunDir(tmp_path / "run")).train()
+    run = RunDir(tmp_path / "run")
+    trainer = Trainer(tiny(steps=600, **config), [world], run)
+    assert trainer.restore() == 260
+    trainer.train()  # episodes end at 385 (< 390: no evaluation), 510, 600
+    assert sorted({int(r["step"]) for r in run.eval_log.rows()}) == [250, 260, 510, 600]
+
+
 class StopDuringStep:
     """The world, except that its step call number ``at`` never answers: the trainer is asked to
     stop while that step is computed and the step times out, as under SIGTERM over ROS."""

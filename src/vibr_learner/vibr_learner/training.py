@@ -457,10 +457,12 @@ class Trainer:
             self.last_eval = dict(state.get("last_eval", {}))
             self.run.rewind(step)
             # An evaluation logged after this checkpoint at its step (the final one of a finished
-            # run, or one at a step that was also a checkpoint's) is not run again.
+            # run, or one at a step that was also a checkpoint's) is not run again, and the next
+            # one is due a whole interval after it, not at the schedule it ended early.
             last_eval = self._last_eval_step()
-            if last_eval is not None and last_eval >= self.state.next_eval:
-                self.state.next_eval = last_eval + (self.config.eval_every or self.config.steps)
+            if last_eval is not None:
+                self.state.next_eval = max(self.state.next_eval,
+                                           last_eval + (self.config.eval_every or self.config.steps))
             self._resumed_from = step
             self.log(f"resumed from step {step} ({self.state.updates} updates, replay {len(replay)} transitions)")
             return step
