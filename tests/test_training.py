@@ -223,7 +223,9 @@ def test_a_finished_run_continued_for_more_steps_does_not_evaluate_its_last_step
 def test_a_finished_run_continued_evaluates_a_whole_interval_after_its_final_evaluation(world, tmp_path):
     """Its last periodic evaluation (250) left the next due at 380; the final one (260) moves it to 390."""
     config = dict(eval_every=130, checkpoint_every=130, agent={"hidden_dim": 64})
-    Trainer(tiny(steps=260, **config), [world], RunDir(tmp_path / "run")).train()
+    first = RunDir(tmp_path / "run")
+    Trainer(tiny(steps=260, **config), [world], first).train()
+    first.close()
     run = RunDir(tmp_path / "run")
     trainer = Trainer(tiny(steps=600, **config), [world], run)
     assert trainer.restore() == 260
