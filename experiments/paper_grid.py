@@ -85,16 +85,12 @@ SCALES: dict[str, dict[str, Any]] = {
 CPU_REASONS = {
     "image_size": "the conv stack's cost falls with the image's area (the pilot's update times)",
     "agent.num_filters": "the stride-1 convs' cost falls with the square of their width (the pilot's update times)",
-    "batch_size": "an update's cost falls with the batch; batch 128 was the pilot's slower candidate",
+    "batch_size": "an update's cost falls with the batch (102 against 180 ms at 64 px, 16 filters, K = 2); at "
+                  "16 filters batch 128 left the plateau no sooner (the pilot's F)",
     "agent.lr": "DrQ's and RAD's for 100k-frame budgets; the paper's 3e-4 is for 500k steps",
     "agent.tau": "DrQ's and DrQ-v2's; at 5e-3 the critic's Q rises at the EMA's pace, too slowly for "
                  "12.5k updates (docs/results.md, the earlier runs)",
-    "updates_per_step": "at equal samples per frame, 2 updates of batch 128 reached C0 648 at 100k frames and 1 "
-                        "update of batch 256 C0 408 (docs/results.md, the earlier runs 7 and 8)",
-    "agent.hidden_dim": "DrQ's and RAD's 1024; at 512 the critic's second layer had 77% dead ReLUs and a Q spread "
-                        "over actions of 3.4 at Q 147 (the 64 px run at 512, experiments/critic_health.py)",
-    "agent.critic_grad_clip": "without it the critic collapsed at 61k frames (earlier run 3); 100 is its median "
-                              "gradient norm",
+    "n_step": "DrQ-v2's 3-step return: the reward reaches the swing-up's early states in fewer updates",
     "initial_steps": "DrQ's 1000 random steps for 100k frames",
 }
 # A niced grid on a shared machine can wait seconds for the CPU; a step is given up only after this.

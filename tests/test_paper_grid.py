@@ -55,7 +55,7 @@ def test_the_cpu_scale_is_the_cpu_preset_of_train(tmp_path):
     config_file.write_text(yaml.safe_dump(nest(values)))
     config = parse_args(["--config", str(config_file)]).resolve(cuda_available=False)
     assert (config.image_size, config.agent.num_filters, config.agent.lr, config.n_step, config.quality) == (
-        64, 16, 1e-3, 1, "standard")
+        64, 16, 1e-3, 3, "standard")
 
 
 def test_print_commands_writes_configs_train_reads_back(tmp_path, capsys):

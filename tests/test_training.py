@@ -348,7 +348,7 @@ def test_the_cpu_preset_sets_its_scale_where_no_parameter_is_given(tmp_path):
     assert (paper.image_size, paper.agent.num_filters, paper.agent.lr, paper.n_step) == (84, 32, 3e-4, 1)
     # The paper's values given explicitly are kept, though they equal the defaults.
     given = parse_args(["--image-size", "84", "--agent.lr", "3e-4"]).resolve(cuda_available=False)
-    assert (given.image_size, given.agent.lr, given.agent.num_filters, given.agent.hidden_dim) == (84, 3e-4, 16, 1024)
+    assert (given.image_size, given.agent.lr, given.agent.num_filters, given.n_step) == (84, 3e-4, 16, 3)
     run = RunDir(tmp_path / "run")
     run.save_config(TrainConfig(preset="paper").resolve(cuda_available=False))
     run.close()
@@ -375,8 +375,8 @@ def test_help_lists_every_parameter_with_its_default():
     text = build_parser().format_help()
     for name in FIELD_NAMES:
         assert "--" + name.replace("_", "-") in text
-    hidden = "(paper: 512; DrQ uses 1024) (default: 512; presets cpu and smoke: 1024)"  # --agent.hidden-dim
-    assert hidden in " ".join(text.split())
+    n_step = "(paper: 1; DrQ-v2 uses 3) (default: 1; presets cpu and smoke: 3)"  # --n-step
+    assert n_step in " ".join(text.split())
     assert "cpu: 12500, smoke: 1000, paper: 525000" in " ".join(text.split())
     assert "cpu: 0.0, smoke: 300.0, paper: 0.0" in " ".join(text.split())  # the training time limits
 

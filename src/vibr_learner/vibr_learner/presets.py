@@ -10,20 +10,20 @@ from typing import Any
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
 
-# The CPU scale: what a 2-core CPU trains in about an hour, K = 2 (docs/results.md, "A CPU
+# The CPU scale: what a 2-core CPU trains in well under an hour, K = 2 (docs/results.md, "A CPU
 # scale", has the pilot that chose it and each departure from the paper with its measured reason).
 # Beyond the budget it sets the image size, the conv filters, the learning rate, the target's EMA
-# rate, the heads' width and the critic's gradient clipping; a parameter given explicitly (flag,
-# YAML, ROS) always wins.
+# rate and the n-step return; a parameter given explicitly (flag, YAML, ROS) always wins.
 CPU_SCALE: dict[str, Any] = {"image_size": 64, "agent.num_filters": 16, "agent.lr": 1e-3, "agent.tau": 0.01,
-                             "agent.hidden_dim": 1024, "agent.critic_grad_clip": 100.0}
-# cpu: cartpole_swingup's 100k frames at that scale; the aim, a policy that swings up (C0 >= 600), is
-# not met yet (its runs, and the former scale's, plateau near C0 200-250: docs/results.md).
+                             "n_step": 3}
+# cpu: cartpole_swingup's 100k frames at that scale, the cheapest the pilot tried. Its aim, a policy
+# that swings up (C0 >= 600), is not met: at K = 2 no scale the pilot could afford on a 2-core CPU
+# left the plateau near C0 200-370 where the pole spins (docs/results.md).
 # smoke: the same scale, a budget of minutes that runs the whole pipeline and learns nothing.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps); the scale is the defaults, the paper's.
 PRESETS: dict[str, dict[str, Any]] = {
-    "cpu": {"steps": 12_500, "initial_steps": 1000, "updates_per_step": 2.0, "batch_size": 64,
+    "cpu": {"steps": 12_500, "initial_steps": 1000, "updates_per_step": 1.0, "batch_size": 64,
             "replay_capacity": 100_000, "eval_every": 2500, "eval_episodes": 5, "checkpoint_every": 1250,
             "time_limit_s": 0.0, **CPU_SCALE},
     "smoke": {"steps": 1000, "initial_steps": 500, "updates_per_step": 0.25, "batch_size": 32,
