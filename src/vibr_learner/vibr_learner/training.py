@@ -114,7 +114,7 @@ class Trainer:
                                       frame_shape=(config.image_size, config.image_size, 3),
                                       action_dim=self.action_dim, frame_stack=config.frame_stack,
                                       seed=config.seed)
-        self.state = LoopState(next_eval=config.eval_every or config.steps, next_checkpoint=config.checkpoint_every)
+        self.state = LoopState(next_eval=self._eval_interval, next_checkpoint=config.checkpoint_every)
         self.rng = np.random.default_rng(config.seed)
         self._stop = False
         self._time_up = False
@@ -146,6 +146,11 @@ class Trainer:
             self._time_up = True
             self.log(f"time limit of {limit:.0f} s reached at step {self.state.step}: finishing")
         return self._time_up
+
+    @property
+    def _eval_interval(self) -> int:
+        """Agent steps between evaluations; ``eval_every`` 0 evaluates once, at the end."""
+        return self.config.eval_every or self.config.steps
 
     def _live(self) -> list[Stream]:
         return [s for s in self.streams if s.live]
@@ -184,7 +189,7 @@ class Trainer:
                     self.checkpoint()
                 if self._eval_due and self.state.step >= self.state.next_eval and not self._finished():
                     self.evaluate()
-                    self.state.next_eval = self.state.step + (cfg.eval_every or cfg.steps)
+                    self.state.next_eval = self.state.step + self._eval_interval
                 self._eval_due = False
             loop_s, loop_cpu_s = time.monotonic() - self._started, time.process_time() - started_cpu
             for stream in self._live():  # the episodes cut by the end of training, with what they got
@@ -461,8 +466,7 @@ class Trainer:
             # one is due a whole interval after it, not at the schedule it ended early.
             last_eval = self._last_eval_step()
             if last_eval is not None:
-                self.state.next_eval = max(self.state.next_eval,
-                                           last_eval + (self.config.eval_every or self.config.steps))
+                self.state.next_eval = max(self.state.next_eval, last_eval + self._eval_interval)
             self._resumed_from = step
             self.log(f"resumed from step {step} ({self.state.updates} updates, replay {len(replay)} transitions)")
             return step
