@@ -22,7 +22,7 @@ RESULTS = REPO / "docs" / "results"
 PILOT = RESULTS / "cpu_pilot"
 # label -> eval.csv (steps of 8 frames; returns of 5 episodes per evaluation, 10 at the end).
 CANDIDATES = {
-    "A: b64, 1 upd/step, h512, 3-step": RESULTS / "paper_grid/cpu-b64-utd1-h512/cartpole_swingup/runs/vibr-seed0"
+    "A: b64, 1 upd/step, h512, 3-step": RESULTS / "paper_grid/cpu/cartpole_swingup/runs/vibr-seed0"
                                                   / "eval.csv",
     "E vibr: b64, 2 upd/step, h1024, clip": PILOT / "E-vibr-seed0-eval.csv",
     "E erm": PILOT / "E-erm-seed0-eval.csv",
