@@ -7,7 +7,7 @@ task in ``docs/results.md``, its tables, verdicts and figures are built from tho
 files alone, so a replaced machine loses at most the run in flight.
 
 Two scales (``--scale``): ``cpu`` (the default: the ``cpu`` preset of ``train``, a run in about
-an hour on a 2-core CPU) and ``paper`` (the paper's table of appendix F, ``PAPER``; GPU
+31 minutes on a 2-core CPU) and ``paper`` (the paper's table of appendix F, ``PAPER``; GPU
 work). The deviations of each from the paper are in ``deviations()`` and in the results section.
 The grid is resumable as a whole: run it again after a crash, a reboot or ``kill`` and every run
 whose results are there is skipped, every started one continues from its last checkpoint
@@ -561,7 +561,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--scale", default="cpu", choices=tuple(SCALES),
-                        help="cpu: train's cpu preset (a run in about an hour on 2 cores); paper: table F")
+                        help="cpu: train's cpu preset (a run in about 31 minutes on 2 cores); paper: table F")
     parser.add_argument("--tasks", nargs="+", default=["cartpole_swingup"])
     parser.add_argument("--algos", nargs="+", default=["vibr", "erm", "drq"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])

@@ -9,7 +9,7 @@
 # Presets: cpu: steps=12500, initial_steps=1000, updates_per_step=1.0, batch_size=64, replay_capacity=100000, eval_every=2500, eval_episodes=5, checkpoint_every=1250, time_limit_s=0.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; smoke: steps=1000, initial_steps=500, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=0, eval_episodes=1, checkpoint_every=500, time_limit_s=300.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
 /**:
   ros__parameters:
-    preset: auto  # budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, about an hour on 2 cores; does not swing up yet), smoke (that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise) (auto | cpu | smoke | paper)
+    preset: auto  # budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, about 31 minutes on 2 cores; does not swing up), smoke (that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise) (auto | cpu | smoke | paper)
     task: cartpole_swingup  # task: a DCS task, any dm_control suite task (domain_task), or a plug-in entry point package.module:factory or path/file.py:factory (docs/own_robot.md)
     observers: [C0, C2]  # curriculum domain of each training observer (K = their number)
     cameras: ['0']  # MuJoCo camera of each training observer, by name or index (one value applies to all): the own simulators' cameras; attached simulators have their own

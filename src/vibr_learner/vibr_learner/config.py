@@ -36,7 +36,7 @@ class TrainConfig:
     YAML_HEADER: ClassVar[str]  # of config/train.yaml, below
 
     preset: str = param("auto", "budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, "
-                        "about an hour on 2 cores; does not swing up yet), smoke (that scale, minutes, learns "
+                        "about 31 minutes on 2 cores; does not swing up), smoke (that scale, minutes, learns "
                         "nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise)",
                         choices=("auto", "cpu", "smoke", "paper"))
     task: str = param("cartpole_swingup", "task: a DCS task, any dm_control suite task (domain_task), or a plug-in "
