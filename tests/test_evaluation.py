@@ -196,6 +196,20 @@ def test_score_matrices_group_by_algo_and_task():
         evaluate_cli.score_matrices(runs[:3], ["C0"])
 
 
+def test_evaluations_of_a_run_resumed_off_schedule_are_paired_with_the_others():
+    # A run resumed at step 567 by an older train evaluated at 2567, 5067, ...: each is the
+    # others' 2500, 5000, ... (within half an interval), not a missing point of the curve.
+    on, off = [2500, 5000, 7500, 10000, 12500], [2567, 5067, 7567, 10067, 12500]
+    points, matched = evaluate_cli.aligned_evaluations([on, on, on, off])
+    assert points == on and matched == [on, on, on, off]
+    points, matched = evaluate_cli.aligned_evaluations([off, on])
+    assert points == [2533, 5033, 7533, 10033, 12500] and matched == [off, on]
+    # An evaluation that some run did not make (none within half an interval) is left out.
+    points, matched = evaluate_cli.aligned_evaluations([[1000, 2000, 3000], [1000, 3000]])
+    assert points == [1000, 3000] and matched == [[1000, 3000], [1000, 3000]]
+    assert evaluate_cli.aligned_evaluations([[5], []]) == ([], [[], []])
+
+
 def test_evaluate_two_runs_end_to_end(tmp_path, processes):
     # A run directory (policy.pt + the evaluations its training logged) and two policy files.
     run = RunDir(tmp_path / "run_vibr_0")

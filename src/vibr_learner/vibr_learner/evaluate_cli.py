@@ -144,10 +144,32 @@ def score_matrices(runs: Sequence[RunResult], domains: Sequence[str]) -> dict[st
     return matrices
 
 
+def aligned_evaluations(schedules: Sequence[Sequence[int]]) -> tuple[list[int], list[list[int]]]:
+    """The evaluations that every run made, paired across runs: (the step each is shown at, and
+    per run the step of its own evaluation there).
+
+    Runs evaluate on one schedule, but a run resumed by an older ``train`` evaluated at offsets
+    from its resume step (2567, 5067, ... beside 2500, 5000, ...): an evaluation of each run
+    within half of the shortest interval between one run's evaluations of a point counts as that
+    point, shown at the median of their steps."""
+    if not schedules or not all(schedules):
+        return [], [[] for _ in schedules]
+    gaps = [b - a for s in schedules for a, b in zip(s, s[1:])]
+    tolerance = min(gaps) / 2 if gaps else 0.0
+    points, matched = [], [[] for _ in schedules]
+    for step in schedules[0]:
+        own = [min(s, key=lambda x: abs(x - step)) for s in schedules]
+        if all(abs(x - step) < tolerance or x == step for x in own):
+            points.append(int(np.median(own)))
+            for run, x in zip(matched, own):
+                run.append(x)
+    return points, matched
+
+
 def training_curves(runs: Sequence[RunResult]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
     """Sample-efficiency data from the run directories' ``eval.csv``:
-    ``{algo: {domain: (steps [P], scores [runs, tasks, P])}}`` over the steps every run of the
-    algo evaluated at (mean normalized return per step)."""
+    ``{algo: {domain: (steps [P], scores [runs, tasks, P])}}`` over the evaluations every run of
+    the algo made (mean normalized return per evaluation; `aligned_evaluations` pairs them)."""
     per_run: dict[str, dict[str, list[tuple[str, dict[int, float]]]]] = defaultdict(lambda: defaultdict(list))
     for run in runs:
         log = Path(run.source) / EVAL_LOG
@@ -162,14 +184,13 @@ def training_curves(runs: Sequence[RunResult]) -> dict[str, dict[str, tuple[np.n
     curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     for algo, by_domain in per_run.items():
         for domain, entries in by_domain.items():
-            steps = sorted(set.intersection(*(set(m) for _, m in entries)))
-            by_task: dict[str, list[dict[int, float]]] = defaultdict(list)
-            for task, means in entries:
-                by_task[task].append(means)
+            steps, matched = aligned_evaluations([sorted(m) for _, m in entries])
+            by_task: dict[str, list[list[float]]] = defaultdict(list)
+            for (task, means), own in zip(entries, matched):
+                by_task[task].append([means[s] for s in own])
             if not steps or len({len(v) for v in by_task.values()}) != 1:
-                continue  # no common steps, or unequal runs per task: no stratified curve
-            tasks = sorted(by_task)
-            scores = np.array([[[m[s] for s in steps] for m in by_task[t]] for t in tasks])  # [tasks, runs, P]
+                continue  # no common evaluations, or unequal runs per task: no stratified curve
+            scores = np.array([by_task[t] for t in sorted(by_task)])  # [tasks, runs, P]
             curves.setdefault(algo, {})[domain] = (np.array(steps), scores.transpose(1, 0, 2))
     return curves
 
