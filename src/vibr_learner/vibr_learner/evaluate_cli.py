@@ -149,9 +149,9 @@ def aligned_evaluations(schedules: Sequence[Sequence[int]]) -> tuple[list[int], 
     per run the step of its own evaluation there).
 
     Runs evaluate on one schedule, but a run resumed by an older ``train`` evaluated at offsets
-    from its resume step (2567, 5067, ... beside 2500, 5000, ...): an evaluation of each run
-    within half of the shortest interval between one run's evaluations of a point counts as that
-    point, shown at the median of their steps."""
+    from its resume step (2567, 5067, ... beside 2500, 5000, ...). Each run's evaluation nearest a
+    point of the first run's schedule counts as that point if every run has one within half the
+    shortest interval between two evaluations of a run; the point is shown at their median step."""
     if not schedules or not all(schedules):
         return [], [[] for _ in schedules]
     gaps = [b - a for s in schedules for a, b in zip(s, s[1:])]
