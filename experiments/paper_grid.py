@@ -381,14 +381,14 @@ def commit(repo: Path, paths: list[Path], message: str) -> None:
 
 # --- the results section, from the recorded files alone -------------------------------------
 def load_results(args: argparse.Namespace, task: str) -> list[dict[str, Any]]:
-    """Every recorded run of ``task`` at this scale whose algo and seed are in the grid."""
-    results = []
-    for path in sorted((results_dir(args, task) / "runs").glob(f"*/{RESULT}")):
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if data["algo"] in args.algos and data["seed"] in args.seeds:
-            results.append({**data, "dir": path.parent})
-    order = {algo: i for i, algo in enumerate(args.algos)}
-    return sorted(results, key=lambda r: (order[r["algo"]], r["seed"]))
+    """Every recorded run of ``task`` at this scale, the grid's algos first: a grid of further
+    algos (``--algos fm curl``) adds to the section instead of replacing the comparison."""
+    from vibr_learner.agent.objectives import OBJECTIVES
+
+    results = [{**json.loads(path.read_text(encoding="utf-8")), "dir": path.parent}
+               for path in sorted((results_dir(args, task) / "runs").glob(f"*/{RESULT}"))]
+    order = {algo: i for i, algo in enumerate(dict.fromkeys([*args.algos, *OBJECTIVES]))}
+    return sorted(results, key=lambda r: (order.get(r["algo"], len(order)), r["algo"], r["seed"]))
 
 
 def report(args: argparse.Namespace, task: str) -> list[Path]:
@@ -462,12 +462,17 @@ def write_section(args: argparse.Namespace, task: str, results: list[dict[str, A
     estimates = {algo: {metric: {d: ev.Estimate(**{k: float("nan") if v is None else v for k, v in e.items()})
                                  for d, e in by_domain.items()} for metric, by_domain in s.items()}
                  for algo, s in summary["summary"].items()}
-    fewest = min(len(v) for v in per_algo.values())
-    verdicts = [ev.separation(estimates, "vibr", metric, ev.AGGREGATE) for metric in ("iqm", "gap")
-                if "vibr" in estimates and ev.AGGREGATE in estimates["vibr"][metric] and len(estimates) > 1
-                and fewest > 1]
-    no_verdict = ("Not yet: an algo has a single recorded run, whose interval is a point; a verdict needs two "
-                  "runs of each (the paper has four)." if fewest < 2 else "vibr is the only algo recorded.")
+    # A single run's interval is a point: no verdict for or against an algo with one run.
+    judged = {algo: e for algo, e in estimates.items() if len(per_algo.get(algo, ())) > 1}
+    verdicts = [ev.separation(judged, "vibr", metric, ev.AGGREGATE) for metric in ("iqm", "gap")
+                if "vibr" in judged and ev.AGGREGATE in judged["vibr"][metric] and len(judged) > 1]
+    single = [algo for algo, runs in per_algo.items() if len(runs) == 1]
+    no_verdict = ("Not yet: vibr has a single recorded run, whose interval is a point; a verdict needs two runs "
+                  "(the paper has four)." if "vibr" in single else "Not yet: no baseline has two recorded runs."
+                  if "vibr" in per_algo else "vibr is not recorded.")
+    verdict = " ".join(v for v in verdicts if v) or no_verdict
+    if single and "vibr" not in single:
+        verdict += f" No verdict against {', '.join(a for a in single)}: a single recorded run each."
     docs = args.results_repo / "docs"
     rel = out.relative_to(docs)
     values = train_values(args, task)
@@ -475,19 +480,25 @@ def write_section(args: argparse.Namespace, task: str, results: list[dict[str, A
             else "no gradient clipping")
     table = "\n".join(f"| {s} | {p} | {o} | {w} |" for s, p, o, w in deviations(args, task))
     counts = ", ".join(f"{a}: {len(v)}" for a, v in per_algo.items())
-    wanted = len(args.algos) * len(args.seeds)
-    complete = "" if len(results) == wanted else (
-        f"\n**Incomplete: {len(results)} of the grid's {wanted} runs are recorded**; the figures below are "
-        "of those. The grid resumes where it stopped.\n")
+    wanted = {f"{a}-seed{s}" for a in args.algos for s in args.seeds}
+    have = wanted & {f"{r['algo']}-seed{r['seed']}" for r in results}
+    complete = "" if have == wanted else (
+        f"\n**Incomplete: {len(have)} of the grid's {len(wanted)} runs are recorded**; the figures below are "
+        "of the recorded runs. The grid resumes where it stopped.\n")
+    others = {a: sorted(r["seed"] for r in results if r["algo"] == a) for a in per_algo if a not in args.algos}
+    beside = ("\nAlso recorded, at the same settings by the same command with other `--algos` and `--seeds`: "
+              + "; ".join(f"{a} seeds {', '.join(map(str, s))}" for a, s in others.items()) + ".") if others else ""
     c0 = [statistics.fmean(r["evaluation"]["returns"]["C0"]) for r in results if r["algo"] == "vibr"]
     swing = (f"vibr's final C0 return is at least 600 in {sum(v >= 600 for v in c0)} of its {len(c0)} recorded "
              f"runs ({', '.join(f'{v:.0f}' for v in c0)}).") if c0 else ""
-    body = f"""## {task}: vibr, erm and drq over seeds at the {args.scale} scale (the paper's comparison)
+    algos = list(per_algo)
+    named = ", ".join(algos[:-1]) + f" and {algos[-1]}" if len(algos) > 1 else algos[0]
+    body = f"""## {task}: {named} over seeds at the {args.scale} scale (the paper's comparison)
 
 Command: `source ros_ws/env.bash && python -m experiments.paper_grid --scale {args.scale} --tasks {task}
 --algos {' '.join(args.algos)} --seeds {' '.join(map(str, args.seeds))} --frames {args.frames} --commit`
 (resumable; each run's result is committed as it ends, under `docs/{rel}/runs/`; this section is
-rebuilt from those files by `python -m experiments.paper_grid --scale {args.scale} --report`).
+rebuilt from those files by `python -m experiments.paper_grid --scale {args.scale} --report`).{beside}
 Recorded runs per algo: {counts}. Machines, commits and times per run: the table below.
 Training: `train` over ROS with its own `sim` node, K = 2 observers C0 + C2 (train split),
 {values['steps']} agent steps ({args.frames:,} frames), batch {values['batch_size']},
@@ -513,7 +524,7 @@ mean return of its random-action training episodes):
 
 {(out / 'summary.md').read_text(encoding='utf-8')}
 
-**Do the intervals separate vibr from the baselines over C1-C4?** {' '.join(verdicts) or no_verdict}
+**Do the intervals separate vibr from the baselines over C1-C4?** {verdict}
 
 ![curriculum]({rel}/curriculum.png)
 ![sample efficiency]({rel}/sample_efficiency.png)

@@ -171,7 +171,39 @@ def test_the_section_is_rebuilt_from_the_recorded_files_alone(tmp_path):
         (out / "runs" / f"drq-seed{seed}" / paper_grid.RESULT).unlink(missing_ok=True)
     paper_grid.report(args, "cartpole_swingup")
     section = (tmp_path / "docs" / "results.md").read_text()
-    assert "Not yet: an algo has a single recorded run" in section and "higher than" not in section
+    assert "No verdict against drq: a single recorded run" in section and "than drq's" not in section
+    assert "higher than erm's" in section  # erm has its three
+    for seed in (1, 2):
+        (out / "runs" / f"vibr-seed{seed}" / paper_grid.RESULT).unlink()
+    paper_grid.report(args, "cartpole_swingup")
+    section = (tmp_path / "docs" / "results.md").read_text()
+    assert "Not yet: vibr has a single recorded run" in section and "higher than" not in section
+
+
+def test_a_grid_of_further_algos_adds_to_the_section_and_keeps_the_comparison(tmp_path):
+    """The issue's fm, curl, spr and dbc run as a grid of their own (``--algos fm curl``); the
+    section it rebuilds keeps every recorded run of the comparison beside its own."""
+    base = ("--runs", str(tmp_path / "gone"), "--results-repo", str(tmp_path), "--reps", "50")
+    comparison = _args(*base, "--seeds", "0", "1")
+    further = _args(*base, "--seeds", "0", "1", "--algos", "fm", "curl")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results.md").write_text("# Results\n")
+    for run in paper_grid.grid(comparison) + paper_grid.grid(further)[:1]:  # fm seed 0 only, so far
+        write_result(comparison, run, {d: [700.0 - 100 * i + 50 * (run.algo == "vibr") + run.seed] * 3
+                                       for i, d in enumerate(paper_grid.DOMAINS)})
+    paper_grid.report(further, "cartpole_swingup")
+    out = paper_grid.results_dir(further, "cartpole_swingup")
+    assert json.loads((out / "grid.json").read_text())["runs_per_algo"] == {
+        "fm": ["fm-seed0"], "vibr": ["vibr-seed0", "vibr-seed1"], "erm": ["erm-seed0", "erm-seed1"],
+        "drq": ["drq-seed0", "drq-seed1"]}
+    section = (tmp_path / "docs" / "results.md").read_text()
+    assert "Incomplete: 1 of the grid's 4 runs" in section
+    assert "other `--algos` and `--seeds`: vibr seeds 0, 1; erm seeds 0, 1; drq seeds 0, 1." in section
+    assert "| vibr-seed1 |" in section and "| fm-seed0 |" in section
+    assert "than erm's" in section and "No verdict against fm" in section
+    paper_grid.report(comparison, "cartpole_swingup")
+    section = (tmp_path / "docs" / "results.md").read_text()
+    assert "Incomplete" not in section and "other `--algos` and `--seeds`: fm seeds 0." in section
 
 
 def test_commit_commits_exactly_the_files_it_is_given(tmp_path):
