@@ -472,7 +472,8 @@ def write_section(args: argparse.Namespace, task: str, results: list[dict[str, A
                   if "vibr" in per_algo else "vibr is not recorded.")
     verdict = " ".join(v for v in verdicts if v) or no_verdict
     if single and "vibr" not in single:
-        verdict += f" No verdict against {', '.join(a for a in single)}: a single recorded run each."
+        verdict += (f" No verdict against {', '.join(single)}: "
+                    + ("a single recorded run each." if len(single) > 1 else "a single recorded run."))
     docs = args.results_repo / "docs"
     rel = out.relative_to(docs)
     values = train_values(args, task)
@@ -486,8 +487,9 @@ def write_section(args: argparse.Namespace, task: str, results: list[dict[str, A
         f"\n**Incomplete: {len(have)} of the grid's {len(wanted)} runs are recorded**; the figures below are "
         "of the recorded runs. The grid resumes where it stopped.\n")
     others = {a: sorted(r["seed"] for r in results if r["algo"] == a) for a in per_algo if a not in args.algos}
+    seeds = "; ".join(f"{a} seed{'s' * (len(s) > 1)} {', '.join(map(str, s))}" for a, s in others.items())
     beside = ("\nAlso recorded, at the same settings by the same command with other `--algos` and `--seeds`: "
-              + "; ".join(f"{a} seeds {', '.join(map(str, s))}" for a, s in others.items()) + ".") if others else ""
+              f"{seeds}.") if others else ""
     c0 = [statistics.fmean(r["evaluation"]["returns"]["C0"]) for r in results if r["algo"] == "vibr"]
     swing = (f"vibr's final C0 return is at least 600 in {sum(v >= 600 for v in c0)} of its {len(c0)} recorded "
              f"runs ({', '.join(f'{v:.0f}' for v in c0)}).") if c0 else ""

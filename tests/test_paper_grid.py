@@ -171,7 +171,7 @@ def test_the_section_is_rebuilt_from_the_recorded_files_alone(tmp_path):
         (out / "runs" / f"drq-seed{seed}" / paper_grid.RESULT).unlink(missing_ok=True)
     paper_grid.report(args, "cartpole_swingup")
     section = (tmp_path / "docs" / "results.md").read_text()
-    assert "No verdict against drq: a single recorded run" in section and "than drq's" not in section
+    assert "No verdict against drq: a single recorded run." in section and "than drq's" not in section
     assert "higher than erm's" in section  # erm has its three
     for seed in (1, 2):
         (out / "runs" / f"vibr-seed{seed}" / paper_grid.RESULT).unlink()
@@ -203,7 +203,7 @@ def test_a_grid_of_further_algos_adds_to_the_section_and_keeps_the_comparison(tm
     assert "than erm's" in section and "No verdict against fm" in section
     paper_grid.report(comparison, "cartpole_swingup")
     section = (tmp_path / "docs" / "results.md").read_text()
-    assert "Incomplete" not in section and "other `--algos` and `--seeds`: fm seeds 0." in section
+    assert "Incomplete" not in section and "other `--algos` and `--seeds`: fm seed 0." in section
 
 
 def test_commit_commits_exactly_the_files_it_is_given(tmp_path):
