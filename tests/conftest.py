@@ -1,5 +1,5 @@
-"""Shared fixtures: DDS isolation for every test that touches ROS, and child processes
-that never outlive their test.
+"""Shared fixtures: DDS isolation for every test that touches ROS, child processes that never
+outlive their test, and an rclpy node of the test process spun in the background.
 
 Every ROS test gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS_DOMAIN_ID of
 its own (no two tests of one run share one, in one worker or several; the order is random
@@ -110,3 +110,22 @@ def processes() -> Iterator[Processes]:
         yield procs
     finally:
         procs.close()
+
+
+@pytest.fixture
+def ros_node(ros_env):
+    """An rclpy node of this test process (a context of its own), spun in the background."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from vibr_interface.ros import BackgroundSpin
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("test_node", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spin = BackgroundSpin(executor, name="test-node")
+    yield node
+    spin.stop()
+    node.destroy_node()
+    rclpy.shutdown(context=context)

@@ -7,9 +7,7 @@ from pathlib import Path
 
 import pytest
 
-import rclpy  # noqa: E402 - a missing rclpy fails the DDS tier loudly, never skips it
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from vibr_interface.ros import BackgroundSpin  # noqa: E402
+import rclpy  # noqa: F401, E402 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 from vibr_msgs.srv import ResetEpisode  # noqa: E402
 
@@ -25,20 +23,6 @@ def echo_peer(ros_env, processes):
     return proc
 
 
-@pytest.fixture
-def node(ros_env):
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("msgs_test", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    spin = BackgroundSpin(executor, name="msgs-test")
-    yield node
-    spin.stop()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
-
-
 def _round_trip(node, msg_type, msg, topic_in: str, topic_out: str):
     received = []
     node.create_subscription(msg_type, topic_out, received.append, 10)
@@ -52,7 +36,7 @@ def _round_trip(node, msg_type, msg, topic_in: str, topic_out: str):
     return received[0]
 
 
-def test_step_info_round_trip(echo_peer, node):
+def test_step_info_round_trip(echo_peer, ros_node):
     msg = StepInfo()
     msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345
     msg.header.frame_id = "world"
@@ -61,22 +45,22 @@ def test_step_info_round_trip(echo_peer, node):
     msg.first, msg.last = False, True
     msg.task, msg.action_repeat = "cartpole_swingup", 8
     msg.observer_names = ["C0-train-cam0-seed0", "C2-train-cam0-seed1"]
-    back = _round_trip(node, StepInfo, msg, "step_info_in", "step_info_out")
+    back = _round_trip(ros_node, StepInfo, msg, "step_info_in", "step_info_out")
     assert back == msg
 
 
-def test_action_command_round_trip(echo_peer, node):
+def test_action_command_round_trip(echo_peer, ros_node):
     msg = ActionCommand()
     msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 999
     msg.episode_index, msg.step_index = 2, 5
     msg.data = [0.5, -1.0, 0.25]
-    back = _round_trip(node, ActionCommand, msg, "action_in", "action_out")
+    back = _round_trip(ros_node, ActionCommand, msg, "action_in", "action_out")
     assert back == msg
     assert list(back.data) == [0.5, -1.0, 0.25]
 
 
-def test_reset_episode_service(echo_peer, node):
-    client = node.create_client(ResetEpisode, "reset")
+def test_reset_episode_service(echo_peer, ros_node):
+    client = ros_node.create_client(ResetEpisode, "reset")
     assert client.wait_for_service(timeout_sec=20), "reset service never appeared"
     request = ResetEpisode.Request(seed=41, domains=["C0", "C3"], split="eval")
     response = client.call(request, timeout_sec=10)

@@ -373,7 +373,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
-from vibr_interface.ros import BackgroundSpin  # noqa: E402
+from vibr_interface.ros import BackgroundSpin, call_service  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 
 from tests.test_images import photo, psnr  # noqa: E402
@@ -904,33 +904,39 @@ from rclpy.parameter import Parameter  # noqa: E402
 class Operator:
     """A plain rclpy client of the node's standard services, as ``ros2 lifecycle set`` and
     ``ros2 param set`` are: ``<node>/change_state``, ``<node>/get_state``, ``<node>/set_parameters``,
-    and its ``<node>/transition_event``."""
+    and its ``<node>/transition_event``. Calls go through ``call_service``: the queries are sent
+    again when a response is dropped; a transition, which must not run twice, is not."""
 
     def __init__(self, node: str = "/policy") -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("lifecycle_operator", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self.node)
         self.change_state = self.node.create_client(ChangeState, f"{node}/change_state")
         self.get_state = self.node.create_client(GetState, f"{node}/get_state")
         self.set_parameters = self.node.create_client(SetParameters, f"{node}/set_parameters")
         self.events: list[TransitionEvent] = []
         self.node.create_subscription(TransitionEvent, f"{node}/transition_event", self.events.append, 20)
+        self.spin = BackgroundSpin(executor, name="lifecycle-operator")
 
     def wait_ready(self, proc, log: LiveLog) -> None:
+        """Until each service is matched and the node has answered the client made last (an empty
+        set_parameters): a server matches a caller's response readers in the order they were
+        announced, so after that answer no response of any of the three is dropped."""
         clients = (self.change_state, self.get_state, self.set_parameters)
         wait_for(lambda: all(c.service_is_ready() for c in clients), 60, "the node's lifecycle services", proc, log)
+        self.call(self.set_parameters, SetParameters.Request())
 
-    def call(self, client, request, timeout: float = 60.0):
-        future = client.call_async(request)
-        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-        assert future.done(), f"no answer from {client.srv_name} within {timeout} s"
-        return future.result()
+    def call(self, client, request, timeout: float = 60.0, resend: bool = True):
+        response = call_service(client, request, timeout, **({} if resend else {"resend_after_s": math.inf}))
+        assert response is not None, f"no answer from {client.srv_name} within {timeout} s"
+        return response
 
     def transition(self, label: str) -> bool:
         """Asks for the transition (configure, activate, deactivate, cleanup, shutdown); its success."""
-        return self.call(self.change_state, ChangeState.Request(transition=Transition(label=label))).success
+        request = ChangeState.Request(transition=Transition(label=label))
+        return self.call(self.change_state, request, resend=False).success
 
     def state(self) -> str:
         return self.call(self.get_state, GetState.Request()).current_state.label
@@ -941,7 +947,7 @@ class Operator:
         assert result.successful, result.reason
 
     def close(self) -> None:
-        self.executor.shutdown()
+        self.spin.stop()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
 

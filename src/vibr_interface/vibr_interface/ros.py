@@ -1,10 +1,12 @@
 """The rclpy side of ``vibr_interface``: QoS profiles, ``builtin_interfaces/Time`` stamps,
 ``vibr_msgs/StepInfo`` messages made from the twin, the wait for a simulator's topics and
-service to match, and an executor spun in the background.
+service to match, a service call that survives a dropped response, and an executor spun in
+the background.
 Kept apart so that importing the names needs no ROS."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any, Callable, Sequence
@@ -70,6 +72,56 @@ def wait_for_simulator(name: str, reset_client: Client, action_pub: Publisher, s
         missing.append(f"{action_pub.topic_name} (no subscriber)")
     raise RuntimeError(f"no simulator found under {name} within {timeout_s:.0f} s; "
                        f"missing: {', '.join(missing)} (check the namespace and ROS_DOMAIN_ID)")
+
+
+SERVICE_RESEND_AFTER_S = 3.0
+
+
+def call_service(client: Client, request: Any, timeout_s: float,
+                 resend_after_s: float = SERVICE_RESEND_AFTER_S) -> Any | None:
+    """The answer to ``request``, or None after ``timeout_s``; the client's node must be spun
+    elsewhere (``BackgroundSpin``).
+
+    Fast DDS drops a response whose caller the server has not matched 100 ms after the request
+    came ("client will not receive response"): on a loaded machine that befalls the first call
+    after discovery, and a caller that only waits never hears back. So a request unanswered for
+    ``resend_after_s`` is sent again (pass ``math.inf`` for one that must not be served twice),
+    and the answer returned is the last request's: a server that was only slow serves them all in
+    order, and the last answer is its latest state. Once an earlier answer has come (the server
+    is slow, not deaf) nothing more is sent."""
+    wake = threading.Condition()
+    futures = []
+
+    def send() -> None:
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: _notify(wake))
+        futures.append(future)
+
+    now = time.monotonic()
+    deadline, resend_at = now + timeout_s, now + resend_after_s
+    try:
+        with wake:
+            send()
+            while not futures[-1].done():
+                now = time.monotonic()
+                if now >= deadline:
+                    return None
+                if any(f.done() for f in futures[:-1]):
+                    resend_at = math.inf
+                elif now >= resend_at:
+                    send()
+                    resend_at = now + resend_after_s
+                wake.wait(min(deadline, resend_at) - now)
+            return futures[-1].result()
+    finally:
+        for future in futures:
+            if not future.done():
+                client.remove_pending_request(future)
+
+
+def _notify(condition: threading.Condition) -> None:
+    with condition:
+        condition.notify_all()
 
 
 class BackgroundSpin:

@@ -23,7 +23,7 @@ from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic,
                             full_topic, stamp_ns)
-from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, to_stamp, wait_for_simulator
+from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, call_service, to_stamp, wait_for_simulator
 from vibr_learner.images import decode_image, fit_to
 from vibr_learner.sync import StepSynchronizer, SyncedStep
 
@@ -130,14 +130,10 @@ class RosEnvironment:
         with self._cond:
             self._ready.clear()
         self._action = None
-        future = self._reset_client.call_async(request)
         service = full_topic(self.namespace, RESET_SERVICE)
-        done = threading.Event()
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(self.timeout_s):
-            self._reset_client.remove_pending_request(future)
+        response = call_service(self._reset_client, request, self.timeout_s)  # a resend may start a spare episode
+        if response is None:
             raise self._timeout_error(f"{service}: no response within {self.timeout_s} s")
-        response = future.result()
         if not response.success:
             raise ValueError(f"{service} refused {request}: {response.message}")
         self._learn(response)

@@ -19,7 +19,7 @@ from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_QOS, JOINT_STATES_TOPIC, RESET_SERVICE, STATE_QOS, STEP_INFO_TOPIC,
                             camera_info_topic, camera_topic, full_topic, stamp_ns)
-from vibr_interface.ros import STATE_PROFILE, BackgroundSpin, qos_profile, wait_for_simulator
+from vibr_interface.ros import STATE_PROFILE, BackgroundSpin, call_service, qos_profile, wait_for_simulator
 
 
 @dataclass
@@ -109,12 +109,10 @@ class SimClient:
         """Calls reset; returns the response and (if it succeeded and ``wait_first``) the new
         episode's complete first step. A node running free may outpace this subscriber so that
         best-effort images of that step are dropped: pass ``wait_first=False`` there."""
-        future = self.reset_client.call_async(ResetEpisode.Request(seed=seed, domains=list(domains), split=split))
-        done = threading.Event()
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            raise TimeoutError("reset: no response")
-        response = future.result()
+        request = ResetEpisode.Request(seed=seed, domains=list(domains), split=split)
+        response = call_service(self.reset_client, request, timeout)  # a resend may start a spare episode
+        if response is None:
+            raise TimeoutError(f"reset: no response within {timeout} s")
         if not response.success or not wait_first:
             return response, None
         return response, self.wait_step(response.episode_index, 0, timeout)
