@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 import rclpy  # noqa: F401, E402 - a missing rclpy fails the DDS tier loudly, never skips it
+from vibr_interface.ros import call_service  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 from vibr_msgs.srv import ResetEpisode  # noqa: E402
 
@@ -63,7 +64,7 @@ def test_reset_episode_service(echo_peer, ros_node):
     client = ros_node.create_client(ResetEpisode, "reset")
     assert client.wait_for_service(timeout_sec=20), "reset service never appeared"
     request = ResetEpisode.Request(seed=41, domains=["C0", "C3"], split="eval")
-    response = client.call(request, timeout_sec=10)
+    response = call_service(client, request, timeout_s=10)  # sent again if Fast DDS drops the answer
     assert response is not None, "no response from the reset service"
     assert response.success
     assert response.message == "seed=41 split=eval"
