@@ -373,7 +373,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
-from vibr_interface.ros import BackgroundSpin, call_service  # noqa: E402
+from vibr_interface.ros import SERVICE_RESEND_AFTER_S, BackgroundSpin, call_service  # noqa: E402
 from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 
 from tests.test_images import photo, psnr  # noqa: E402
@@ -907,18 +907,12 @@ class Operator:
     and its ``<node>/transition_event``. Calls go through ``call_service``: the queries are sent
     again when a response is dropped; a transition, which must not run twice, is not."""
 
-    def __init__(self, node: str = "/policy") -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("lifecycle_operator", context=self.context)
-        executor = SingleThreadedExecutor(context=self.context)
-        executor.add_node(self.node)
-        self.change_state = self.node.create_client(ChangeState, f"{node}/change_state")
-        self.get_state = self.node.create_client(GetState, f"{node}/get_state")
-        self.set_parameters = self.node.create_client(SetParameters, f"{node}/set_parameters")
+    def __init__(self, ros_node, node: str = "/policy") -> None:
+        self.change_state = ros_node.create_client(ChangeState, f"{node}/change_state")
+        self.get_state = ros_node.create_client(GetState, f"{node}/get_state")
+        self.set_parameters = ros_node.create_client(SetParameters, f"{node}/set_parameters")
         self.events: list[TransitionEvent] = []
-        self.node.create_subscription(TransitionEvent, f"{node}/transition_event", self.events.append, 20)
-        self.spin = BackgroundSpin(executor, name="lifecycle-operator")
+        ros_node.create_subscription(TransitionEvent, f"{node}/transition_event", self.events.append, 20)
 
     def wait_ready(self, proc, log: LiveLog) -> None:
         """Until each service is matched and the node has answered the client made last (an empty
@@ -929,7 +923,7 @@ class Operator:
         self.call(self.set_parameters, SetParameters.Request())
 
     def call(self, client, request, timeout: float = 60.0, resend: bool = True):
-        response = call_service(client, request, timeout, **({} if resend else {"resend_after_s": math.inf}))
+        response = call_service(client, request, timeout, SERVICE_RESEND_AFTER_S if resend else math.inf)
         assert response is not None, f"no answer from {client.srv_name} within {timeout} s"
         return response
 
@@ -946,17 +940,10 @@ class Operator:
         (result,) = self.call(self.set_parameters, request).results
         assert result.successful, result.reason
 
-    def close(self) -> None:
-        self.spin.stop()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
 
 @pytest.fixture
-def operator(ros_env):
-    operator = Operator()
-    yield operator
-    operator.close()
+def operator(ros_node):
+    return Operator(ros_node)
 
 
 class Camera:

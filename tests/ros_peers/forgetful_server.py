@@ -3,8 +3,8 @@ answers as Fast DDS or a busy server can.
 
 ``drop``: the first request is taken and never answered, as when Fast DDS drops a response
 whose caller the server has not matched yet; the rest are answered at once. ``slow SECONDS``:
-each request is answered SECONDS after it is taken, one at a time, in order. The n-th request served gets
-episode_index n. Prints "ready", then "request <n>" as each comes.
+each request is answered SECONDS after it is taken, one at a time, in order. The n-th request
+gets episode_index n. Prints "ready", then "request <n>" as each comes.
 
 Usage: forgetful_server.py drop | slow SECONDS
 """
