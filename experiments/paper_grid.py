@@ -55,6 +55,7 @@ from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
 from vibr_interface import task_label
+from vibr_learner.cpu_threads import usable_cpus
 from vibr_learner.presets import PRESETS
 from vibr_params import nest
 
@@ -142,9 +143,15 @@ def train_values(args: argparse.Namespace, task: str) -> dict[str, object]:
     eval_every = max(1, eval_frames(args) // action_repeat(task))
     values = {**scale, "task": task, "steps": steps, "initial_steps": initial_steps(scale, steps),
               "eval_every": eval_every, "eval_episodes": args.eval_episodes, "eval_domains": ["C0", "C2"],
-              "checkpoint_every": max(1, min(eval_every, 1000)), "threads": args.threads, "device": args.device,
+              "checkpoint_every": max(1, min(eval_every, 1000)), "threads": train_threads(args), "device": args.device,
               "progress": args.jobs == 1, "time_limit_s": 0.0, "step_timeout_s": STEP_TIMEOUT_S}
     return {**values, **SMOKE} if args.smoke else values
+
+
+def train_threads(args: argparse.Namespace) -> int:
+    """A run's torch threads: --threads, else (one job) 0, train's own choice from the machine's
+    load (vibr_learner.cpu_threads), else the usable CPUs shared among the jobs."""
+    return args.threads or (0 if args.jobs == 1 else max(1, usable_cpus() // args.jobs))
 
 
 def evaluation_settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -302,7 +309,7 @@ def evaluate_run(args: argparse.Namespace, run: Run, domain_id: int) -> dict[str
     out = run.path / "evaluation"
     cmd = [str(EVALUATE), str(run.path), "--episodes", str(settings["episodes"]), "--quality", settings["quality"],
            "--seed", str(settings["seed"]), "--domains", *settings["domains"], "--out", str(out),
-           "--threads", str(args.threads)]
+           "--threads", str(args.threads or max(1, usable_cpus() // args.jobs))]
     started = time.monotonic()
     if subprocess.call(cmd, env=ros_env(domain_id), stdout=subprocess.DEVNULL) != 0:
         raise SystemExit(f"[{run.name}] evaluate failed: {shlex.join(cmd)}; run the grid again (training is kept)")
@@ -586,7 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--view-episodes", type=int, default=2, help="episodes per run of the view disagreement")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications of the intervals")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained at once")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads per run (0: cores / jobs)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch threads per run (0: one job chooses its own from the machine's load; "
+                             "several share the usable CPUs)")
     parser.add_argument("--device", default="auto", help="torch device of every run: auto, cpu, cuda, ...")
     parser.add_argument("--runs", type=Path, default=None,
                         help="run directories (checkpoints; not committed); default: runs/experiments/paper_grid/SCALE")
@@ -620,7 +629,6 @@ def yield_to_other_sessions() -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     yield_to_other_sessions()
-    args.threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
     args.results_repo = args.results_repo.resolve()
     args.runs = args.runs or REPO / "runs" / "experiments" / SECTION / args.scale
     if args.smoke:

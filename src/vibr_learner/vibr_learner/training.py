@@ -13,6 +13,7 @@ the eval split; checkpoints (agent, loop state, replay snapshot) that a run kill
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -29,6 +30,7 @@ from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from vibr_learner.collection import ReplayFeed, Sent, Stream, split_step
 from vibr_learner.config import TrainConfig
+from vibr_learner.cpu_threads import torch_governor
 from vibr_learner.export import export_policy
 from vibr_learner.replay import MultiViewReplay
 from vibr_learner.rollout import Environment, EpisodeResult, run_episode
@@ -104,8 +106,13 @@ class Trainer:
         self.streams = [Stream(i, env, str(getattr(env, "name", f"environment {i}")), config.frame_stack)
                         for i, env in enumerate(self.envs)]
         self.device = resolve_device(config.device)
-        if config.threads:
-            torch.set_num_threads(config.threads)  # process-wide: the loop owns the process's compute
+        # Process-wide: the loop owns the process's compute. On a CPU the count follows the
+        # machine's load unless --threads fixes it (cpu_threads).
+        self.threads = None
+        if self.device.type == "cpu":
+            self.threads = torch_governor(config.threads, log=self.log)
+        elif config.threads:
+            torch.set_num_threads(config.threads)
         self.agent_config = config.agent_config()
         obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
         self.agent = VIBRSAC(obs_shape=obs_shape, action_dim=self.action_dim, num_views=self.num_views,
@@ -217,6 +224,7 @@ class Trainer:
             "eval": self.last_eval, "random_return": self.random_return(),
             "stopped": self._stop, "time_limited": self._time_up,
             "resumed_from": self._resumed_from,
+            "threads": torch.get_num_threads(), "thread_switches": self.threads.switches if self.threads else 0,
             "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step}
                              for s in self.streams],
             "drops": [{**s.env.drop_stats(), "lost_at_step": s.lost_at_step} for s in self.streams
@@ -330,7 +338,8 @@ class Trainer:
         while self.state.update_debt >= 1.0 - 1e-9 and not self._stop:  # 10 x 0.1 is one update
             batch = self.replay.sample(self.config.batch_size, self.device, self.config.n_step,
                                        self.agent.config.gamma, future=self.agent.future_steps)
-            metrics = self.agent.update(batch)
+            with self.threads.unit() if self.threads else contextlib.nullcontext():
+                metrics = self.agent.update(batch)
             self.state.updates += 1
             self.state.update_debt -= 1.0
             for key, value in metrics.items():
