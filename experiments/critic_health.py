@@ -29,8 +29,8 @@ from vibr_learner.replay import MultiViewReplay
 def network_health(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> dict[str, float]:
     critic = agent.critic
     num_views = batch["obs"].shape[1]
-    conv = agent._encode(batch["obs"].flatten(0, 1)).float()
-    features = agent._features(critic.trunk, conv)
+    conv = agent.encode(batch["obs"].flatten(0, 1)).float()
+    features = agent.features(critic.trunk, conv)
     x = torch.cat([features, batch["action"].repeat_interleave(num_views, 0)], dim=-1)
     hidden1 = torch.relu(critic.q1[0](x))
     hidden2 = torch.relu(critic.q1[2](hidden1))
@@ -48,7 +48,7 @@ def q_and_target(agent: VIBRSAC, batch: dict[str, torch.Tensor]) -> tuple[torch.
     n, k = batch["obs"].shape[:2]
     target = agent.soft_target(batch["next_obs"].flatten(0, 1), batch["reward"], batch["discount"],
                                agent.log_alpha.exp())
-    q = agent._q(agent.critic, agent._encode(batch["obs"].flatten(0, 1)), batch["action"].repeat_interleave(k, 0))
+    q = agent.q_values(agent.critic, agent.encode(batch["obs"].flatten(0, 1)), batch["action"].repeat_interleave(k, 0))
     return q.view(2, n, k), target
 
 

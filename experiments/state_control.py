@@ -77,7 +77,7 @@ def train_from_state(task: str = "cartpole_swingup", frames: int = 30_000, seed:
     rewards = np.zeros(steps, np.float32)
 
     def encode(states: np.ndarray) -> torch.Tensor:
-        return agent._encode(torch.as_tensor(states).view(-1, state_dim, 1, 1))
+        return agent.encode(torch.as_tensor(states).view(-1, state_dim, 1, 1))
 
     def step(environment, action: np.ndarray):
         total = 0.0
@@ -94,7 +94,7 @@ def train_from_state(task: str = "cartpole_swingup", frames: int = 30_000, seed:
             time_step, total = eval_env.reset(), 0.0
             while not time_step.last():
                 with torch.no_grad():
-                    mu, _ = agent.actor.distribution(agent._features(agent.actor.trunk, encode(flat_state(time_step))))
+                    mu, _ = agent.actor.distribution(agent.features(agent.actor.trunk, encode(flat_state(time_step))))
                 time_step, reward = step(eval_env, np.tanh(mu.numpy()[0]))
                 total += reward
             returns.append(total)
@@ -107,7 +107,7 @@ def train_from_state(task: str = "cartpole_swingup", frames: int = 30_000, seed:
             action = rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
         else:
             with torch.no_grad():
-                action = agent._sample(encode(state))[0].numpy()[0]
+                action = agent.sample(encode(state))[0].numpy()[0]
         time_step, reward = step(env, action)
         obs[i], actions[i], rewards[i] = state, action, reward
         next_obs[i] = state = flat_state(time_step)

@@ -306,11 +306,11 @@ def test_bf16_keeps_q_values_in_fp32():
     agent = VIBRSAC(OBS, 2, 2, small_config(precision="bf16"), "cpu")
     with torch.no_grad():
         agent.critic.q1[-1].bias.fill_(200.0)
-        conv = agent._encode(make_batch(4, 2)["obs"][:, 0])
-        features = agent._features(agent.critic.trunk, conv)
+        conv = agent.encode(make_batch(4, 2)["obs"][:, 0])
+        features = agent.features(agent.critic.trunk, conv)
         action = torch.zeros(4, 2)
-        q = agent._q(agent.critic, conv, action)
-        nudged = agent._q(agent.critic, conv, action + 1e-3)
+        q = agent.q_values(agent.critic, conv, action)
+        nudged = agent.q_values(agent.critic, conv, action + 1e-3)
     assert conv.dtype == torch.bfloat16  # the convs do run in bf16
     assert features.dtype == q.dtype == torch.float32
     assert torch.equal(q, agent.critic.heads(features, action))

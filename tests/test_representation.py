@@ -171,8 +171,8 @@ def test_reading_the_soft_targets_conv_pass_gives_the_same_loss_as_encoding_agai
     batch = baseline_batch(agent)
     b, k = batch["obs"].shape[:2]
     with torch.no_grad():
-        features = agent._features(agent.critic.trunk, agent._encode(batch["obs"].flatten(0, 1)))
-        next_conv = agent._encode(batch["next_obs"].flatten(0, 1)).view(b, k, -1)
+        features = agent.features(agent.critic.trunk, agent.encode(batch["obs"].flatten(0, 1)))
+        next_conv = agent.encode(batch["next_obs"].flatten(0, 1)).view(b, k, -1)
     inputs = AuxInputs(batch["obs"], batch["next_obs"], features.view(b, k, -1).transpose(0, 1), batch["action"],
                        batch["reward"], batch)
     losses = []

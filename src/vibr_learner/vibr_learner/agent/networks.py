@@ -8,6 +8,7 @@ acting path without the training code.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import nn
@@ -66,7 +67,9 @@ class Encoder(nn.Module):
         self.fused_inference = torch.backends.mkldnn.is_available() and hasattr(
             torch.ops.mkldnn, "_convolution_pointwise")
         # oneDNN's bf16 convs need AVX512-BF16/AMX (or AVX-NE-CONVERT); elsewhere bf16 takes
-        # the unfused path, whose convs run on PyTorch's slow generic kernels.
+        # the unfused path, whose convs run on PyTorch's slow generic kernels. Both ops are
+        # torch's private oneDNN bindings (what its own compiler emits): torch has no public
+        # fused conv + ReLU nor a public check for oneDNN's bf16; without them the unfused path runs.
         self.fused_bf16 = self.fused_inference and torch.ops.mkldnn._is_mkldnn_bf16_supported()
         self.apply(init_weights)
 
@@ -95,7 +98,7 @@ class Encoder(nn.Module):
         dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
         if dtype == torch.bfloat16 and not self.fused_bf16:
             return self._forward_unfused(x, weight, bias)
-        conv_relu = torch.ops.mkldnn._convolution_pointwise
+        conv_relu = torch.ops.mkldnn._convolution_pointwise  # private torch op: see __init__
         h = conv_relu(x.to(dtype), weight.to(dtype), bias.to(dtype), [0, 0], [2, 2], [1, 1], 1, "relu", [], "")
         for conv in self.rest:
             h = conv_relu(h, conv.weight.to(dtype), conv.bias.to(dtype), [0, 0], [1, 1], [1, 1], 1, "relu", [], "")
@@ -194,3 +197,8 @@ class Critic(nn.Module):
         feats = features.unsqueeze(1).expand(n, c, v, d).reshape(n * c * v, d)
         acts = candidates.unsqueeze(2).expand(n, c, v, a).reshape(n * c * v, a)
         return self.heads(feats, acts).min(dim=0).values.view(n, c, v).mean(dim=2)
+
+
+def adam(params: Any, lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam with the fused kernel (CPU and CUDA) -- one pass over all parameters."""
+    return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))

@@ -18,17 +18,31 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping, Protocol
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from vibr_learner.agent.augment import random_shift
-from vibr_learner.agent.networks import init_weights
+from vibr_learner.agent.networks import Critic, Encoder, adam, init_weights
 
-if TYPE_CHECKING:
-    from vibr_learner.agent.sac import VIBRSAC
+
+class Agent(Protocol):
+    """What a learner uses of the agent (``VIBRSAC``, which imports this module): its settings,
+    networks and generator, and its two steps from pixels to the critic's features."""
+
+    config: Any
+    device: torch.device
+    generator: torch.Generator
+    encoder: Encoder
+    critic: Critic
+    action_dim: int
+    obs_shape: tuple[int, int, int]
+
+    def encode(self, images: torch.Tensor, encoder: Encoder | None = None) -> torch.Tensor: ...
+
+    def features(self, trunk: nn.Module, conv: torch.Tensor) -> torch.Tensor: ...
 
 
 # ---- pure losses ------------------------------------------------------------------------
@@ -130,17 +144,15 @@ class RepresentationLearner:
 
     future_steps = 0
 
-    def __init__(self, agent: "VIBRSAC", nets: dict[str, nn.Module], trained: list[nn.Parameter]) -> None:
-        from vibr_learner.agent.sac import adam  # the agent's module imports this one
-
+    def __init__(self, agent: "Agent", nets: dict[str, nn.Module], trained: list[nn.Parameter]) -> None:
         self.nets = nn.ModuleDict(nets).to(agent.device)
         self.opt = adam(trained, agent.config.lr, agent.device)
 
-    def joint_loss(self, agent: "VIBRSAC", inputs: AuxInputs) -> torch.Tensor | None:
+    def joint_loss(self, agent: "Agent", inputs: AuxInputs) -> torch.Tensor | None:
         """The loss added to the critic's before its backward (None: nothing to add)."""
         return None
 
-    def step(self, agent: "VIBRSAC", inputs: AuxInputs) -> dict[str, torch.Tensor]:
+    def step(self, agent: "Agent", inputs: AuxInputs) -> dict[str, torch.Tensor]:
         """After the critic's step: the learner's own optimizer step and EMA; its metrics."""
         raise NotImplementedError
 
@@ -160,7 +172,7 @@ class CURL(RepresentationLearner):
     the same state; bilinear W (CURL's uniform init). As CURL's code does, after the critic
     step its own Adam takes a step of encoder, critic trunk and W on the InfoNCE loss."""
 
-    def __init__(self, agent: "VIBRSAC", key_tau: float = 0.05) -> None:
+    def __init__(self, agent: "Agent", key_tau: float = 0.05) -> None:
         dim = agent.config.feature_dim
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(agent.config.seed + 1)
@@ -177,20 +189,20 @@ class CURL(RepresentationLearner):
     def w(self) -> torch.Tensor:
         return self.nets["bilinear"]["w"]
 
-    def step(self, agent: "VIBRSAC", inputs: AuxInputs) -> dict[str, torch.Tensor]:
+    def step(self, agent: "Agent", inputs: AuxInputs) -> dict[str, torch.Tensor]:
         b, k = inputs.obs.shape[:2]
         anchor, other = pick_views(b, k, agent.generator, agent.device)
         rows = torch.arange(b, device=agent.device)
-        query = agent._features(agent.critic.trunk, agent._encode(inputs.obs[rows, anchor]))
+        query = agent.features(agent.critic.trunk, agent.encode(inputs.obs[rows, anchor]))
         with torch.no_grad():
-            conv = agent._encode(inputs.obs[rows, other], self.nets["key_encoder"])
-            key = agent._features(self.nets["key_trunk"], conv)
+            conv = agent.encode(inputs.obs[rows, other], self.nets["key_encoder"])
+            key = agent.features(self.nets["key_trunk"], conv)
         loss = curl_loss(query, key, self.w)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
         with torch.no_grad():
-            torch._foreach_lerp_(self._key, self._online, self.key_tau)
+            torch._foreach_lerp_(self._key, self._online, self.key_tau)  # private torch: see VIBRSAC.update_target
         return {"curl_loss": loss.detach()}
 
 
@@ -209,7 +221,7 @@ class SPR(RepresentationLearner):
     ``target_tau``; SPR's setting with augmentation is rate 1 (its README: --momentum-tau 1.),
     i.e. the online networks under stop-gradient, which needs no copies."""
 
-    def __init__(self, agent: "VIBRSAC", steps: int = 5, weight: float = 2.0, target_tau: float = 1.0) -> None:
+    def __init__(self, agent: "Agent", steps: int = 5, weight: float = 2.0, target_tau: float = 1.0) -> None:
         if not 0.0 < target_tau <= 1.0:
             raise ValueError(f"target_tau must be in (0, 1], not {target_tau}")
         cfg = agent.config
@@ -236,7 +248,7 @@ class SPR(RepresentationLearner):
         self._online = [p for net in online.values() for p in net.parameters()]
         self._target = [p for net in self.target.values() for p in net.parameters()] if target_tau < 1.0 else []
 
-    def _sequence(self, agent: "VIBRSAC", batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+    def _sequence(self, agent: "Agent", batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         n, (b, k) = self.future_steps, batch["obs"].shape[:2]
         shapes = {"future_obs": (b, n, k, *agent.obs_shape), "future_action": (b, n, agent.action_dim),
                   "future_valid": (b, n)}
@@ -247,7 +259,7 @@ class SPR(RepresentationLearner):
                                  f"got {got}")
         return tuple(batch[key].to(agent.device, non_blocking=True) for key in shapes)
 
-    def joint_loss(self, agent: "VIBRSAC", inputs: AuxInputs) -> torch.Tensor:
+    def joint_loss(self, agent: "Agent", inputs: AuxInputs) -> torch.Tensor:
         future_obs, future_action, valid = self._sequence(agent, inputs.batch)
         b, n = future_action.shape[:2]
         anchor, other = pick_views(b, inputs.obs.shape[1], agent.generator, agent.device)
@@ -256,11 +268,11 @@ class SPR(RepresentationLearner):
         reuse = int(inputs.next_conv is not None and self.target_tau == 1.0)
         with torch.no_grad():
             views = future_obs[rows, reuse:, other].flatten(0, 1)  # [B*(n-reuse), C, H, W], batch-major
-            conv = agent._encode(random_shift(views, agent.config.aug_pad, agent.generator),
+            conv = agent.encode(random_shift(views, agent.config.aug_pad, agent.generator),
                                  self.target["target_encoder"])
-            latent = agent._features(self.target["target_trunk"], conv).view(b, n - reuse, -1)
+            latent = agent.features(self.target["target_trunk"], conv).view(b, n - reuse, -1)
             if reuse:
-                first = agent._features(self.target["target_trunk"], inputs.next_conv[rows, other])
+                first = agent.features(self.target["target_trunk"], inputs.next_conv[rows, other])
                 latent = torch.cat([first[:, None], latent], dim=1)
             targets = self.target["target_projection"](latent).transpose(0, 1)  # [n, B, P]
         z = inputs.features[anchor, rows]
@@ -273,11 +285,11 @@ class SPR(RepresentationLearner):
         self.opt.zero_grad(set_to_none=True)
         return self.weight * loss
 
-    def step(self, agent: "VIBRSAC", inputs: AuxInputs) -> dict[str, torch.Tensor]:
+    def step(self, agent: "Agent", inputs: AuxInputs) -> dict[str, torch.Tensor]:
         self.opt.step()
         if self._target:
             with torch.no_grad():
-                torch._foreach_lerp_(self._target, self._online, self.target_tau)
+                torch._foreach_lerp_(self._target, self._online, self.target_tau)  # see VIBRSAC.update_target
         return {"spr_loss": self._last}
 
 
@@ -308,7 +320,7 @@ class DBC(RepresentationLearner):
     on a sample of the predicted next latent; ``bisim_coef`` 0.5 as in DBC. The three join the
     critic's backward; the dynamics and reward models have their own Adam."""
 
-    def __init__(self, agent: "VIBRSAC", bisim_coef: float = 0.5, width: int = 512) -> None:
+    def __init__(self, agent: "Agent", bisim_coef: float = 0.5, width: int = 512) -> None:
         dim = agent.config.feature_dim
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(agent.config.seed + 1)
@@ -320,7 +332,7 @@ class DBC(RepresentationLearner):
                          [*dynamics.parameters(), *reward.parameters()])
         self.bisim_coef = bisim_coef
 
-    def joint_loss(self, agent: "VIBRSAC", inputs: AuxInputs) -> torch.Tensor:
+    def joint_loss(self, agent: "Agent", inputs: AuxInputs) -> torch.Tensor:
         k, b = inputs.features.shape[:2]
         anchor, other = pick_views(b, k, agent.generator, agent.device)
         rows = torch.arange(b, device=agent.device)
@@ -333,9 +345,9 @@ class DBC(RepresentationLearner):
         bisim = bisimulation_loss(z_i, z_j, reward, reward[perm], mu[:b], sigma[:b], mu[b:], sigma[b:],
                                   agent.config.gamma)
         with torch.no_grad():  # the soft target's pass when it read the online stack
-            next_conv = (agent._encode(inputs.next_obs[rows, anchor]) if inputs.next_conv is None
+            next_conv = (agent.encode(inputs.next_obs[rows, anchor]) if inputs.next_conv is None
                          else inputs.next_conv[rows, anchor])
-            next_z = agent._features(agent.critic.trunk, next_conv)
+            next_z = agent.features(agent.critic.trunk, next_conv)
         mu, sigma = dynamics(z_i, action)
         transition = gaussian_nll(mu, sigma, next_z)
         noise = torch.randn(mu.shape, device=agent.device, generator=agent.generator)
@@ -345,6 +357,6 @@ class DBC(RepresentationLearner):
         self.opt.zero_grad(set_to_none=True)
         return self.bisim_coef * bisim + transition + reward_loss
 
-    def step(self, agent: "VIBRSAC", inputs: AuxInputs) -> dict[str, torch.Tensor]:
+    def step(self, agent: "Agent", inputs: AuxInputs) -> dict[str, torch.Tensor]:
         self.opt.step()
         return self._last

@@ -31,7 +31,7 @@ import torch
 from vibr_learner.agent.allocator import keep_freed_memory
 from vibr_learner.agent.augment import random_shift
 from vibr_learner.agent.config import AgentConfig
-from vibr_learner.agent.networks import Actor, Critic, Encoder, sample_action
+from vibr_learner.agent.networks import Actor, Critic, Encoder, adam, sample_action
 from vibr_learner.agent.objectives import CriticTerms, get_objective
 from vibr_learner.agent.representation import AuxInputs
 
@@ -60,11 +60,6 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def adam(params: Any, lr: float, device: torch.device) -> torch.optim.Adam:
-    """Adam with the fused kernel (CPU and CUDA) -- one pass over all parameters."""
-    return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))
-
-
 class VIBRSAC:
     """The agent: networks, optimizers, temperature, and its own random generator."""
 
@@ -84,6 +79,7 @@ class VIBRSAC:
         self.device = torch.device(device) if device is not None else default_device()
         if self.device.type == "cpu":
             keep_freed_memory()
+            # torch's private oneDNN query (no public one says whether oneDNN's bf16 kernels run)
             if self.config.precision == "bf16" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
                 capability = torch.backends.cpu.get_cpu_capability()
                 warnings.warn(f"precision bf16 on a CPU without native bf16 ({capability}, "
@@ -162,24 +158,26 @@ class VIBRSAC:
         memory_format = torch.channels_last if self.config.channels_last else torch.contiguous_format
         return images.to(dtype, memory_format=memory_format)
 
-    def _encode(self, images: torch.Tensor, encoder: Encoder | None = None) -> torch.Tensor:
+    def encode(self, images: torch.Tensor, encoder: Encoder | None = None) -> torch.Tensor:
         """Pixels (uint8, or already `_conv_input`) -> conv features of `encoder` (the online
         one by default; bf16 under bf16)."""
         with self._autocast():
             return (self.encoder if encoder is None else encoder)(self._conv_input(images))
 
-    def _features(self, trunk: torch.nn.Module, conv: torch.Tensor) -> torch.Tensor:
+    def features(self, trunk: torch.nn.Module, conv: torch.Tensor) -> torch.Tensor:
         """A trunk's fp32 features. Under bf16 only the convs and the trunk's linear (nearly
         all of an update's arithmetic) run in bf16; heads, Q values and log-probs stay fp32,
         since a bf16 Q of ~200 is rounded to 1.0, coarser than the TD errors to be learnt."""
         with self._autocast():
             return trunk(conv).float()
 
-    def _q(self, critic: Critic, conv: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return critic.heads(self._features(critic.trunk, conv), action)
+    def q_values(self, critic: Critic, conv: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``critic``'s Q values [2, N] of conv features [N, D] and actions [N, A]."""
+        return critic.heads(self.features(critic.trunk, conv), action)
 
-    def _sample(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mu, log_std = self.actor.distribution(self._features(self.actor.trunk, conv))
+    def sample(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """An action drawn from the policy on conv features (the agent's generator), and its log-prob."""
+        mu, log_std = self.actor.distribution(self.features(self.actor.trunk, conv))
         noise = torch.randn(mu.shape, device=self.device, generator=self.generator, dtype=mu.dtype)
         return sample_action(mu, log_std, noise)
 
@@ -209,15 +207,15 @@ class VIBRSAC:
         n, v = obs.shape[:2]
         flat = self._stacks(obs.reshape(n * v, *obs.shape[2:]))  # view-major within each observation
         if not explore:
-            conv = self._encode(flat.view(n, v, *flat.shape[1:])[:, 0])
-            mu, _ = self.actor.distribution(self._features(self.actor.trunk, conv))
+            conv = self.encode(flat.view(n, v, *flat.shape[1:])[:, 0])
+            mu, _ = self.actor.distribution(self.features(self.actor.trunk, conv))
             return torch.tanh(mu).cpu().numpy()
-        conv = self._encode(flat)
-        candidates, _ = self._sample(conv)  # [N*V, A]
+        conv = self.encode(flat)
+        candidates, _ = self.sample(conv)  # [N*V, A]
         if v == 1:
             return candidates.cpu().numpy()
         candidates = candidates.view(n, v, -1)
-        score = self.critic.mean_min_q(self._features(self.critic.trunk, conv).view(n, v, -1), candidates)
+        score = self.critic.mean_min_q(self.features(self.critic.trunk, conv).view(n, v, -1), candidates)
         return candidates[torch.arange(n), score.argmax(dim=1)].cpu().numpy()
 
     @torch.no_grad()
@@ -225,10 +223,10 @@ class VIBRSAC:
         """What each of V views of one state makes of it: the deterministic action of each
         view ``[V, A]``, and each view's min-Q ``[V]`` of view 0's action (so the Q values
         differ only by what the critic sees)."""
-        conv = self._encode(self._stacks(stacks))
-        mu, _ = self.actor.distribution(self._features(self.actor.trunk, conv))
+        conv = self.encode(self._stacks(stacks))
+        mu, _ = self.actor.distribution(self.features(self.actor.trunk, conv))
         actions = torch.tanh(mu)
-        q = self._q(self.critic, conv, actions[:1].expand_as(actions)).min(dim=0).values
+        q = self.q_values(self.critic, conv, actions[:1].expand_as(actions)).min(dim=0).values
         return actions.cpu().numpy(), q.cpu().numpy()
 
     # ---- learning --------------------------------------------------------------------
@@ -259,9 +257,9 @@ class VIBRSAC:
         pass, when the caller has made it."""
         b = reward.shape[0]
         if next_conv is None:
-            next_conv = self._encode(next_obs, self.encoder_target)
-        next_action, next_log_prob = self._sample(next_conv)
-        next_q = self._q(self.critic_target, next_conv, next_action).min(dim=0).values
+            next_conv = self.encode(next_obs, self.encoder_target)
+        next_action, next_log_prob = self.sample(next_conv)
+        next_q = self.q_values(self.critic_target, next_conv, next_action).min(dim=0).values
         soft_value = next_q - alpha * next_log_prob.squeeze(-1)
         return reward[:, None] + self.config.gamma * discount[:, None] * soft_value.view(b, -1)
 
@@ -312,15 +310,15 @@ class VIBRSAC:
         cfg = self.config
         b, k = views.batch_size, views.num_views
         with self._phase("target"), torch.no_grad():
-            next_conv = self._encode(views.next_obs, self.encoder_target)
+            next_conv = self.encode(views.next_obs, self.encoder_target)
             target = self.soft_target(views.next_obs, views.reward, views.discount, views.alpha, next_conv)
             if views.copies > 1:  # DrQ: each view's target is the mean over its K shifted next views
                 target = target.view(views.copies, -1, k).mean(dim=0).repeat(views.copies, 1)
         with self._phase("encoder_forward"):
-            conv = self._encode(views.obs)
+            conv = self.encode(views.obs)
         with self._phase("critic_forward"):
             conv_leaf = conv.detach().requires_grad_()
-            features = self._features(self.critic.trunk, conv_leaf)
+            features = self.features(self.critic.trunk, conv_leaf)
             q = self.critic.heads(features, views.action.repeat_interleave(k, dim=0))
             terms = CriticTerms(
                 q=q.view(2, b, k).transpose(1, 2),  # [2, K, B]
@@ -372,9 +370,9 @@ class VIBRSAC:
         with self._phase("actor"):
             for p in self._critic_heads:
                 p.requires_grad_(False)
-            policy_action, log_prob = self._sample(conv)
+            policy_action, log_prob = self.sample(conv)
             with torch.no_grad():
-                critic_features = self._features(self.critic.trunk, conv)
+                critic_features = self.features(self.critic.trunk, conv)
             policy_q = self.critic.heads(critic_features, policy_action).min(dim=0).values
             log_prob = log_prob.squeeze(-1)
             actor_loss = (alpha * log_prob - policy_q).mean()
@@ -401,6 +399,8 @@ class VIBRSAC:
     def update_target(self) -> None:
         """The EMA of the critic (and of the conv stack with ``target_encoder``) into its target."""
         with self._phase("ema"):
+            # torch._foreach_lerp_: one multi-tensor kernel (as torch.optim's foreach paths use); torch
+            # has no public one, and a loop of Tensor.lerp_ launches one kernel per parameter.
             torch._foreach_lerp_(self._ema_target, self._ema_online, self.config.tau)
 
     # ---- state -----------------------------------------------------------------------
