@@ -9,6 +9,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 from mcap.records import Schema
+# mcap_ros2's encoders come only from its private ``_dynamic`` module (pinned: mcap-ros2-support
+# 0.6.0, ros_ws/constraints.txt). Its public API encodes a message only inside its own MCAP
+# ``Writer.write_message``, which registers its own channels and library record; the episode files
+# are laid out by ``writer`` itself, and the recorder re-encodes single images, so both need the bare
+# bytes. This is its one use; tests/test_episodes.py reads them back with the public decoder.
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
