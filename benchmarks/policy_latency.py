@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from vibr_interface.dds import free_domain_id
-from vibr_learner.latency import LatencyStats
+from vibr_learner.serving.latency import LatencyStats
 
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "policy"
@@ -46,7 +46,7 @@ def export_fresh_policy(path: Path, task: str = "cartpole_swingup", control_peri
     control period it is served on every frame)."""
     from vibr_learner.agent.config import AgentConfig
     from vibr_learner.agent.sac import VIBRSAC
-    from vibr_learner.export import export_policy
+    from vibr_learner.training.export import export_policy
 
     agent = VIBRSAC(obs_shape=(9, 84, 84), action_dim=1, num_views=2, config=AgentConfig(), device="cpu")
     export_policy(agent, path, {"task": task, "action_low": [-1.0], "action_high": [1.0], "image_size": 84,

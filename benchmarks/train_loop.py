@@ -1,6 +1,6 @@
 """Steps per second of the training loop over ROS against the same loop in one process.
 
-Both runs use the same ``vibr_learner.training.Trainer`` and the same settings. In-process, the
+Both runs use the same ``vibr_learner.training.loop.Trainer`` and the same settings. In-process, the
 Trainer steps a ``vibr_sim.world.World`` directly. Over ROS, the installed ``train`` executable
 starts its own ``sim`` node and steps it in lockstep through DDS (images, joint state and step
 info out, an action back, every step), on a private ROS_DOMAIN_ID with LOCALHOST discovery.
@@ -41,9 +41,9 @@ import time
 from pathlib import Path
 
 from vibr_interface.dds import free_domain_id
-from vibr_learner.config import PRESETS, from_mapping
-from vibr_learner.run_dir import RunDir
-from vibr_learner.training import Trainer  # before the World renders (see training.py on triton)
+from vibr_learner.training.config import PRESETS, from_mapping
+from vibr_learner.training.run_dir import RunDir
+from vibr_learner.training.loop import Trainer  # before the World renders (docs/training.md on triton)
 
 REPO = Path(__file__).resolve().parents[1]
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"

@@ -42,7 +42,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.presets import CPU_SCALE, PRESETS
+from vibr_learner.training.presets import CPU_SCALE, PRESETS
 
 OBS = (9, 84, 84)  # main() sets OBS and NETWORK from --scale, --image-size and --num-filters
 NETWORK: dict[str, float] = {"num_filters": 32}

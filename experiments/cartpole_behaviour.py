@@ -43,9 +43,9 @@ def behaviour(source: str, domain: str = "C0", episodes: int = 3, seed: int = 0,
     """Return and pole statistics of ``episodes`` episodes of the policy of ``source`` (a run
     directory or an exported policy) on ``domain``; episode i has seed ``seed + i``, as in
     `evaluate`."""
-    from vibr_learner.evaluate_cli import policy_camera, policy_path
-    from vibr_learner.export import load_policy
-    from vibr_learner.rollout import run_episode
+    from vibr_learner.evaluation.cli import policy_camera, policy_path
+    from vibr_learner.training.export import load_policy
+    from vibr_learner.training.rollout import run_episode
     from vibr_sim.observers import ObserverSpec
     from vibr_sim.world import World
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vibr_learner.evaluation import plot_sample_efficiency
+from vibr_learner.evaluation.scores import plot_sample_efficiency
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "docs" / "results"

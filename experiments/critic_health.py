@@ -21,8 +21,8 @@ import torch
 
 from vibr_learner.agent.objectives import pairwise_residuals, vibr_loss
 from vibr_learner.agent.sac import VIBRSAC
-from vibr_learner.checkpoint import load_checkpoint
-from vibr_learner.replay import MultiViewReplay
+from vibr_learner.training.checkpoint import load_checkpoint
+from vibr_learner.training.replay import MultiViewReplay
 
 
 @torch.no_grad()

@@ -42,11 +42,11 @@ from tqdm import tqdm
 
 from experiments.paper_grid import cpu_model
 from experiments.results_doc import REPO, RESULTS_MD, update_section
-from vibr_learner import evaluation as ev
+from vibr_learner.evaluation import scores as ev
 from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, init_weights, sample_action
 from vibr_learner.agent.objectives import CriticTerms, get_objective
-from vibr_learner.run_dir import write_text_atomic
+from vibr_learner.training.run_dir import write_text_atomic
 
 STATE_DIM = 2
 ACTION_DIM = 2

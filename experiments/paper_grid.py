@@ -56,7 +56,7 @@ from tqdm import tqdm
 from experiments.results_doc import REPO, update_section
 from vibr_interface import task_label
 from vibr_learner.cpu_threads import usable_cpus
-from vibr_learner.presets import PRESETS
+from vibr_learner.training.presets import PRESETS
 from vibr_params import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
@@ -319,8 +319,8 @@ def evaluate_run(args: argparse.Namespace, run: Run, domain_id: int) -> dict[str
 
 
 def measure_views(args: argparse.Namespace, run: Run) -> dict[str, dict[str, float]]:
-    """The view disagreement of the run's last critic and policy (``vibr_learner.view_disagreement``)."""
-    from vibr_learner.view_disagreement import agent_from_run, view_disagreement
+    """The view disagreement of the run's last critic and policy (``vibr_learner.evaluation.view_disagreement``)."""
+    from vibr_learner.evaluation.view_disagreement import agent_from_run, view_disagreement
 
     with _RENDER:
         agent = agent_from_run(run.path)
@@ -334,7 +334,7 @@ def record(args: argparse.Namespace, run: Run, domain_id: int) -> list[Path]:
     summary, the per-episode returns of each domain, the view disagreement; its learning curve,
     its plot and its config beside it; no checkpoints, no replay), written atomically. Returns the
     files written."""
-    from vibr_learner.run_dir import write_text_atomic
+    from vibr_learner.training.run_dir import write_text_atomic
 
     evaluation = evaluate_run(args, run, domain_id)
     views = measure_views(args, run)
@@ -401,9 +401,9 @@ def load_results(args: argparse.Namespace, task: str) -> list[dict[str, Any]]:
 def report(args: argparse.Namespace, task: str) -> list[Path]:
     """The task's evaluation report (``evaluate``'s files), the view-disagreement figure, a
     summary JSON and the results section, from the recorded runs; returns the files written."""
-    from vibr_learner import evaluate_cli
-    from vibr_learner.run_dir import write_text_atomic
-    from vibr_learner.view_disagreement import plot_view_disagreement
+    from vibr_learner.evaluation import cli as evaluate_cli
+    from vibr_learner.training.run_dir import write_text_atomic
+    from vibr_learner.evaluation.view_disagreement import plot_view_disagreement
 
     results = load_results(args, task)
     if not results:
@@ -463,7 +463,7 @@ def write_section(args: argparse.Namespace, task: str, results: list[dict[str, A
                   per_algo: dict) -> Path:
     """The task's tables, verdicts, figures and the command that made them, into the results
     repo's docs/results.md."""
-    from vibr_learner import evaluation as ev
+    from vibr_learner.evaluation import scores as ev
 
     summary = json.loads((out / "summary.json").read_text())
     estimates = {algo: {metric: {d: ev.Estimate(**{k: float("nan") if v is None else v for k, v in e.items()})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from vibr_learner.run_dir import write_text_atomic
+from vibr_learner.training.run_dir import write_text_atomic
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS_MD = REPO / "docs" / "results.md"

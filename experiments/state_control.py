@@ -26,7 +26,7 @@ from torch import nn
 
 from vibr_learner.agent import sac
 from vibr_learner.agent.config import AgentConfig
-from vibr_learner.presets import CPU_SCALE, PRESETS
+from vibr_learner.training.presets import CPU_SCALE, PRESETS
 
 
 class StateEncoder(nn.Module):
@@ -133,7 +133,7 @@ def train_from_state(task: str = "cartpole_swingup", frames: int = 30_000, seed:
 
 
 def cpu_agent_settings() -> dict[str, object]:
-    """The cpu preset's agent settings (`vibr_learner.presets.CPU_SCALE`) but the conv filters."""
+    """The cpu preset's agent settings (`vibr_learner.training.presets.CPU_SCALE`) but the conv filters."""
     return {key.removeprefix("agent."): value for key, value in CPU_SCALE.items()
             if key.startswith("agent.") and key != "agent.num_filters"}
 

@@ -23,8 +23,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 from experiments.results_doc import REPO, RESULTS_MD, update_section
-from vibr_learner.evaluation import pyplot, save_figure
-from vibr_learner.run_dir import write_text_atomic
+from vibr_learner.evaluation.scores import pyplot, save_figure
+from vibr_learner.training.run_dir import write_text_atomic
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import pytest
 
 from experiments import cartpole_behaviour
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.export import export_policy
+from vibr_learner.training.export import export_policy
 
 
 def test_a_balanced_pole_is_upright_and_does_not_turn():

@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.checkpoint import (
+from vibr_learner.training.checkpoint import (
     CheckpointError, atomic_write, capture_rng_state, load_checkpoint, restore_rng_state, save_checkpoint,
 )
-from vibr_learner.replay import MultiViewReplay
+from vibr_learner.training.replay import MultiViewReplay
 
 
 def test_round_trip_keeps_nested_state(tmp_path):

@@ -10,8 +10,8 @@ import torch
 
 from experiments import critic_health
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.checkpoint import save_checkpoint
-from vibr_learner.replay import MultiViewReplay
+from vibr_learner.training.checkpoint import save_checkpoint
+from vibr_learner.training.replay import MultiViewReplay
 
 SIDE = 24
 

@@ -23,8 +23,8 @@ from vibr_learner.episodes.cdr import (encode_action, encode_compressed_image, e
                                        encode_step_info)
 from vibr_learner.episodes.definitions import message_definition
 from vibr_learner.episodes.writer import offered_qos_yaml
-from vibr_learner.replay import MultiViewReplay
-from vibr_learner.sync import SyncedStep
+from vibr_learner.training.replay import MultiViewReplay
+from vibr_learner.observations.sync import SyncedStep
 
 T0 = 1_765_000_000_000_000_000
 DT = 40_000_000

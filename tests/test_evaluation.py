@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from vibr_learner import evaluation as ev
+from vibr_learner.evaluation import scores as ev
 
 # 4 runs x 2 tasks. Sorted: 0.0 0.1 0.2 0.3 | 0.4 0.5 0.8 0.9 -> the middle 50% is 0.2 0.3 0.4 0.5.
 SCORES = np.array([[0.1, 0.9], [0.4, 0.5], [0.2, 0.8], [0.3, 0.0]])
@@ -164,11 +164,11 @@ def test_table_json_and_plots(tmp_path):
 
 # --- the evaluate command, end to end on real exported policies ---------------------------
 
-from vibr_learner import evaluate_cli  # noqa: E402
+from vibr_learner.evaluation import cli as evaluate_cli  # noqa: E402
 from vibr_learner.agent.config import AgentConfig  # noqa: E402
 from vibr_learner.agent.sac import VIBRSAC  # noqa: E402
-from vibr_learner.export import export_policy  # noqa: E402
-from vibr_learner.run_dir import RunDir  # noqa: E402
+from vibr_learner.training.export import export_policy  # noqa: E402
+from vibr_learner.training.run_dir import RunDir  # noqa: E402
 
 TASK = "cartpole_swingup"  # the shortest episodes: 1000 physics steps / action repeat 8 = 125 agent steps
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.export import export_policy, load_policy
+from vibr_learner.training.export import export_policy, load_policy
 
 OBS = (9, 32, 32)
 META = {"task": "walker_walk", "action_low": [-1.0, -2.0], "action_high": [1.0, 4.0],
@@ -60,7 +60,7 @@ class Block(importlib.abc.MetaPathFinder):
             raise ImportError("training code imported: " + name)
 sys.meta_path.insert(0, Block())
 import numpy as np
-from vibr_learner.export import load_policy
+from vibr_learner.training.export import load_policy
 policy = load_policy({str(tmp_path / 'policy.pt')!r})
 print(policy.act(np.zeros((2, 9, 32, 32), np.uint8)).tolist())
 """

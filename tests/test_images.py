@@ -1,4 +1,4 @@
-"""vibr_learner.images: every accepted encoding and row padding decode to the same RGB pixels,
+"""vibr_learner.observations.images: every accepted encoding and row padding decode to the same RGB pixels,
 compressed images (JPEG, PNG, as image_transport sends them) decode in the colour order their
 format names, bad messages fail clearly, and fit_to crops to the aspect ratio before resizing."""
 
@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from vibr_learner.images import SUPPORTED_ENCODINGS, decode_compressed, decode_image, encode_compressed, fit_to
+from vibr_learner.observations.images import (SUPPORTED_ENCODINGS, decode_compressed, decode_image, encode_compressed,
+                                              fit_to)
 
 
 def _rgb(height: int = 30, width: int = 40, seed: int = 0) -> np.ndarray:

@@ -59,7 +59,7 @@ def test_of_takes_given_values_over_attributes_and_defaults_for_the_rest():
 
 def test_every_twin_field_reaches_the_synced_step_and_an_mcap_file(tmp_path):
     from vibr_learner.episodes import EpisodeWriter, read_episodes
-    from vibr_learner.sync import StepSynchronizer, SyncedStep
+    from vibr_learner.observations.sync import StepSynchronizer, SyncedStep
 
     assert set(TWIN_FIELDS) <= {f.name for f in dataclasses.fields(SyncedStep)}
     written = []
@@ -121,7 +121,7 @@ def test_the_rclpy_profiles_are_sensor_data_for_images_and_reliable_for_the_rest
 
 
 def test_the_names_the_sync_and_the_mcap_reader_import_without_ros():
-    code = ("import sys, json, vibr_interface, vibr_learner.sync, vibr_learner.episodes; "
+    code = ("import sys, json, vibr_interface, vibr_learner.observations.sync, vibr_learner.episodes; "
             "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('rclpy', 'vibr_msgs', 'builtin_interfaces', 'vibr_sim'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

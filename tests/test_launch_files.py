@@ -31,7 +31,7 @@ def declared_parameters(pkg: str, exe: str) -> dict[str, type]:
     tables = {("vibr_sim", "sim"): "vibr_sim.node:SimParameters",
               ("vibr_learner", "policy"): "vibr_learner.nodes.policy:PolicyParameters",
               ("vibr_learner", "record"): "vibr_learner.nodes.recorder:RecordParameters",
-              ("vibr_learner", "train"): "vibr_learner.config:TrainConfig"}
+              ("vibr_learner", "train"): "vibr_learner.training.config:TrainConfig"}
     assert (pkg, exe) in tables, f"no table of the parameters of {pkg} {exe}: add it to this test"
     module, _, name = tables[pkg, exe].partition(":")
     return {s.name: s.kind for s in vibr_params.specs(getattr(importlib.import_module(module), name))}

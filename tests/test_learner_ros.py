@@ -72,7 +72,7 @@ def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(p
     generous value. The killed run is given far more steps than it is let to take, so the kill
     cannot race with its end; steps is the one setting a resume may change."""
     from tests.test_checkpoint import assert_same_state, saved_replay
-    from vibr_learner.checkpoint import load_checkpoint
+    from vibr_learner.training.checkpoint import load_checkpoint
 
     budget = ["--initial-steps", "100", "--checkpoint-every", "125", "--eval-every", "1000", "--time-limit-s", "0",
               "--step-timeout-s", "60"]
@@ -98,7 +98,7 @@ def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(p
         assert (run / name).stat().st_size > 0
     assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]  # no temp file left
     # Exported with the period it was trained at (cartpole: action repeat 8 x 10 ms), which the policy node acts at.
-    from vibr_learner.export import load_policy
+    from vibr_learner.training.export import load_policy
 
     policy = load_policy(run / "policy.pt", "cpu")
     assert policy.control_period_s == pytest.approx(0.08)
@@ -189,7 +189,7 @@ def test_the_attached_learner_learns_the_task_from_the_simulator_and_never_impor
     assert result["modules"] == [], result["modules"]  # no dm_control, mujoco or vibr_sim in the learner
     summary = json.loads((run / "summary.json").read_text())
     assert summary["task"] == "reacher_easy" and summary["steps"] == 30 and summary["updates"] == 1
-    from vibr_learner.export import load_policy
+    from vibr_learner.training.export import load_policy
 
     meta = load_policy(run / "policy.pt", device="cpu").metadata
     assert (meta["task"], meta["action_dim"], meta["action_low"], meta["action_high"]) == (
@@ -204,7 +204,7 @@ def test_the_environment_learns_the_actuators_names_from_the_reset_response(ros_
     import rclpy
     from vibr_msgs.srv import ResetEpisode
 
-    from vibr_learner.ros_environment import RosEnvironment
+    from vibr_learner.training.ros_environment import RosEnvironment
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -303,7 +303,7 @@ def _configure(argv: list[str]):
     from rclpy.node import Node
 
     from vibr_learner.nodes.learner import configure, split_argv
-    from vibr_learner.run_dir import RunDir
+    from vibr_learner.training.run_dir import RunDir
 
     explicit, full = split_argv(argv)
     context = rclpy.Context()
@@ -327,8 +327,8 @@ def test_ros_parameters_override_flags_and_the_params_file(ros_env):
 
 
 def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):
-    from vibr_learner.config import from_mapping
-    from vibr_learner.run_dir import RunDir
+    from vibr_learner.training.config import from_mapping
+    from vibr_learner.training.run_dir import RunDir
 
     RunDir(tmp_path).save_config(from_mapping({"agent.algo": "drq"}).resolve(False))
     assert _configure(["--resume", str(tmp_path), "--steps", "99"]).steps == 99
@@ -349,7 +349,7 @@ def test_train_attached_to_a_dm_control_suite_task_takes_it_by_its_domain_task_n
                                                  "--agent.hidden-dim", "32", "--eval-domains"])
     out = wait_exit(proc, log, 240)
     assert proc.returncode == 0, out[-3000:]
-    from vibr_learner.export import load_policy
+    from vibr_learner.training.export import load_policy
 
     meta = load_policy(run / "policy.pt", device="cpu").metadata
     assert (meta["task"], meta["observer"], meta["control_period_s"]) == ("cartpole_balance", "C0-train-cam0-seed1",
@@ -373,7 +373,7 @@ def test_train_runs_the_worked_example_by_its_entry_point_and_evaluate_reads_its
     sim_log = (run / "sim.log").read_text()
     assert "3 views (C0-train-camfront-seed1, C2-train-camside-seed2, C2-train-camoverhead-seed3; cameras " \
            "front, side, overhead)" in sim_log, sim_log[-2000:]
-    from vibr_learner.export import load_policy
+    from vibr_learner.training.export import load_policy
 
     meta = load_policy(run / "policy.pt", device="cpu").metadata
     assert (meta["task"], meta["observer"], meta["action_dim"]) == ("examples.two_link_rig.task:make_task",

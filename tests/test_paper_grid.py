@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from experiments import paper_grid
-from vibr_learner.config import CPU_SCALE, TrainConfig, load_yaml, parse_args
+from vibr_learner.training.config import CPU_SCALE, TrainConfig, load_yaml, parse_args
 import vibr_params
 from vibr_params import nest
 

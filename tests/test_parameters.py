@@ -19,7 +19,7 @@ NODES = {  # dataclass -> the YAML file installed to share/<package>/config/
     "vibr_sim.node:SimParameters": "src/vibr_sim/config/sim.yaml",
     "vibr_learner.nodes.policy:PolicyParameters": "src/vibr_learner/config/policy.yaml",
     "vibr_learner.nodes.recorder:RecordParameters": "src/vibr_learner/config/record.yaml",
-    "vibr_learner.config:TrainConfig": "src/vibr_learner/config/train.yaml",
+    "vibr_learner.training.config:TrainConfig": "src/vibr_learner/config/train.yaml",
 }
 
 
@@ -41,7 +41,7 @@ def test_the_installed_yaml_is_written_from_the_dataclass(dataclass_path):
 
 
 def test_a_nested_dataclass_is_dotted_parameters():
-    from vibr_learner.config import TrainConfig
+    from vibr_learner.training.config import TrainConfig
 
     config = vibr_params.replace(TrainConfig(), {"agent": {"lr": 1e-3}, "agent.tau": "0.01", "steps": 4.0})
     assert (config.agent.lr, config.agent.tau, config.steps) == (1e-3, 0.01, 4)
@@ -59,7 +59,7 @@ def test_ros_declares_every_field_with_its_description_and_takes_overrides(ros_e
     import rclpy
     from rclpy.node import Node
 
-    from vibr_learner.config import TrainConfig
+    from vibr_learner.training.config import TrainConfig
     from vibr_sim.node import SimParameters
 
     context = rclpy.Context()
@@ -113,7 +113,7 @@ def test_what_a_node_holds_after_a_set_parameters_is_read_again(ros_env):
 
 
 def test_old_flat_agent_names_are_told_their_new_ones(tmp_path, capsys):
-    from vibr_learner.config import load_yaml, parse_args
+    from vibr_learner.training.config import load_yaml, parse_args
 
     old = tmp_path / "old.yaml"
     old.write_text("lr: 0.001\nhidden_dim: 64\nsteps: 10\n")
@@ -131,10 +131,10 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
     """A run written before the agent's parameters nested: its config.yaml is flat and its
     checkpoint's agent config has one learning rate per optimizer."""
     from vibr_learner.agent import VIBRSAC
-    from vibr_learner.checkpoint import load_checkpoint, save_checkpoint
-    from vibr_learner.config import from_mapping
-    from vibr_learner.run_dir import RunDir
-    from vibr_learner.training import Trainer
+    from vibr_learner.training.checkpoint import load_checkpoint, save_checkpoint
+    from vibr_learner.training.config import from_mapping
+    from vibr_learner.training.run_dir import RunDir
+    from vibr_learner.training.loop import Trainer
     from vibr_sim.world import World
 
     values = dict(steps=40, initial_steps=20, updates_per_step=0.1, batch_size=4, replay_capacity=200, eval_every=0,
@@ -176,7 +176,7 @@ def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones(ros_e
     from tests.test_learner_ros import _configure as configured  # the learner's configure on a real node
 
     config = configured(["--agent.tau", "0.01", "--ros-args", "--params-file", str(REPO / NODES[
-        "vibr_learner.config:TrainConfig"]), "-p", "agent.lr:=0.001", "-p", "agent.algo:=drq"])
+        "vibr_learner.training.config:TrainConfig"]), "-p", "agent.lr:=0.001", "-p", "agent.algo:=drq"])
     # ROS parameters, the params file's nested agent: mapping among them, come after the flags.
     assert (config.agent.lr, config.agent.algo, config.agent.tau, config.agent.hidden_dim) == (1e-3, "drq", 5e-3, 512)
     assert configured(["--agent.tau", "0.01"]).agent.tau == 0.01

@@ -1,4 +1,4 @@
-"""The policy node and its ROS-free core (vibr_learner.serving) on real exported policies.
+"""The policy node and its ROS-free core (vibr_learner.serving.server) on real exported policies.
 
 Core: every accepted encoding, with and without row padding, gives the action of the
 equivalent rgb8 image; the frame stack restarts on a new episode or after a gap; a non-finite
@@ -25,10 +25,10 @@ import pytest
 from tests.test_images import encode, grey
 from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.sac import VIBRSAC
-from vibr_learner.export import export_policy, load_policy
-from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import (CommandOrder, ControlPacer, Observation, ObservationJoiner, PolicyServer, StepMark,
-                                  Watchdog)
+from vibr_learner.training.export import export_policy, load_policy
+from vibr_learner.serving.latency import LatencyStats
+from vibr_learner.serving.server import (CommandOrder, ControlPacer, Observation, ObservationJoiner, PolicyServer,
+                                         StepMark, Watchdog)
 
 IMAGE_SIZE = 32
 ACTION_LOW, ACTION_HIGH = [-2.0, 0.0], [2.0, 1.0]
@@ -378,7 +378,7 @@ from vibr_msgs.msg import ActionCommand, StepInfo  # noqa: E402
 
 from tests.test_images import photo, psnr  # noqa: E402
 from tests.waiting import LiveLog, wait_for  # noqa: E402
-from vibr_learner.images import decode_compressed, encode_compressed  # noqa: E402
+from vibr_learner.observations.images import decode_compressed, encode_compressed  # noqa: E402
 
 
 OUTPUTS = ("/action", "/forward_command_controller/commands")  # the node's outputs, as it logs them

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from vibr_learner.frames import FrameStack
-from vibr_learner.replay import MultiViewReplay, ReplayError
+from vibr_learner.observations.frames import FrameStack
+from vibr_learner.training.replay import MultiViewReplay, ReplayError
 
 H = W = 4
 

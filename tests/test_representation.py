@@ -15,9 +15,9 @@ from test_agent_sac import OBS, small_config
 from vibr_learner.agent import VIBRSAC
 from vibr_learner.agent.objectives import OBJECTIVES, get_objective
 from vibr_learner.agent.representation import (CURL, DBC, SPR, AuxInputs, bisimulation_loss, curl_logits, curl_loss,
-                                                gaussian_w2, pick_views, spr_loss)
-from vibr_learner.export import export_policy, load_policy
-from vibr_learner.replay import MultiViewReplay
+                                               gaussian_w2, pick_views, spr_loss)
+from vibr_learner.training.export import export_policy, load_policy
+from vibr_learner.training.replay import MultiViewReplay
 
 BASELINES = ("curl", "spr", "dbc")
 

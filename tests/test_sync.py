@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vibr_interface import StepInfo
-from vibr_learner.sync import StepSynchronizer, SyncedStep
+from vibr_learner.observations.sync import StepSynchronizer, SyncedStep
 
 MS = 1_000_000
 

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vibr_learner.export import load_policy
+from vibr_learner.training.export import load_policy
 import vibr_params
-from vibr_learner.config import (CPU_SCALE, FIELD_NAMES, PRESETS, TrainConfig, build_parser, from_mapping, load_yaml,
-                                 parse_args)
-from vibr_learner.run_dir import CsvLog, RunDir
-from vibr_learner.training import StepTimeout, Trainer, TrainingError
+from vibr_learner.training.config import (CPU_SCALE, FIELD_NAMES, PRESETS, TrainConfig, build_parser, from_mapping,
+                                          load_yaml, parse_args)
+from vibr_learner.training.run_dir import CsvLog, RunDir
+from vibr_learner.training.loop import StepTimeout, Trainer, TrainingError
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE = 48  # small frames keep the agent's updates cheap
@@ -39,7 +39,7 @@ def tiny(**overrides) -> TrainConfig:
 
 # --- rollout -----------------------------------------------------------------------------
 def test_run_episode_feeds_chosen_views_and_reports_every_step(world):
-    from vibr_learner.rollout import run_episode
+    from vibr_learner.training.rollout import run_episode
 
     shapes, seen = [], []
     result = run_episode(world, lambda stacks: (shapes.append(stacks.shape), np.zeros(1))[1], frame_stack=3,
@@ -100,8 +100,8 @@ def test_the_loop_acts_for_every_environment_then_updates_while_they_step(world,
 
 
 def test_replay_feed_keeps_each_of_interleaved_episodes_in_one_piece():
-    from vibr_learner.collection import ReplayFeed
-    from vibr_learner.replay import MultiViewReplay
+    from vibr_learner.training.collection import ReplayFeed
+    from vibr_learner.training.replay import MultiViewReplay
 
     replay = MultiViewReplay(capacity=500, num_views=1, frame_shape=(4, 4, 3), action_dim=1, frame_stack=3)
     feed = ReplayFeed(replay, streams=3)
@@ -134,8 +134,8 @@ def test_replay_feed_keeps_each_of_interleaved_episodes_in_one_piece():
 
 
 def test_a_streams_stacks_built_late_are_those_built_at_every_step():
-    from vibr_learner.collection import Stream
-    from vibr_learner.frames import FrameStack
+    from vibr_learner.training.collection import Stream
+    from vibr_learner.observations.frames import FrameStack
 
     views = [np.full((2, 4, 4, 3), t, np.uint8) for t in range(6)]
     for late in range(6):  # the first stacks() call after step `late`
@@ -170,7 +170,7 @@ def test_the_runs_seed_seeds_the_replays_sampling(world, tmp_path):
 
 # --- training, run directory, resume -----------------------------------------------------
 def test_trainer_leaves_results_and_resumes_after_a_crash(world, tmp_path):
-    from vibr_learner.export import load_policy
+    from vibr_learner.training.export import load_policy
 
     run = RunDir(tmp_path / "run")
     logs: list[str] = []
@@ -340,7 +340,7 @@ def test_flags_override_yaml_and_presets_fill_the_budget(tmp_path):
 
 
 def test_the_cpu_preset_sets_its_scale_where_no_parameter_is_given(tmp_path):
-    from vibr_learner.run_dir import RunDir
+    from vibr_learner.training.run_dir import RunDir
 
     cpu = TrainConfig().resolve(cuda_available=False)
     assert cpu.preset == "cpu" and {n: vibr_params.value(cpu, n) for n in CPU_SCALE} == CPU_SCALE

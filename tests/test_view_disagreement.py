@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from vibr_learner.agent import VIBRSAC, AgentConfig
-from vibr_learner.view_disagreement import plot_view_disagreement, view_disagreement
+from vibr_learner.evaluation.view_disagreement import plot_view_disagreement, view_disagreement
 
 
 @pytest.fixture(scope="module")

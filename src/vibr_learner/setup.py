@@ -26,7 +26,7 @@ setup(
             "train = vibr_learner.nodes.learner:main",
             "policy = vibr_learner.nodes.policy:main",
             "record = vibr_learner.nodes.recorder:main",
-            "evaluate = vibr_learner.evaluate_cli:main",
+            "evaluate = vibr_learner.evaluation.cli:main",
         ],
     },
 )

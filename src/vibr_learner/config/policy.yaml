@@ -6,7 +6,7 @@
 # applies to them.
 /**:
   ros__parameters:
-    policy: ''  # path of the exported policy file (vibr_learner.export); required; read at each configure, so a new one takes effect after cleanup and configure
+    policy: ''  # path of the exported policy file (vibr_learner.training.export); required; read at each configure, so a new one takes effect after cleanup and configure
     autostart: true  # configure and activate at start, as a plain node; false: start unconfigured and wait for the lifecycle transitions (configure, activate) from an operator or a launch file
     image_topics: [camera_0/image_raw]  # camera image topics (base names, as image_transport's), one per view; one normally, several are joined by header.stamp and ensembled as the learner acts
     image_transport: raw  # raw: sensor_msgs/Image on each topic; compressed: sensor_msgs/CompressedImage (JPEG or PNG) on <topic>/compressed

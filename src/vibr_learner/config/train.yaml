@@ -1,6 +1,6 @@
 # Defaults of the learner node (ros2 run vibr_learner train), one per parameter of
-# vibr_learner.config.TrainConfig, written by python -m vibr_params
-# vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
+# vibr_learner.training.config.TrainConfig, written by python -m vibr_params
+# vibr_learner.training.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
 # Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
 # Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
 # lists stay commented out (a ROS params file cannot give an empty array a type). The cpu and

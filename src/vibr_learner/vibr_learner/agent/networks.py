@@ -1,7 +1,7 @@
 """The networks of VIBR-SAC: a conv stack shared by actor and critic, each with its own
 trunk (linear -> LayerNorm -> tanh), a tanh-Gaussian actor and a double critic.
 
-Everything here is TorchScript-compatible so that `vibr_learner.export` can script the
+Everything here is TorchScript-compatible so that `vibr_learner.training.export` can script the
 acting path without the training code.
 """
 

@@ -1,7 +1,7 @@
 """Episodes from MCAP files: ours and those of ``ros2 bag record -s mcap`` (same topics, any
 namespace, several namespaces per file; camera topics as ``sensor_msgs/Image`` or as
 ``<camera>/compressed`` ``sensor_msgs/CompressedImage``), steps joined by
-:class:`~vibr_learner.sync.StepSynchronizer`."""
+:class:`~vibr_learner.observations.sync.StepSynchronizer`."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ from mcap_ros2.decoder import DecoderFactory
 
 from vibr_interface import (JOINT_STATES_TOPIC, STATE_TOPICS, STEP_INFO_TOPIC, camera_info_of, camera_of,
                             camera_topic, full_topic, split_topic, stamp_ns, topic_type)
-from vibr_learner.images import decode_compressed, decode_image
-from vibr_learner.sync import StepSynchronizer, SyncedStep
+from vibr_learner.observations.images import decode_compressed, decode_image
+from vibr_learner.observations.sync import StepSynchronizer, SyncedStep
 
 from .definitions import normal_type
 from .reader import McapError, RawFile, mcap_files, read_raw

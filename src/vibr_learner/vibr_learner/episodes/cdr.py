@@ -19,7 +19,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from vibr_interface import (ACTION_TYPE, COMPRESSED_IMAGE_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, NS_PER_S,
                             STEP_INFO_TYPE, StepInfo, stamp_fields)
-from vibr_learner.images import encode_compressed
+from vibr_learner.observations.images import encode_compressed
 
 from .definitions import message_definition
 

@@ -6,8 +6,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from vibr_learner.images import fit_to
-from vibr_learner.sync import SyncedStep
+from vibr_learner.observations.images import fit_to
+from vibr_learner.observations.sync import SyncedStep
 
 from .assembly import Episode
 

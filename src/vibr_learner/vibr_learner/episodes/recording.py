@@ -14,7 +14,7 @@ from typing import Any
 
 from vibr_interface import (ACTION_TOPIC, IMAGE_TYPE, JOINT_STATES_TOPIC, STEP_INFO_TOPIC, STEP_INFO_TYPE, StepInfo,
                             camera_info_topic, camera_topic, compressed_topic, full_topic, stamp_ns, topic_type)
-from vibr_learner.images import decode_image
+from vibr_learner.observations.images import decode_image
 
 from .cdr import cdr_stamp_ns, decoder, encode_compressed_image
 from .writer import DEFAULT_CHUNK_SIZE, MCAP_SUFFIX, PART_SUFFIX, EpisodeWriter, episode_metadata

@@ -1,9 +1,9 @@
 """The learner node (``ros2 run vibr_learner train``): VIBR-SAC trained from simulator nodes over ROS.
 
-Thin by design: ``vibr_learner.ros_environment.RosEnvironment`` makes each simulator node look like
-a ``vibr_sim.world.World`` and ``vibr_learner.training.Trainer`` steps them all at once, exactly as
+Thin by design: ``vibr_learner.training.ros_environment.RosEnvironment`` makes each simulator node look like
+a ``vibr_sim.world.World`` and ``vibr_learner.training.loop.Trainer`` steps them all at once, exactly as
 it steps Worlds in-process. With no ``attach`` namespaces the node starts ``sims`` simulator nodes
-of its own (``vibr_learner.own_simulators``), on a DDS domain of its own. What a simulator is
+of its own (``vibr_learner.training.own_simulators``), on a DDS domain of its own. What a simulator is
 (task, action bounds, action repeat, control period) comes from its reset response.
 """
 
@@ -25,9 +25,10 @@ from rclpy.utilities import remove_ros_args
 from vibr_interface import canonical_task
 from vibr_interface.dds import isolate_dds
 from vibr_interface.ros import BackgroundSpin
-from vibr_learner.config import FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml, moved_error
-from vibr_learner.own_simulators import start_errors, start_simulators, stop_simulators
-from vibr_learner.ros_environment import RosEnvironment
+from vibr_learner.training.config import (FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml,
+                                          moved_error)
+from vibr_learner.training.own_simulators import start_errors, start_simulators, stop_simulators
+from vibr_learner.training.ros_environment import RosEnvironment
 import vibr_params
 
 # Fields a resumed run may change; the others define the run and come from its config.yaml.
@@ -105,8 +106,8 @@ def main(args: list[str] | None = None) -> int:
 
     import torch  # after --help and bad flags, which should not wait for torch
 
-    from vibr_learner.run_dir import RunDir
-    from vibr_learner.training import StepTimeout, Trainer, TrainingError, budget_text
+    from vibr_learner.training.run_dir import RunDir
+    from vibr_learner.training.loop import StepTimeout, Trainer, TrainingError, budget_text
 
     rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("learner")

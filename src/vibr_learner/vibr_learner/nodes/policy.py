@@ -5,8 +5,8 @@ the policy and the parameters, ``activate`` acts, ``deactivate`` sends the safe 
 stops the commands, ``cleanup`` releases the policy, ``shutdown`` (also on SIGINT or SIGTERM)
 ends with the safe action when it was active; ``autostart`` configures and activates at start.
 Thin by design: it maps the transitions, parameters, topics and timers onto
-``vibr_learner.serving`` (frame preparation, joining, frame stack, guarded action, command
-order) and ``vibr_learner.latency``; see docs/deployment.md for running it beside real cameras.
+``vibr_learner.serving.server`` (frame preparation, joining, frame stack, guarded action, command
+order) and ``vibr_learner.serving.latency``; see docs/deployment.md for running it beside real cameras.
 """
 
 from __future__ import annotations
@@ -35,10 +35,10 @@ from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_interface import ACTION_TOPIC, STEP_INFO_TOPIC, camera_topic, compressed_topic, stamp_ns
 from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE
-from vibr_learner.export import load_policy
-from vibr_learner.latency import LatencyStats
-from vibr_learner.serving import (CommandOrder, Decision, Observation, ObservationJoiner, PolicyServer, StepMark,
-                                  Watchdog)
+from vibr_learner.training.export import load_policy
+from vibr_learner.serving.latency import LatencyStats
+from vibr_learner.serving.server import (CommandOrder, Decision, Observation, ObservationJoiner, PolicyServer, StepMark,
+                                         Watchdog)
 import vibr_params
 from vibr_params import param
 
@@ -59,7 +59,7 @@ class PolicyParameters:
     POSITIVE: ClassVar[tuple[str, ...]] = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s",
                                            "diagnostics_period_s", "latency_window", "num_threads")
 
-    policy: str = param("", "path of the exported policy file (vibr_learner.export); required; read at each "
+    policy: str = param("", "path of the exported policy file (vibr_learner.training.export); required; read at each "
                         "configure, so a new one takes effect after cleanup and configure")
     autostart: bool = param(True, "configure and activate at start, as a plain node; false: start unconfigured "
                             "and wait for the lifecycle transitions (configure, activate) from an operator or a "

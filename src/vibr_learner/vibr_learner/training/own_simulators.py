@@ -13,7 +13,7 @@ import signal
 import subprocess
 from pathlib import Path
 
-from vibr_learner.config import TrainConfig
+from vibr_learner.training.config import TrainConfig
 
 
 def own_namespaces(count: int) -> list[str]:

@@ -1,7 +1,7 @@
 """One lockstep simulator node, seen over ROS, as an environment with the World shape.
 
 The node's ``camera_<k>/image_raw``, ``joint_states`` and ``step_info`` (under a namespace) are
-joined by ``vibr_learner.sync.StepSynchronizer``; ``action`` and the ``reset`` service drive it.
+joined by ``vibr_learner.observations.sync.StepSynchronizer``; ``action`` and the ``reset`` service drive it.
 What the simulator is (task, action bounds and dimension, the actuators' names, action repeat,
 control timestep) comes from its ``reset`` response, so anything that speaks the interface is an environment: no task
 registry and no dm_control here.
@@ -24,8 +24,8 @@ from vibr_msgs.srv import ResetEpisode
 from vibr_interface import (ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic,
                             full_topic, stamp_ns)
 from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, call_service, to_stamp, wait_for_simulator
-from vibr_learner.images import decode_image, fit_to
-from vibr_learner.sync import StepSynchronizer, SyncedStep
+from vibr_learner.observations.images import decode_image, fit_to
+from vibr_learner.observations.sync import StepSynchronizer, SyncedStep
 
 READY_STEPS = 16  # completed steps the environment keeps; in lockstep only one is ever in flight
 # A step not complete this long after the learner starts waiting for it lost a best-effort

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from vibr_learner.checkpoint import atomic_write
+from vibr_learner.training.checkpoint import atomic_write
 
 if TYPE_CHECKING:  # loading a policy must not need the training code
     from vibr_learner.agent.networks import Actor, Critic, Encoder

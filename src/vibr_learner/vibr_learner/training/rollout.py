@@ -10,7 +10,7 @@ from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from vibr_learner.frames import FrameStack
+from vibr_learner.observations.frames import FrameStack
 
 
 class Environment(Protocol):

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
 from vibr_learner.agent.config import AgentConfig
-from vibr_learner.presets import CPU_SCALE, PRESET_FIELDS, PRESETS
+from vibr_learner.training.presets import CPU_SCALE, PRESET_FIELDS, PRESETS
 import vibr_params
 from vibr_params import param
 
@@ -128,8 +128,8 @@ FIELD_NAMES: tuple[str, ...] = vibr_params.names(TrainConfig)
 MOVED: dict[str, str] = {name: f"agent.{name}" for name in ("algo", "beta", "lr", "tau", "target_encoder",
                                                               "hidden_dim", "critic_grad_clip", "precision")}
 TrainConfig.YAML_HEADER = """Defaults of the learner node (ros2 run vibr_learner train), one per parameter of
-vibr_learner.config.TrainConfig, written by python -m vibr_params
-vibr_learner.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
+vibr_learner.training.config.TrainConfig, written by python -m vibr_params
+vibr_learner.training.config:TrainConfig src/vibr_learner/config/train.yaml (tests/test_parameters.py checks it).
 Use it as a template: --config FILE.yaml, or --ros-args --params-file FILE.yaml.
 Budget parameters (steps .. time_limit_s) left unset take the preset's value, and empty
 lists stay commented out (a ROS params file cannot give an empty array a type). The cpu and

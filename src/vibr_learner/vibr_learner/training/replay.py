@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vibr_learner.checkpoint import atomic_write
+from vibr_learner.training.checkpoint import atomic_write
 
 FORMAT_VERSION = 1
 

@@ -27,14 +27,14 @@ import torch
 from tqdm import tqdm
 
 from vibr_learner.agent.sac import VIBRSAC
-from vibr_learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from vibr_learner.collection import ReplayFeed, Sent, Stream, split_step
-from vibr_learner.config import TrainConfig
+from vibr_learner.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from vibr_learner.training.collection import ReplayFeed, Sent, Stream, split_step
+from vibr_learner.training.config import TrainConfig
 from vibr_learner.cpu_threads import torch_governor
-from vibr_learner.export import export_policy
-from vibr_learner.replay import MultiViewReplay
-from vibr_learner.rollout import Environment, EpisodeResult, run_episode
-from vibr_learner.run_dir import RunDir
+from vibr_learner.training.export import export_policy
+from vibr_learner.training.replay import MultiViewReplay
+from vibr_learner.training.rollout import Environment, EpisodeResult, run_episode
+from vibr_learner.training.run_dir import RunDir
 
 EVAL_SEED_BASE = 1_000_000_000  # evaluation episodes use seeds disjoint from training episodes
 UPDATE_LOG_EVERY = 25  # updates averaged per row of updates.csv

@@ -21,11 +21,11 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import torch
 
-from vibr_learner.frames import FrameStack
-from vibr_learner.images import decode_compressed, decode_image, fit_to
+from vibr_learner.observations.frames import FrameStack
+from vibr_learner.observations.images import decode_compressed, decode_image, fit_to
 
 if TYPE_CHECKING:
-    from vibr_learner.export import ExportedPolicy
+    from vibr_learner.training.export import ExportedPolicy
 
 
 @dataclass(frozen=True)
@@ -317,7 +317,7 @@ class PolicyServer:
 
     def frame(self, encoding: str, height: int, width: int, step: int, data) -> np.ndarray:
         """A ``sensor_msgs/Image`` payload as the policy's ``H x W x 3`` RGB input (see
-        ``vibr_learner.images``); ``ValueError`` for an encoding or size that does not fit."""
+        ``vibr_learner.observations.images``); ``ValueError`` for an encoding or size that does not fit."""
         return fit_to(decode_image(encoding, height, width, step, data), self.policy.image_size)
 
     def compressed_frame(self, format: str, data) -> np.ndarray:

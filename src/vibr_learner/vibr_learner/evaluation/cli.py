@@ -30,12 +30,12 @@ from typing import Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from vibr_learner import evaluation as ev
-from vibr_learner.run_dir import EVAL_COLUMNS, CsvLog, write_text_atomic
+from vibr_learner.evaluation import scores as ev
+from vibr_learner.training.run_dir import EVAL_COLUMNS, CsvLog, write_text_atomic
 
 ALL_DOMAINS = ("C0", "C1", "C2", "C3", "C4")
-POLICY_FILE = "policy.pt"  # what a run directory exports (vibr_learner.run_dir.RunDir.policy_path)
-EVAL_LOG = "eval.csv"  # a run directory's evaluations during training (vibr_learner.run_dir)
+POLICY_FILE = "policy.pt"  # what a run directory exports (vibr_learner.training.run_dir.RunDir.policy_path)
+EVAL_LOG = "eval.csv"  # a run directory's evaluations during training (vibr_learner.training.run_dir)
 
 
 @dataclass
@@ -82,8 +82,8 @@ def evaluate_policy(source: str, domains: Sequence[str], episodes: int, seed: in
     """``episodes`` episodes per domain, each domain from a world with one eval-split observer of
     it; episode i has seed ``seed + i`` in every domain and for every policy, so policies meet
     the same episodes."""
-    from vibr_learner.export import load_policy
-    from vibr_learner.rollout import run_episode
+    from vibr_learner.training.export import load_policy
+    from vibr_learner.training.rollout import run_episode
     from vibr_sim.observers import ObserverSpec
     from vibr_sim.world import World
 

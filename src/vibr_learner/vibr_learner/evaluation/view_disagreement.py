@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from vibr_learner.agent import VIBRSAC
-from vibr_learner.checkpoint import load_checkpoint
-from vibr_learner.frames import FrameStack
-from vibr_learner.run_dir import RunDir
+from vibr_learner.training.checkpoint import load_checkpoint
+from vibr_learner.observations.frames import FrameStack
+from vibr_learner.training.run_dir import RunDir
 
 REFERENCE = "C0"
 
@@ -73,7 +73,7 @@ def plot_view_disagreement(per_algo: dict[str, list[dict[str, dict[str, float]]]
                            title: str = "") -> Path:
     """Two panels (Q, action): per domain, one bar per algo at the mean over its runs, whiskers
     from the lowest to the highest run."""
-    from vibr_learner.evaluation import pyplot, save_figure
+    from vibr_learner.evaluation.scores import pyplot, save_figure
 
     plt = pyplot()
     domains = list(next(iter(per_algo.values()))[0])

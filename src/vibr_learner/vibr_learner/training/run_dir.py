@@ -7,7 +7,7 @@ Layout::
     updates.csv              the agent's losses, averaged over each logging window
     tb/                      TensorBoard event files of the same metrics
     checkpoints/step_<N>.pt  agent + loop state; replay_<N>.npz beside it (the last two kept)
-    policy.pt                the exported single-view policy (vibr_learner.export)
+    policy.pt                the exported single-view policy (vibr_learner.training.export)
     curve.png                learning curve: training and evaluation returns against steps
     summary.json             the final one-line summary, as data
 
@@ -30,8 +30,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 
 from vibr_interface import task_label
-from vibr_learner.checkpoint import atomic_write
-from vibr_learner.config import TrainConfig, from_mapping, load_yaml
+from vibr_learner.training.checkpoint import atomic_write
+from vibr_learner.training.config import TrainConfig, from_mapping, load_yaml
 
 TRAIN_COLUMNS = ("step", "frames", "episode", "env", "return", "length", "updates", "wall_s")
 EVAL_COLUMNS = ("step", "frames", "domain", "episode", "return", "length")

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from vibr_learner.frames import FrameStack
-from vibr_learner.replay import MultiViewReplay
+from vibr_learner.observations.frames import FrameStack
+from vibr_learner.training.replay import MultiViewReplay
 
 
 class SplitStep:

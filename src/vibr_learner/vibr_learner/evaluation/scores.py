@@ -24,7 +24,7 @@ with warnings.catch_warnings():  # arch (rliable's bootstrap) warns about option
     from rliable import library as rly
     from rliable import metrics as rly_metrics
 
-from vibr_learner.checkpoint import atomic_write
+from vibr_learner.training.checkpoint import atomic_write
 
 DMC_MAX_RETURN = 1000.0  # every DMC task's reward is in [0, 1] per step over 1000 steps
 REFERENCE_DOMAIN = "C0"
