@@ -29,7 +29,7 @@ def declared_parameters(pkg: str, exe: str) -> dict[str, type]:
     import vibr_params
 
     tables = {("vibr_sim", "sim"): "vibr_sim.node:SimParameters",
-              ("vibr_learner", "policy"): "vibr_learner.nodes.policy:PolicyParameters",
+              ("vibr_learner", "policy"): "vibr_learner.serving.parameters:PolicyParameters",
               ("vibr_learner", "record"): "vibr_learner.nodes.recorder:RecordParameters",
               ("vibr_learner", "train"): "vibr_learner.training.config:TrainConfig"}
     assert (pkg, exe) in tables, f"no table of the parameters of {pkg} {exe}: add it to this test"
@@ -85,7 +85,7 @@ def launch_nodes(path: Path, overrides: dict[str, str] | None = None) -> list[tu
 def test_the_rig_launch_file_brings_the_policy_node_up_unconfigured_and_the_others_start_it():
     """Beside a robot an operator (or autostart:=true) activates the policy node; beside a
     simulator it starts as a plain node does (autostart's default)."""
-    from vibr_learner.nodes.policy import PolicyParameters
+    from vibr_learner.serving.parameters import PolicyParameters
 
     def autostart(name: str, overrides: dict[str, str] | None = None) -> list[bool]:
         path = REPO / "src" / "vibr_learner" / "launch" / f"{name}.launch.yaml"

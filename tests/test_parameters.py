@@ -17,7 +17,7 @@ import vibr_params
 REPO = Path(__file__).resolve().parents[1]
 NODES = {  # dataclass -> the YAML file installed to share/<package>/config/
     "vibr_sim.node:SimParameters": "src/vibr_sim/config/sim.yaml",
-    "vibr_learner.nodes.policy:PolicyParameters": "src/vibr_learner/config/policy.yaml",
+    "vibr_learner.serving.parameters:PolicyParameters": "src/vibr_learner/config/policy.yaml",
     "vibr_learner.nodes.recorder:RecordParameters": "src/vibr_learner/config/record.yaml",
     "vibr_learner.training.config:TrainConfig": "src/vibr_learner/config/train.yaml",
 }
@@ -94,7 +94,7 @@ def test_what_a_node_holds_after_a_set_parameters_is_read_again(ros_env):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from vibr_learner.nodes.policy import PolicyParameters
+    from vibr_learner.serving.parameters import PolicyParameters
 
     context = rclpy.Context()
     rclpy.init(context=context, args=["--ros-args", "-p", "policy:=a.pt", "-p", "image_timeout_s:=2.0"])

@@ -1,5 +1,6 @@
-# Defaults of the policy node (vibr_learner policy), written from vibr_learner.nodes.policy.PolicyParameters
-# by python -m vibr_params vibr_learner.nodes.policy:PolicyParameters
+# Defaults of the policy node (vibr_learner policy), written from
+# vibr_learner.serving.parameters.PolicyParameters by python -m vibr_params
+# vibr_learner.serving.parameters:PolicyParameters
 # src/vibr_learner/config/policy.yaml (tests/test_parameters.py checks it); see docs/deployment.md.
 # Override any of them with --ros-args -p name:=value or --params-file. Topic names are relative,
 # so a namespace (-r __ns:=/sim0) or remapping (-r camera_0/image_raw:=/camera/color/image_raw)

@@ -4,9 +4,10 @@ A managed (lifecycle) node, as nodes that command actuators are: ``configure`` l
 the policy and the parameters, ``activate`` acts, ``deactivate`` sends the safe action once and
 stops the commands, ``cleanup`` releases the policy, ``shutdown`` (also on SIGINT or SIGTERM)
 ends with the safe action when it was active; ``autostart`` configures and activates at start.
-Thin by design: it maps the transitions, parameters, topics and timers onto
-``vibr_learner.serving.server`` (frame preparation, joining, frame stack, guarded action, command
-order) and ``vibr_learner.serving.latency``; see docs/deployment.md for running it beside real cameras.
+Thin by design: it maps the transitions, parameters, topics and timers onto ``vibr_learner.serving``:
+``parameters`` (the parameters, the control period), ``server`` (frame preparation, joining, frame
+stack, guarded action, command order, watchdog), ``latency`` and ``reports`` (what it logs and its
+diagnostics); see docs/deployment.md for running it beside real cameras.
 """
 
 from __future__ import annotations
@@ -15,8 +16,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -33,83 +33,17 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float64MultiArray, Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 
-from vibr_interface import ACTION_TOPIC, STEP_INFO_TOPIC, camera_topic, compressed_topic, stamp_ns
+from vibr_interface import compressed_topic, stamp_ns
 from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE
-from vibr_learner.training.export import load_policy
+from vibr_learner.serving import reports
 from vibr_learner.serving.latency import LatencyStats
+from vibr_learner.serving.parameters import PolicyParameters, control_period
 from vibr_learner.serving.server import (CommandOrder, Decision, Observation, ObservationJoiner, PolicyServer, StepMark,
                                          Watchdog)
+from vibr_learner.training.export import load_policy
 import vibr_params
-from vibr_params import param
 
-TRANSPORTS = ("raw", "compressed")
-
-
-@dataclass
-class PolicyParameters:
-    """The node's parameters: defaults and descriptions; config/policy.yaml is written from them."""
-
-    YAML_HEADER: ClassVar[str] = (
-        "Defaults of the policy node (vibr_learner policy), written from vibr_learner.nodes.policy.PolicyParameters\n"
-        "by python -m vibr_params vibr_learner.nodes.policy:PolicyParameters\n"
-        "src/vibr_learner/config/policy.yaml (tests/test_parameters.py checks it); see docs/deployment.md.\n"
-        "Override any of them with --ros-args -p name:=value or --params-file. Topic names are relative,\n"
-        "so a namespace (-r __ns:=/sim0) or remapping (-r camera_0/image_raw:=/camera/color/image_raw)\n"
-        "applies to them.")
-    POSITIVE: ClassVar[tuple[str, ...]] = ("image_timeout_s", "watchdog_period_s", "gap_timeout_s",
-                                           "diagnostics_period_s", "latency_window", "num_threads")
-
-    policy: str = param("", "path of the exported policy file (vibr_learner.training.export); required; read at each "
-                        "configure, so a new one takes effect after cleanup and configure")
-    autostart: bool = param(True, "configure and activate at start, as a plain node; false: start unconfigured "
-                            "and wait for the lifecycle transitions (configure, activate) from an operator or a "
-                            "launch file")
-    image_topics: list[str] = param([camera_topic(0)], "camera image topics (base names, as "
-                                    "image_transport's), one per view; one normally, several are joined by "
-                                    "header.stamp and ensembled as the learner acts")
-    image_transport: str = param("raw", "raw: sensor_msgs/Image on each topic; compressed: "
-                                 "sensor_msgs/CompressedImage (JPEG or PNG) on <topic>/compressed")
-    control_period_s: float = param(0.0, "seconds between two actions on camera frames; 0 takes the period the "
-                                    "policy was trained at (its metadata), and acts on every frame for a policy "
-                                    "that does not record one")
-    step_info_topic: str = param(STEP_INFO_TOPIC, "vibr_msgs/StepInfo topic of a simulator; while it has a publisher, "
-                                 "each image waits for the step info of its stamp (episode start, step index); "
-                                 "empty to ignore")
-    action_topic: str = param(ACTION_TOPIC, "vibr_msgs/ActionCommand output (header.stamp copied from the image)")
-    command_topic: str = param("forward_command_controller/commands", "std_msgs/Float64MultiArray output, as "
-                               "ros2_control forward command controllers take (<controller>/commands); empty to "
-                               "disable")
-    image_timeout_s: float = param(0.5, "watchdog: when no usable image arrived for this long (s), the safe "
-                                   "action is published")
-    watchdog_period_s: float = param(0.1, "period (s) of the watchdog check; while the camera is silent the safe "
-                                     "action is republished at this period")
-    gap_timeout_s: float = param(0.5, "the frame stack restarts when more than this (s) passed between two "
-                                 "observations")
-    safe_action: list[float] = param([], "action (task units, one value per actuator, within the bounds) "
-                                     "published by the watchdog and instead of a non-finite policy output; "
-                                     "empty: zeros")
-    diagnostics_period_s: float = param(1.0, "period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics")
-    latency_window: int = param(1000, "number of most recent observations the latency percentiles cover")
-    num_threads: int = param(1, "torch intra-op threads for inference")
-    command_joints: list[str] = param([], "the joints of the controller on command_topic, in its order (a "
-                                      "ros2_control forward command controller's joints): the command is reordered "
-                                      "to them from the policy's actuator order (its metadata), and configure fails "
-                                      "when they do not name the same actuators; empty: the policy's order")
-
-    def validate(self) -> None:
-        """ValueError naming the first bad parameter."""
-        if not self.policy:
-            raise ValueError("parameter 'policy' (the exported policy file) is required: "
-                             "--ros-args -p policy:=<file>")
-        for name in self.POSITIVE:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"parameter {name!r} must be positive, got {getattr(self, name)!r}")
-        if not self.image_topics:
-            raise ValueError("parameter 'image_topics' must name at least one topic")
-        if self.image_transport not in TRANSPORTS:
-            raise ValueError(f"parameter 'image_transport' must be one of {', '.join(TRANSPORTS)}, "
-                             f"got {self.image_transport!r}")
-
+LEVELS = {reports.OK: DiagnosticStatus.OK, reports.WARN: DiagnosticStatus.WARN, reports.ERROR: DiagnosticStatus.ERROR}
 
 class PolicyNode(LifecycleNode):
     """Subscribes to the image topics (and a simulator's step info), publishes guarded actions,
@@ -154,16 +88,18 @@ class PolicyNode(LifecycleNode):
         self.image_timeout_s = p.image_timeout_s
         policy = load_policy(p.policy)
         self.order = CommandOrder(policy.actuator_names, p.command_joints)
+        period, warning = control_period(policy.control_period_s, p.control_period_s)
+        if warning is not None:
+            self.get_logger().warn(warning)
         self.server = PolicyServer(policy, gap_timeout_s=p.gap_timeout_s, safe_action=p.safe_action or None,
-                                   control_period_s=self._control_period(policy.control_period_s,
-                                                                         p.control_period_s))
+                                   control_period_s=period)
         self.joiner = ObservationJoiner(len(self.image_topics))
         self.latency = LatencyStats(p.latency_window)
         self.counts = {"images": 0, "images_rejected": 0, "images_while_inactive": 0, "actions": 0,
                        "safe_actions_watchdog": 0, "answers_repeated": 0}
         self._rejected: set[tuple[str, str]] = set()
         self.watchdog = Watchdog(self.image_timeout_s, time.monotonic())
-        self._camera_slower = False
+        self._pace = reports.PaceReport()
         self._last_decision: Decision | None = None
         self._answer_header = Header()
         self._beside_simulator = False  # an observation carried a simulator's step mark
@@ -184,23 +120,8 @@ class PolicyNode(LifecycleNode):
                                                         STATE_PROFILE)
                               if step_info_topic else None)
         self._entities += [self.step_info_sub, self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)]
-        meta = policy.metadata
-        pacer = self.server.pacer
-        pace = f"acting every {pacer.period_s * 1e3:g} ms on the newest frame" if pacer else "acting on every frame"
-        self.get_logger().info(
-            f"serving {p.policy} (task {meta.get('task')}, image {policy.image_size}, "
-            f"frame stack {policy.frame_stack}) from {', '.join(self.image_topics)} ({transport}); "
-            f"{pace} (every step beside a simulator)")
-        if policy.actuator_names is None:
-            self.get_logger().info("the policy file names no actuators (exported before policies recorded them): "
-                                   "list the controller's joints in the policy's action order")
-        elif self.order.index is not None:
-            self.get_logger().info(f"actuators in the policy's action order: {', '.join(policy.actuator_names)}; "
-                                   f"the command is reordered to the controller's joints "
-                                   f"{', '.join(self.order.joints)}")
-        else:
-            self.get_logger().info(f"actuators in the policy's action order (the command's): "
-                                   f"{', '.join(policy.actuator_names)}")
+        for level, line in reports.serving_lines(p.policy, self.server, self.order, self.image_topics, transport):
+            self._log(level, line)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)  # the publishers first: the safe action may go out at once
@@ -287,26 +208,6 @@ class PolicyNode(LifecycleNode):
         self._entities.append(pub)
         return pub
 
-    def _control_period(self, trained: float | None, requested: float) -> float | None:
-        """The period to act at: the trained one, or the parameter (with a warning when they
-        differ); None acts on every frame (a policy that does not record its period)."""
-        if requested < 0:
-            raise ValueError(f"parameter 'control_period_s' must be 0 (the trained period) or positive, "
-                             f"got {requested!r}")
-        if requested == 0:
-            if trained is None:
-                self.get_logger().warn(
-                    "the policy file records no control period (it was exported before policies did): acting on "
-                    "every camera frame; set control_period_s to the period it was trained at (action repeat x "
-                    "the task's control timestep, e.g. 0.08 for cartpole_swingup) so that its frame stack holds "
-                    "frames as far apart as in training")
-            return trained
-        if trained is not None and abs(requested - trained) > 1e-3 * trained:
-            self.get_logger().warn(
-                f"control_period_s {requested:g} s differs from the {trained:g} s the policy was trained at: its "
-                f"frame stack will hold frames {requested / trained:.2f}x as far apart as in training")
-        return requested
-
     # --- inputs -------------------------------------------------------------------------------
 
     def _on_image(self, view: int, topic: str, msg: Image | CompressedImage) -> None:
@@ -368,21 +269,16 @@ class PolicyNode(LifecycleNode):
         self._beside_simulator = observation.step is not None
 
     def _report_pace(self) -> None:
-        """Says when the camera's frames come further apart than the control period, and when
-        they keep up again."""
-        pacer = self.server.pacer
-        if pacer is None or pacer.camera_slower == self._camera_slower:
-            return
-        self._camera_slower = pacer.camera_slower
-        interval_ms, period_ms = (pacer.frame_interval_s or 0.0) * 1e3, pacer.period_s * 1e3
-        if self._camera_slower:
-            self.get_logger().warn(
-                f"camera frames come every {interval_ms:.0f} ms, slower than the control period {period_ms:g} ms "
-                f"the policy was trained at: acting on every frame as it comes (its frame stack then holds frames "
-                f"{interval_ms:.0f} ms apart, not {period_ms:g} ms)")
+        said = self._pace.check(self.server.pacer)
+        if said is not None:
+            self._log(*said)
+
+    def _log(self, level: str, line: str) -> None:
+        # One call per severity: rclpy refuses a call site whose severity changes between calls.
+        if level == reports.WARN:
+            self.get_logger().warn(line)
         else:
-            self.get_logger().info(f"camera frames come every {interval_ms:.0f} ms again: acting every "
-                                   f"{period_ms:g} ms")
+            self.get_logger().info(line)
 
     def _publish(self, action: np.ndarray, header: Header, answers: Decision | None) -> None:
         """Publishes ``action`` on both outputs; the ActionCommand carries the indices of the
@@ -424,40 +320,14 @@ class PolicyNode(LifecycleNode):
                       None if beside_simulator else self._last_decision)
         return beside_simulator
 
-    def _pace_values(self) -> dict[str, str]:
-        pacer = self.server.pacer
-        if pacer is None:
-            return {"control_period_ms": "every frame"}
-        interval = pacer.frame_interval_s
-        return {"control_period_ms": f"{pacer.period_s * 1e3:g}", "frames_unused": str(pacer.skipped),
-                "camera_interval_ms": f"{interval * 1e3:.1f}" if interval is not None else "unknown"}
-
     def _publish_diagnostics(self) -> None:
-        summary = self.latency.summary()
         state = self.lifecycle_state
-        if not self._active:
-            level, message = DiagnosticStatus.OK, f"{state}: the policy is loaded, no commands until activated"
-        elif self.watchdog.silent:
-            level, message = DiagnosticStatus.WARN, "no image within the timeout: publishing the safe action"
-        elif self.server.failures > self._failures_reported:
-            level = DiagnosticStatus.ERROR
-            message = "the policy produced non-finite actions or failed (safe action sent)"
-        else:
-            level, message = DiagnosticStatus.OK, "serving"
-        values = {
-            "lifecycle_state": state,
-            "latency_p50_ms": f"{summary.p50_ms:.3f}", "latency_p99_ms": f"{summary.p99_ms:.3f}",
-            "latency_max_ms": f"{summary.max_ms:.3f}", "latency_samples": str(summary.count),
-            **{name: str(count) for name, count in self.counts.items()},
-            "nonfinite_outputs": str(self.server.nonfinite),
-            "safe_actions_failed": str(self.server.failures),
-            "frame_stack_restarts": str(self.server.restarts),
-            "observations_dropped": str(self.joiner.dropped),
-            **self._pace_values(),
-            "image_topics": ", ".join(self.resolve_topic_name(t) for t in self.image_topics),
-        }
+        level, message = reports.diagnostic_status(state, self._active, self.watchdog.silent,
+                                                   self.server.failures > self._failures_reported)
+        values = reports.diagnostic_values(state, self.latency.summary(), self.counts, self.server, self.joiner,
+                                           [self.resolve_topic_name(t) for t in self.image_topics])
         self._failures_reported = self.server.failures
-        status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: policy",
+        status = DiagnosticStatus(level=LEVELS[level], name=f"{self.get_fully_qualified_name()}: policy",
                                   message=message, hardware_id=self.params.policy,
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
         self.diagnostics_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()),
