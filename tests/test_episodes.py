@@ -15,7 +15,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 
-from tests.test_images import psnr
+from tests.test_observations_images import psnr
 from vibr_interface import ACTION_TYPE, COMPRESSED_IMAGE_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, STEP_INFO_TYPE, Qos
 from vibr_learner.episodes import (EpisodeRecorder, EpisodeWriter, McapError, episode_metadata, fill_replay,
                                    read_episodes)

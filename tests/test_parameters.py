@@ -173,7 +173,7 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
 
 
 def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones(ros_env):
-    from tests.test_learner_ros import _configure as configured  # the learner's configure on a real node
+    from tests.test_nodes_learner import configured  # the learner's configure on a real node
 
     config = configured(["--agent.tau", "0.01", "--ros-args", "--params-file", str(REPO / NODES[
         "vibr_learner.training.config:TrainConfig"]), "-p", "agent.lr:=0.001", "-p", "agent.algo:=drq"])

@@ -71,7 +71,7 @@ def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(p
     decides what is trained on; a step timeout would (it gives the episode up), hence its
     generous value. The killed run is given far more steps than it is let to take, so the kill
     cannot race with its end; steps is the one setting a resume may change."""
-    from tests.test_checkpoint import assert_same_state, saved_replay
+    from tests.test_training_checkpoint import assert_same_state, saved_replay
     from vibr_learner.training.checkpoint import load_checkpoint
 
     budget = ["--initial-steps", "100", "--checkpoint-every", "125", "--eval-every", "1000", "--time-limit-s", "0",
@@ -298,7 +298,7 @@ def test_ctrl_c_ends_training_cleanly_with_a_checkpoint(processes, ros_env, tmp_
     assert (run / "policy.pt").stat().st_size > 0 and "stopped:" in out
 
 
-def _configure(argv: list[str]):
+def configured(argv: list[str]):
     import rclpy
     from rclpy.node import Node
 
@@ -317,13 +317,13 @@ def _configure(argv: list[str]):
 
 
 def test_ros_parameters_override_flags_and_the_params_file(ros_env):
-    config = _configure(["--steps", "7", "--batch-size", "9", "--ros-args", "--params-file",
+    config = configured(["--steps", "7", "--batch-size", "9", "--ros-args", "--params-file",
                          str(REPO / "src/vibr_learner/config/train.yaml"), "-p", "batch_size:=5",
                          "-p", "updates_per_step:=1", "-p", "observers:=[C0, C3]"])
     assert (config.steps, config.batch_size, config.updates_per_step) == (7, 5, 1.0)
     assert config.observers == ["C0", "C3"] and config.preset == "cpu" and config.attach == []
     assert config.image_size == 84  # the whole params file gives the paper's scale over the cpu preset's
-    assert _configure([]).image_size == 64 and _configure(["--ros-args", "-p", "image_size:=84"]).image_size == 84
+    assert configured([]).image_size == 64 and configured(["--ros-args", "-p", "image_size:=84"]).image_size == 84
 
 
 def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):
@@ -331,12 +331,12 @@ def test_a_resumed_run_keeps_what_defines_it(ros_env, tmp_path):
     from vibr_learner.training.run_dir import RunDir
 
     RunDir(tmp_path).save_config(from_mapping({"agent.algo": "drq"}).resolve(False))
-    assert _configure(["--resume", str(tmp_path), "--steps", "99"]).steps == 99
-    assert _configure(["--resume", str(tmp_path)]).agent.algo == "drq"
+    assert configured(["--resume", str(tmp_path), "--steps", "99"]).steps == 99
+    assert configured(["--resume", str(tmp_path)]).agent.algo == "drq"
     with pytest.raises(ValueError, match="cannot change agent.algo"):
-        _configure(["--resume", str(tmp_path), "--agent.algo", "vibr"])
+        configured(["--resume", str(tmp_path), "--agent.algo", "vibr"])
     with pytest.raises(ValueError, match="cannot change batch_size"):
-        _configure(["--resume", str(tmp_path), "--ros-args", "-p", "batch_size:=3"])
+        configured(["--resume", str(tmp_path), "--ros-args", "-p", "batch_size:=3"])
 
 
 def test_train_attached_to_a_dm_control_suite_task_takes_it_by_its_domain_task_name(processes, ros_env, tmp_path):

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 import rclpy  # noqa: E402,F401 - a missing rclpy fails the DDS tier loudly, never skips it
 from vibr_sim.client import SimClient  # noqa: E402
 
-from tests.test_images import psnr  # noqa: E402
+from tests.test_observations_images import psnr  # noqa: E402
 from tests.waiting import LiveLog, wait_for  # noqa: E402
 from vibr_learner.episodes import read_episodes  # noqa: E402
 
