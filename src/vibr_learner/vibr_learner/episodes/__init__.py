@@ -12,6 +12,10 @@ objects, and :func:`fill_replay` (``fill``) turns those into ``MultiViewReplay``
 
 Everything here is ROS-free: topic names and types come from ``vibr_interface``, CDR
 (de)serialization from ``mcap_ros2``. The file layout is in docs/data.md.
+
+Enters: a simulator's raw messages (``nodes.recorder``) or MCAP files. Leaves: MCAP files, and
+``Episode`` objects joined by ``observations.sync``. Next: ``training`` fills its replay from
+them. Imports ``observations``.
 """
 
 from .assembly import Episode, iter_episodes, read_episodes
