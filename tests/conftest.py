@@ -129,3 +129,19 @@ def ros_node(ros_env):
     spin.stop()
     node.destroy_node()
     rclpy.shutdown(context=context)
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory) -> Path:
+    """A small exported policy (tests.test_serving.make_policy): the serving core's and the policy node's tests."""
+    from tests.test_serving import make_policy
+
+    return make_policy(tmp_path_factory.mktemp("policy") / "policy.pt")
+
+
+@pytest.fixture(scope="module")
+def nan_policy_file(tmp_path_factory) -> Path:
+    """Like ``policy_file``, but every action it computes is NaN."""
+    from tests.test_serving import make_policy
+
+    return make_policy(tmp_path_factory.mktemp("policy") / "nan_policy.pt", nan=True)

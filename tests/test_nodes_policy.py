@@ -25,16 +25,6 @@ from vibr_learner.serving.server import Observation, PolicyServer, StepMark
 from vibr_learner.training.export import load_policy
 
 
-@pytest.fixture(scope="module")
-def policy_file(tmp_path_factory) -> Path:
-    return make_policy(tmp_path_factory.mktemp("policy") / "policy.pt")
-
-
-@pytest.fixture(scope="module")
-def nan_policy_file(tmp_path_factory) -> Path:
-    return make_policy(tmp_path_factory.mktemp("policy") / "nan_policy.pt", nan=True)
-
-
 # --- the node, a separate process over real DDS -----------------------------------------------
 
 import rclpy  # noqa: E402 - a missing rclpy fails the DDS tier loudly, never skips it

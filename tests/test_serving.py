@@ -48,16 +48,6 @@ def make_policy(path: Path, nan: bool = False, task: str = "test_task", action_l
     return path
 
 
-@pytest.fixture(scope="module")
-def policy_file(tmp_path_factory) -> Path:
-    return make_policy(tmp_path_factory.mktemp("policy") / "policy.pt")
-
-
-@pytest.fixture(scope="module")
-def nan_policy_file(tmp_path_factory) -> Path:
-    return make_policy(tmp_path_factory.mktemp("policy") / "nan_policy.pt", nan=True)
-
-
 def camera_frames(count: int, height: int = 48, width: int = 64, seed: int = 3) -> list[np.ndarray]:
     """Smooth random pictures (a real camera's frames are not white noise)."""
     rng = np.random.default_rng(seed)
