@@ -90,7 +90,7 @@ class ThreadGovernor:
     median is faster than the current count's recent median by more than ``margin``."""
 
     def __init__(self, max_threads: int, set_threads: Callable[[int], None], *, probe_every_s: float = 15.0,
-                 max_probe_every_s: float = 60.0, probe_units: int = 4, window: int = 15, margin: float = 0.05,
+                 max_probe_every_s: float = 60.0, probe_units: int = 5, window: int = 15, margin: float = 0.1,
                  shift: float = 0.3, clock: Callable[[], float] = time.monotonic,
                  log: Callable[[str], None] | None = None) -> None:
         self.ladder = thread_ladder(max(1, max_threads))

@@ -233,10 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quality", default="fast", choices=("fast", "standard"), help="rendering quality")
     parser.add_argument("--background-dir", default=None, help="DAVIS-style video folder (default: built-in set)")
     parser.add_argument("--reps", type=int, default=ev.DEFAULT_REPS, help="bootstrap replications")
-    parser.add_argument("--threads", type=int, default=0,
-                        help="torch CPU threads (0: torch's default); the returns are reproducible for one thread "
-                             "count, and a different count can change them (the float sums differ and the task is "
-                             "chaotic), so it is recorded")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (0: torch's default); one by default: a batch-1 forward pass gains "
+                             "nothing from a second, which slows it beside other work (benchmarks/beside.py). The "
+                             "returns are reproducible for one thread count, and a different count can change them "
+                             "(the float sums differ and the task is chaotic), so it is recorded")
     parser.add_argument("--merge", type=Path, default=None, metavar="EPISODES_JSON",
                         help="an earlier evaluation's episodes.json with the same --episodes, --domains, --seed, "
                              "--quality and --background-dir: its runs that the sources do not replace join the "
