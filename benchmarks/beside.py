@@ -13,7 +13,9 @@ figure and its quiet reference come from one sitting; ratios are against that qu
   quiet only unless ``--base-beside`` (beside one busy process an update of it takes ~30x longer).
 - ``evaluate``: the installed ``evaluate`` on that run's policy, C0 and C2; episodes/s of its
   evaluation (its own ``wall_s``, not the start-up).
-- ``policy``: ``policy_latency.py`` (the policy node over DDS, 84x84 and 640x480); p50/p99 ms.
+- ``policy``: ``policy_latency.py`` (the policy node over DDS, 84x84 and 640x480); p50/p99 ms of
+  the round trip, and inside the node (image received to action published); at its default
+  ``realtime_priority`` (SCHED_FIFO where permitted), and ``policy-normal`` at normal priority.
 
 Prints a table and, last, one JSON line.
 
@@ -39,7 +41,7 @@ from vibr_learner.cpu_threads import usable_cpus
 
 REPO = Path(__file__).resolve().parents[1]
 EVALUATE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "evaluate"
-WORKLOADS = ("train", "train-base", "evaluate", "policy")
+WORKLOADS = ("train", "train-base", "evaluate", "policy", "policy-normal")
 BUSY = "while True: pass"
 
 
@@ -98,16 +100,19 @@ def run_evaluate(args: argparse.Namespace, run: Path, out: Path) -> dict[str, fl
     return {"episodes_per_s": round(episodes / data["settings"]["wall_s"], 4), "threads": data["settings"]["threads"]}
 
 
-def run_policy(args: argparse.Namespace) -> dict[str, float]:
-    cmd = [sys.executable, str(REPO / "benchmarks" / "policy_latency.py"), "--images", str(args.images)]
+def run_policy(args: argparse.Namespace, priority: int) -> dict[str, float]:
+    cmd = [sys.executable, str(REPO / "benchmarks" / "policy_latency.py"), "--images", str(args.images),
+           "--realtime-priority", str(priority)]
     proc = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=1800)
     data = json.loads(proc.stdout.strip().splitlines()[-1])
-    return {k: data[k] for k in ("p50_ms_84", "p99_ms_84", "p50_ms_640", "p99_ms_640")}
+    return {k: data[k] for k in ("p50_ms_84", "p99_ms_84", "node_p50_ms_84", "node_p99_ms_84", "p50_ms_640",
+                                 "p99_ms_640") if k in data}
 
 
 # The figure each workload is judged by, and whether higher is better.
 HEADLINE = {"train": ("updates_per_s", True), "train-base": ("updates_per_s", True),
-            "evaluate": ("episodes_per_s", True), "policy": ("p99_ms_84", False)}
+            "evaluate": ("episodes_per_s", True), "policy": ("p99_ms_84", False),
+            "policy-normal": ("p99_ms_84", False)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--beside", nargs="+", type=int, default=[1, 2], help="busy processes beside the workload")
     parser.add_argument("--nice", nargs="+", type=int, default=[0, 19], help="the busy processes' niceness")
     parser.add_argument("--workloads", nargs="+", default=list(WORKLOADS), choices=WORKLOADS)
-    parser.add_argument("--repeats", type=int, default=1, help="rounds of all conditions")
+    parser.add_argument("--repeats", type=int, default=2, help="rounds of all conditions; the best of each counts")
     parser.add_argument("--base-beside", action="store_true", help="train-base beside the busy processes too")
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per domain of evaluate")
     parser.add_argument("--images", type=int, default=300, help="timed images per size of the policy latency")
@@ -142,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                         elif workload == "evaluate":
                             figures = run_evaluate(args, policy_run, out)
                         else:
-                            figures = run_policy(args)
+                            figures = run_policy(args, 0 if workload == "policy-normal" else 50)
                     results[workload].setdefault(label, []).append(figures)
                     print(f"  {workload} {label}: {figures}", file=sys.stderr, flush=True)
     summary: dict[str, object] = {}

@@ -20,6 +20,7 @@ Prints a table and, last, one JSON line with p50_ms_84, p99_ms_84, p50_ms_640, p
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -135,6 +136,8 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=30, help="untimed images per size first")
     parser.add_argument("--policy", type=Path, default=None, help="exported policy (default: a fresh one)")
     parser.add_argument("--num-threads", type=int, default=1, help="torch threads of the policy node")
+    parser.add_argument("--realtime-priority", type=int, default=50,
+                        help="the node's realtime_priority (SCHED_FIFO where permitted; 0: normal priority)")
     parser.add_argument("--camera-hz", type=float, default=0.0,
                         help="stream at this rate to a policy trained at 80 ms "
                              "(0: one image at a time, every one acted on)")
@@ -167,6 +170,7 @@ def main() -> int:
         proc = subprocess.Popen(
             [str(EXECUTABLE), "--ros-args", "-p", f"policy:={policy}", "-p", "step_info_topic:=''",
              "-p", f"num_threads:={args.num_threads}", "-p", "image_timeout_s:=5.0",
+             "-p", f"realtime_priority:={args.realtime_priority}",
              "-p", "diagnostics_period_s:=0.5", "-p", f"latency_window:={args.images}"],
             env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log)
         rclpy.init()
@@ -237,6 +241,9 @@ def main() -> int:
               f"{inside.get('latency_p99_ms', '?'):>9} {cpu_ms:18.3f}")
         summary[f"p50_ms_{key}"] = round(s.p50_ms, 3)
         summary[f"p99_ms_{key}"] = round(s.p99_ms, 3)
+        for q in ("p50", "p99"):  # inside the node: image received to action published
+            with contextlib.suppress(KeyError, ValueError):
+                summary[f"node_{q}_ms_{key}"] = float(inside[f"latency_{q}_ms"])
         summary[f"unacted_{key}" if args.camera_hz else f"lost_{key}"] = lost
     if args.camera_hz:
         summary["camera_hz"] = args.camera_hz

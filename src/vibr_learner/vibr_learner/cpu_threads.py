@@ -13,6 +13,10 @@ which the scheduler has taken off its core. Three things keep the speed:
 - ``ThreadGovernor`` times the updates themselves and now and then tries a neighbouring thread
   count for a few of them, keeping whichever is faster: fewer threads when others compete,
   more when they have gone. A user's explicit ``--threads`` / ``num_threads`` switches it off.
+
+A node that commands actuators wants its few milliseconds per frame now, not after a busy
+neighbour's slice: ``realtime_threads`` puts the process's threads on SCHED_FIFO where the
+system permits it, as ros2_control's controller_manager does.
 """
 
 from __future__ import annotations
@@ -184,3 +188,28 @@ def torch_governor(threads: int, log: Callable[[str], None] | None = None) -> Th
         torch.set_num_threads(1)
         return None
     return ThreadGovernor(cpus, torch.set_num_threads, log=log)
+
+
+def realtime_threads(priority: int) -> tuple[int, str | None]:
+    """Puts every thread of this process on SCHED_FIFO at ``priority`` (1-99; threads made later
+    by them inherit it). Returns how many threads it moved and, where the system refused (no
+    root, CAP_SYS_NICE or rtprio limit), why; ``priority`` 0 does nothing."""
+    if priority <= 0:
+        return 0, None
+    if not hasattr(os, "sched_setscheduler"):
+        return 0, "this platform has no SCHED_FIFO"
+    moved = 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            moved += 1
+        except PermissionError:
+            return moved, ("the system does not permit SCHED_FIFO (run as root, grant CAP_SYS_NICE, or raise the "
+                           "rtprio limit in /etc/security/limits.conf)")
+        except ProcessLookupError:
+            continue  # a thread that has ended meanwhile
+    return moved, None

@@ -34,8 +34,10 @@ from std_msgs.msg import Float64MultiArray, Header
 from vibr_msgs.msg import ActionCommand, StepInfo
 
 from vibr_interface import compressed_topic, stamp_ns
-from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE
+from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, to_stamp
+from vibr_learner.cpu_threads import realtime_threads
 from vibr_learner.serving import reports
+from vibr_learner.serving.camera_sets import ApproximateTimeJoiner
 from vibr_learner.serving.latency import LatencyStats
 from vibr_learner.serving.parameters import PolicyParameters, control_period
 from vibr_learner.serving.server import (CommandOrder, Decision, Observation, ObservationJoiner, PolicyServer, StepMark,
@@ -84,7 +86,7 @@ class PolicyNode(LifecycleNode):
         torch.set_num_threads(p.num_threads)
         self.params = p
         self.image_topics: list[str] = list(p.image_topics)
-        transport = p.image_transport
+        transports = p.transports()
         self.image_timeout_s = p.image_timeout_s
         policy = load_policy(p.policy)
         self.order = CommandOrder(policy.actuator_names, p.command_joints)
@@ -94,6 +96,11 @@ class PolicyNode(LifecycleNode):
         self.server = PolicyServer(policy, gap_timeout_s=p.gap_timeout_s, safe_action=p.safe_action or None,
                                    control_period_s=period)
         self.joiner = ObservationJoiner(len(self.image_topics))
+        # Several cameras: beside a simulator (a StepInfo publisher) its views share a stamp and
+        # the exact join serves; free-running cameras are joined within a skew (camera_sets).
+        self.cameras = (ApproximateTimeJoiner(len(self.image_topics), p.skew_s(period), p.image_timeout_s,
+                                              p.min_cameras, now_s=time.monotonic())
+                        if len(self.image_topics) > 1 else None)
         self.latency = LatencyStats(p.latency_window)
         self.counts = {"images": 0, "images_rejected": 0, "images_while_inactive": 0, "actions": 0,
                        "safe_actions_watchdog": 0, "answers_repeated": 0}
@@ -108,7 +115,7 @@ class PolicyNode(LifecycleNode):
         self.action_pub = self._output(ActionCommand, p.action_topic, STATE_PROFILE)
         command_topic = p.command_topic
         self.command_pub = self._output(Float64MultiArray, command_topic, 10) if command_topic else None
-        for view, topic in enumerate(self.image_topics):
+        for view, (topic, transport) in enumerate(zip(self.image_topics, transports)):
             msg_type = CompressedImage if transport == "compressed" else Image
             if transport == "compressed":
                 topic = compressed_topic(topic)  # image_transport's name for it
@@ -120,13 +127,21 @@ class PolicyNode(LifecycleNode):
                                                         STATE_PROFILE)
                               if step_info_topic else None)
         self._entities += [self.step_info_sub, self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)]
-        for level, line in reports.serving_lines(p.policy, self.server, self.order, self.image_topics, transport):
+        moved, refused = realtime_threads(p.realtime_priority)  # after the warm-up made torch's threads
+        if refused:
+            self.get_logger().warn(f"realtime_priority {p.realtime_priority}: {refused}; running at normal priority")
+        elif moved:
+            self.get_logger().info(f"{moved} threads at real-time priority {p.realtime_priority} (SCHED_FIFO)")
+        for level, line in reports.serving_lines(p.policy, self.server, self.order, self.image_topics,
+                                                 ", ".join(dict.fromkeys(transports)), self.cameras):
             self._log(level, line)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)  # the publishers first: the safe action may go out at once
         self.server.restart()
         self.watchdog = Watchdog(self.image_timeout_s, time.monotonic())  # silence counts from now
+        if self.cameras is not None:
+            self.cameras.start(time.monotonic())
         self._last_decision = None
         self._watchdog_timer = self.create_timer(self.params.watchdog_period_s, self._watchdog)
         self._active = True
@@ -229,12 +244,24 @@ class PolicyNode(LifecycleNode):
                 self.get_logger().error(f"rejecting images on {self.resolve_topic_name(topic)}: {err}")
             return
         self.counts["images"] += 1
-        if self.watchdog.image(time.monotonic()):
-            self.get_logger().info("images arrive again; serving the policy")
         need_step = self.step_info_sub is not None and self.step_info_sub.get_publisher_count() > 0
-        observation = self.joiner.add_frame(view, stamp_ns(msg.header.stamp), frame, need_step)
-        if observation is not None:
-            self._act(observation, msg.header, received)
+        if self.cameras is None or need_step:
+            observation = self.joiner.add_frame(view, stamp_ns(msg.header.stamp), frame, need_step)
+            if observation is not None:
+                self._act(observation, msg.header, received)
+            return
+        now = time.monotonic()
+        self.cameras.add_frame(view, stamp_ns(msg.header.stamp), frame, now)
+        self._log_camera_changes(now)
+        found = self.cameras.newest_set(now)
+        if found is not None:  # stamped as its newest frame, the one the action answers
+            header = Header(stamp=to_stamp(found.stamp_ns), frame_id=msg.header.frame_id)
+            self._act(Observation(found.stamp_ns, found.frames, views=found.views), header, received)
+
+    def _log_camera_changes(self, now: float) -> None:
+        """Each camera's change of state, once (not every frame)."""
+        for level, line in reports.camera_changes(self.cameras.changes(now), self.cameras, self.image_topics):
+            self._log(level, line)
 
     def _on_step_info(self, msg: StepInfo) -> None:
         if not self._active:
@@ -255,6 +282,9 @@ class PolicyNode(LifecycleNode):
     # --- outputs ------------------------------------------------------------------------------
 
     def _act(self, observation: Observation, header: Header, received: float) -> None:
+        """Acts on a complete observation (a usable image for the watchdog), if it is one to act on."""
+        if self.watchdog.image(time.monotonic()):
+            self.get_logger().info("images arrive again; serving the policy")
         decision = self.server.offer(observation, time.monotonic())
         self._report_pace()
         if decision is None:  # a camera frame between two control periods
@@ -294,6 +324,8 @@ class PolicyNode(LifecycleNode):
                 data=data if self.order.index is None else self.order.command(action).tolist()))
 
     def _watchdog(self) -> None:
+        if self.cameras is not None:
+            self._log_camera_changes(time.monotonic())  # also when no camera sends anything
         was_silent = self.watchdog.silent
         silent_s = self.watchdog.check(time.monotonic())
         if silent_s is None:
@@ -325,7 +357,8 @@ class PolicyNode(LifecycleNode):
         level, message = reports.diagnostic_status(state, self._active, self.watchdog.silent,
                                                    self.server.failures > self._failures_reported)
         values = reports.diagnostic_values(state, self.latency.summary(), self.counts, self.server, self.joiner,
-                                           [self.resolve_topic_name(t) for t in self.image_topics])
+                                           [self.resolve_topic_name(t) for t in self.image_topics],
+                                           self.cameras.reports(time.monotonic()) if self.cameras else None)
         self._failures_reported = self.server.failures
         status = DiagnosticStatus(level=LEVELS[level], name=f"{self.get_fully_qualified_name()}: policy",
                                   message=message, hardware_id=self.params.policy,

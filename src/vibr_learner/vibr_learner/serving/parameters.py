@@ -10,6 +10,7 @@ from vibr_interface import ACTION_TOPIC, STEP_INFO_TOPIC, camera_topic
 from vibr_params import param
 
 TRANSPORTS = ("raw", "compressed")
+DEFAULT_SKEW_S = 0.02  # the set's slop for a policy acting on every frame (no control period)
 
 
 @dataclass
@@ -33,10 +34,19 @@ class PolicyParameters:
                             "and wait for the lifecycle transitions (configure, activate) from an operator or a "
                             "launch file")
     image_topics: list[str] = param([camera_topic(0)], "camera image topics (base names, as "
-                                    "image_transport's), one per view; one normally, several are joined by "
-                                    "header.stamp and ensembled as the learner acts")
+                                    "image_transport's), one per view; one normally, several are joined into "
+                                    "sets (max_skew_s; by equal header.stamp beside a simulator) and ensembled "
+                                    "as the learner acts")
     image_transport: str = param("raw", "raw: sensor_msgs/Image on each topic; compressed: "
                                  "sensor_msgs/CompressedImage (JPEG or PNG) on <topic>/compressed")
+    image_transports: list[str] = param([], "one transport per image topic (raw or compressed), for a rig "
+                                        "that mixes them; empty: image_transport for every topic")
+    max_skew_s: float = param(0.0, "several free-running cameras: a set is one frame per camera, all stamped "
+                              "within this many seconds of each other (message_filters' ApproximateTime slop); "
+                              "0: half the control period (0.02 s when acting on every frame)")
+    min_cameras: int = param(1, "several cameras: the fewest that still make a set; a camera that fails (no "
+                             "frame, or stamps not advancing, for image_timeout_s) leaves the set and the others "
+                             "go on; with fewer live cameras the watchdog's safe action goes out")
     control_period_s: float = param(0.0, "seconds between two actions on camera frames; 0 takes the period the "
                                     "policy was trained at (its metadata), and acts on every frame for a policy "
                                     "that does not record one")
@@ -59,6 +69,11 @@ class PolicyParameters:
     diagnostics_period_s: float = param(1.0, "period (s) of the diagnostic_msgs/DiagnosticArray on /diagnostics")
     latency_window: int = param(1000, "number of most recent observations the latency percentiles cover")
     num_threads: int = param(1, "torch intra-op threads for inference")
+    realtime_priority: int = param(50, "SCHED_FIFO priority (1-99) of the node's threads, taken at configure "
+                                   "where the system permits it (root, CAP_SYS_NICE or an rtprio limit), as "
+                                   "ros2_control's controller_manager does, so a busy machine does not delay its "
+                                   "actions; otherwise it says so once and runs at normal priority; 0: normal "
+                                   "priority")
     command_joints: list[str] = param([], "the joints of the controller on command_topic, in its order (a "
                                       "ros2_control forward command controller's joints): the command is reordered "
                                       "to them from the policy's actuator order (its metadata), and configure fails "
@@ -74,9 +89,29 @@ class PolicyParameters:
                 raise ValueError(f"parameter {name!r} must be positive, got {getattr(self, name)!r}")
         if not self.image_topics:
             raise ValueError("parameter 'image_topics' must name at least one topic")
-        if self.image_transport not in TRANSPORTS:
-            raise ValueError(f"parameter 'image_transport' must be one of {', '.join(TRANSPORTS)}, "
-                             f"got {self.image_transport!r}")
+        for transport in [self.image_transport, *self.image_transports]:
+            if transport not in TRANSPORTS:
+                raise ValueError(f"parameter 'image_transport(s)' must be one of {', '.join(TRANSPORTS)}, "
+                                 f"got {transport!r}")
+        if self.image_transports and len(self.image_transports) != len(self.image_topics):
+            raise ValueError(f"parameter 'image_transports' has {len(self.image_transports)} entries for "
+                             f"{len(self.image_topics)} image topics; give one per topic, or none")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError(f"parameter 'realtime_priority' must be 0 (off) or 1-99, got {self.realtime_priority}")
+        if self.max_skew_s < 0:
+            raise ValueError(f"parameter 'max_skew_s' must be 0 (half the control period) or positive, "
+                             f"got {self.max_skew_s!r}")
+        if not 1 <= self.min_cameras <= len(self.image_topics):
+            raise ValueError(f"parameter 'min_cameras' must be between 1 and the {len(self.image_topics)} image "
+                             f"topic(s), got {self.min_cameras}")
+
+    def transports(self) -> list[str]:
+        """The transport of each image topic."""
+        return list(self.image_transports) or [self.image_transport] * len(self.image_topics)
+
+    def skew_s(self, period_s: float | None) -> float:
+        """The set's slop: the parameter, else half the control period (0.02 s without one)."""
+        return self.max_skew_s or (0.5 * period_s if period_s else DEFAULT_SKEW_S)
 
 
 def control_period(trained: float | None, requested: float) -> tuple[float | None, str | None]:

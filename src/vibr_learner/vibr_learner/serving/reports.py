@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from typing import Mapping, Sequence
 
+from vibr_learner.serving.camera_sets import LIVE, SILENT, STALLED, WAITING, ApproximateTimeJoiner, CameraReport
 from vibr_learner.serving.latency import LatencySummary
 from vibr_learner.serving.server import CommandOrder, ControlPacer, ObservationJoiner, PolicyServer
 
@@ -13,7 +14,7 @@ OK, WARN, ERROR = "ok", "warn", "error"  # diagnostic levels (diagnostic_msgs/Di
 
 
 def serving_lines(path: str, server: PolicyServer, order: CommandOrder, topics: Sequence[str],
-                  transport: str) -> list[tuple[str, str]]:
+                  transport: str, cameras: ApproximateTimeJoiner | None = None) -> list[tuple[str, str]]:
     """The (level, line) pairs logged once a policy is configured: what is served from where and
     how often, and the actuators' order."""
     policy = server.policy
@@ -23,6 +24,11 @@ def serving_lines(path: str, server: PolicyServer, order: CommandOrder, topics: 
     lines = [("info", f"serving {path} (task {meta.get('task')}, image {policy.image_size}, "
                       f"frame stack {policy.frame_stack}) from {', '.join(topics)} ({transport}); "
                       f"{pace} (every step beside a simulator)")]
+    if cameras is not None:
+        lines.append(("info", f"{len(topics)} cameras: sets of frames stamped within "
+                              f"{cameras.max_skew_ns / 1e6:g} ms of each other (equal stamps beside a simulator); "
+                              f"a camera silent for {cameras.image_timeout_s:g} s leaves the set, down to "
+                              f"{cameras.min_cameras} camera(s)"))
     if policy.actuator_names is None:
         lines.append(("info", "the policy file names no actuators (exported before policies recorded them): "
                               "list the controller's joints in the policy's action order"))
@@ -76,7 +82,8 @@ def diagnostic_status(state: str, active: bool, silent: bool, new_failures: bool
 
 
 def diagnostic_values(state: str, latency: LatencySummary, counts: Mapping[str, int], server: PolicyServer,
-                      joiner: ObservationJoiner, topics: Sequence[str]) -> dict[str, str]:
+                      joiner: ObservationJoiner, topics: Sequence[str],
+                      cameras: Sequence[CameraReport] | None = None) -> dict[str, str]:
     """The key-value pairs of the node's diagnostics, in their order."""
     return {
         "lifecycle_state": state,
@@ -89,4 +96,34 @@ def diagnostic_values(state: str, latency: LatencySummary, counts: Mapping[str, 
         "observations_dropped": str(joiner.dropped),
         **pace_values(server.pacer),
         "image_topics": ", ".join(topics),
+        **(camera_values(cameras) if cameras is not None else {}),
     }
+
+
+CAMERA_STATES = {LIVE: "sends frames: back in the set", SILENT: "sent no frame within the image timeout: out of "
+                 "the set, the others go on", STALLED: "repeats its stamps (frames stopped advancing): out of the "
+                 "set, the others go on", WAITING: "not heard from yet"}
+
+
+def camera_changes(changes: Sequence[tuple[int, str, str]], cameras: ApproximateTimeJoiner,
+                   topics: Sequence[str]) -> list[tuple[str, str]]:
+    """The (level, line) of each camera's change of state: a warning when one leaves the set."""
+    lines = []
+    for view, old, new in changes:
+        if old == WAITING and new == LIVE:
+            continue  # a camera's first frame is no news
+        live = cameras.states().count(LIVE)
+        level = "info" if new == LIVE else WARN
+        lines.append((level, f"camera {view} ({topics[view]}) {CAMERA_STATES[new]} ({live} of {len(topics)} live, "
+                             f"at least {cameras.min_cameras} needed)"))
+    return lines
+
+
+def camera_values(cameras: Sequence[CameraReport]) -> dict[str, str]:
+    """Each camera's state, rate and skew against the newest frame of its last set."""
+    values = {}
+    for r in cameras:
+        values[f"camera_{r.view}_state"] = r.state
+        values[f"camera_{r.view}_rate_hz"] = f"{r.rate_hz:.1f}" if r.rate_hz is not None else "unknown"
+        values[f"camera_{r.view}_skew_ms"] = f"{r.skew_ms:.1f}" if r.skew_ms is not None else "unknown"
+    return values

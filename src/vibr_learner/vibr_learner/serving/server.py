@@ -39,12 +39,14 @@ class StepMark:
 
 @dataclass(frozen=True)
 class Observation:
-    """The frames of all views stamped ``stamp_ns`` (``[V, H, W, 3] uint8``), with the
-    simulator's step mark when one was joined."""
+    """The frames of the views stamped ``stamp_ns`` (``[V, H, W, 3] uint8``), with the
+    simulator's step mark when one was joined; ``views`` names the cameras the frames are of
+    (None: all of them, in order), as free-running cameras that drop out leave fewer."""
 
     stamp_ns: int
     frames: np.ndarray
     step: StepMark | None = None
+    views: tuple[int, ...] | None = None
 
 
 class _Pending:
@@ -271,7 +273,7 @@ class PolicyServer:
         self.restarts = 0
         self.nonfinite = 0  # outputs that were NaN, inf or of the wrong size
         self.failures = 0  # observations answered with the safe action (non-finite output or an error)
-        self._stack = FrameStack(policy.frame_stack)
+        self._stacks: dict[int, FrameStack] = {}  # per camera: one that drops out and returns starts afresh
         self._last_time_s: float | None = None
         self._last_stamp_ns: int | None = None
         self._answered: tuple[int, Decision] | None = None  # the last observation's stamp and answer
@@ -352,13 +354,13 @@ class PolicyServer:
         self._last_time_s = now_s
         self._last_stamp_ns = observation.stamp_ns
         if restart:
-            stacks = self._stack.reset(observation.frames)
+            self._stacks = {}
             self.restarts += 1
             self._episode = mark.episode_index if mark is not None else self._episode + 1
             self._step = 0
         else:
-            stacks = self._stack.push(observation.frames)
             self._step += 1
+        stacks = self._stacked(observation)
         episode, step = (mark.episode_index, mark.step_index) if mark is not None else (self._episode, self._step)
         try:
             with torch.inference_mode():  # no autograd bookkeeping at all
@@ -371,6 +373,22 @@ class PolicyServer:
                                       f"policy output {action.tolist()} is not a finite action of size "
                                       f"{self.action_dim}")
         return Decision(np.clip(action, self.action_low, self.action_high), episode, step, restart)
+
+    def _stacked(self, observation: Observation) -> np.ndarray:
+        """The observation's views pushed onto their frame stacks, ``[V, 3*frame_stack, H, W]``;
+        a view that was not in the previous observation starts its stack afresh."""
+        views = observation.views if observation.views is not None else tuple(range(len(observation.frames)))
+        stacks, kept = [], {}
+        for view, frame in zip(views, observation.frames):
+            stack = self._stacks.get(view)
+            if stack is None:
+                stack = FrameStack(self.policy.frame_stack)
+                stacks.append(stack.reset(frame[None]))
+            else:
+                stacks.append(stack.push(frame[None]))
+            kept[view] = stack
+        self._stacks = kept
+        return np.concatenate(stacks)
 
     def _safe_instead(self, episode: int, step: int, restarted: bool, why: str) -> Decision:
         self.failures += 1
