@@ -12,6 +12,11 @@ With ``--camera-hz R`` the images stream at R Hz instead (stamped at their expos
 camera does) to a policy exported with an 80 ms control period, which acts on the newest frame
 once per period: the figures are those of the frames acted on, and ``acted`` counts them.
 
+With ``--cameras N`` the node serves a rig of N cameras (``camera_0..N-1/image_raw``) and joins
+their frames within its skew (``vibr_learner.serving.camera_sets``): each image is a set of N
+frames stamped apart (0, +4, -7, +9 ms), and its latency runs from the set's newest frame to its
+action.
+
 Prints a table and, last, one JSON line with p50_ms_84, p99_ms_84, p50_ms_640, p99_ms_640.
 
     source ros_ws/env.bash && python benchmarks/policy_latency.py [--images 500] [--policy FILE] [--camera-hz 30]
@@ -55,10 +60,17 @@ def export_fresh_policy(path: Path, task: str = "cartpole_swingup", control_peri
                                 **({"control_period_s": control_period_s} if control_period_s else {})})
 
 
-def measure(publisher, received: dict[int, float], executor, height: int, width: int,
+# Stamp offsets (ms) of the cameras of a rig (--cameras N): none of them stamps like another.
+RIG_OFFSETS_MS = (0.0, 4.0, -7.0, 9.0)
+
+
+def measure(publishers, received: dict[int, float], executor, height: int, width: int,
             count: int, warmup: int, timeout_s: float = 2.0) -> tuple[np.ndarray, int]:
     """Latencies (s) of ``count`` images of ``height x width`` after ``warmup`` untimed ones,
-    and how many images got no action within ``timeout_s`` (lost on the way)."""
+    and how many images got no action within ``timeout_s`` (lost on the way). With several
+    ``publishers`` (a rig) each image is a set: one frame per camera, stamped with the camera's
+    offset, the newest published last; its latency runs from that frame to the set's action,
+    and the next set follows 30 ms later (further than the node's 20 ms skew, so sets stay apart)."""
     from sensor_msgs.msg import Image
 
     from vibr_interface.ros import to_stamp
@@ -67,12 +79,16 @@ def measure(publisher, received: dict[int, float], executor, height: int, width:
     messages = [Image(height=height, width=width, encoding="rgb8", step=width * 3,
                       data=rng.integers(0, 256, (height, width, 3), dtype=np.uint8).tobytes()) for _ in range(4)]
     latencies, lost = [], 0
+    rig = len(publishers) > 1
+    order = sorted(range(len(publishers)), key=lambda k: RIG_OFFSETS_MS[k])  # the newest stamp last
     for i in range(warmup + count):
         msg = messages[i % 4]
-        now_ns = time.time_ns()
-        msg.header.stamp = to_stamp(now_ns)
-        sent = time.perf_counter()
-        publisher.publish(msg)
+        base_ns = time.time_ns()
+        for k in order:
+            msg.header.stamp = to_stamp(base_ns + round(RIG_OFFSETS_MS[k] * 1e6) if rig else base_ns)
+            sent = time.perf_counter()
+            publishers[k].publish(msg)
+        now_ns = base_ns + round(RIG_OFFSETS_MS[order[-1]] * 1e6) if rig else base_ns
         while now_ns not in received and time.perf_counter() - sent < timeout_s:
             executor.spin_once(timeout_sec=0.005)
         if now_ns not in received:
@@ -80,7 +96,7 @@ def measure(publisher, received: dict[int, float], executor, height: int, width:
         elif i >= warmup:
             latencies.append(received[now_ns] - sent)
         received.clear()
-        time.sleep(0.002)  # a camera's pause between frames; keeps the frame stack pushing
+        time.sleep(0.03 if rig else 0.002)  # a camera's pause between frames; keeps the frame stack pushing
     return np.asarray(latencies), lost
 
 
@@ -136,12 +152,17 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=30, help="untimed images per size first")
     parser.add_argument("--policy", type=Path, default=None, help="exported policy (default: a fresh one)")
     parser.add_argument("--num-threads", type=int, default=1, help="torch threads of the policy node")
+    parser.add_argument("--cameras", type=int, default=1, choices=range(1, len(RIG_OFFSETS_MS) + 1),
+                        help="cameras of a rig, joined by the node within its skew (stamps offset by "
+                             f"{', '.join(f'{o:+g}' for o in RIG_OFFSETS_MS)} ms)")
     parser.add_argument("--realtime-priority", type=int, default=50,
                         help="the node's realtime_priority (SCHED_FIFO where permitted; 0: normal priority)")
     parser.add_argument("--camera-hz", type=float, default=0.0,
                         help="stream at this rate to a policy trained at 80 ms "
                              "(0: one image at a time, every one acted on)")
     args = parser.parse_args()
+    if args.cameras > 1 and args.camera_hz:
+        parser.error("--cameras goes with one set at a time, not --camera-hz")
     if not EXECUTABLE.exists():
         print(f"{EXECUTABLE} is not built; run ros_ws/setup", file=sys.stderr)
         return 1
@@ -171,6 +192,7 @@ def main() -> int:
             [str(EXECUTABLE), "--ros-args", "-p", f"policy:={policy}", "-p", "step_info_topic:=''",
              "-p", f"num_threads:={args.num_threads}", "-p", "image_timeout_s:=5.0",
              "-p", f"realtime_priority:={args.realtime_priority}",
+             "-p", f"image_topics:=[{', '.join(camera_topic(k) for k in range(args.cameras))}]",
              "-p", "diagnostics_period_s:=0.5", "-p", f"latency_window:={args.images}"],
             env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log)
         rclpy.init()
@@ -186,11 +208,13 @@ def main() -> int:
         diagnostics: list[tuple[float, dict[str, str]]] = []
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: diagnostics.append(
             (time.monotonic(), {kv.key: kv.value for status in msg.status for kv in status.values})), 10)
-        publisher = node.create_publisher(Image, camera_topic(0), IMAGE_PROFILE)
+        publishers = [node.create_publisher(Image, camera_topic(k), IMAGE_PROFILE) for k in range(args.cameras)]
+        publisher = publishers[0]
         results: dict[str, tuple[np.ndarray, int, dict[str, str], float]] = {}
         try:
             deadline = time.monotonic() + 60
-            while publisher.get_subscription_count() == 0 or node.count_publishers(ACTION_TOPIC) == 0:
+            while (any(p.get_subscription_count() == 0 for p in publishers)
+                   or node.count_publishers(ACTION_TOPIC) == 0):
                 if proc.poll() is not None:
                     log.seek(0)
                     raise RuntimeError(f"the policy node exited: {log.read()}")
@@ -205,7 +229,7 @@ def main() -> int:
                     latencies, lost = measure_stream(publisher, received, executor, height, width, args.images,
                                                      args.camera_hz)
                 else:
-                    latencies, lost = measure(publisher, received, executor, height, width, args.images,
+                    latencies, lost = measure(publishers, received, executor, height, width, args.images,
                                               args.warmup)
                 cpu_ms = (cpu_seconds(proc.pid) - cpu_before) * 1e3 / (args.images + args.warmup)
                 results[key] = (latencies, lost, node_latency(diagnostics, executor, time.monotonic()), cpu_ms)
@@ -223,7 +247,8 @@ def main() -> int:
             rclpy.try_shutdown()  # a signal may have shut the context down already
 
     stream = f"streamed at {args.camera_hz:g} Hz to a policy paced at 80 ms, " if args.camera_hz else ""
-    print(f"policy node latency, image published -> action received, {stream}{args.images} images per size, "
+    rig = f"a rig of {args.cameras} cameras (latency from a set's newest frame), " if args.cameras > 1 else ""
+    print(f"policy node latency, image published -> action received, {stream}{rig}{args.images} images per size, "
           f"torch threads {args.num_threads}, {os.cpu_count()} CPUs, "
           f"Fast DDS profile {env['FASTRTPS_DEFAULT_PROFILES_FILE']}")
     print(f"{'input':>10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'mean ms':>8} "

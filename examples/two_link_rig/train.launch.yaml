@@ -9,7 +9,7 @@ launch:
 - arg: {name: task, default: "examples.two_link_rig.task:make_task", description: "the rig's entry point"}
 - arg: {name: observers, default: "[C0, C2, C2]", description: "curriculum domain of each of the rig's cameras"}
 - arg: {name: cameras, default: "[front, side, overhead]", description: "the model's camera of each view"}
-- arg: {name: preset, default: cpu, description: "budget preset: auto, cpu or paper"}
+- arg: {name: preset, default: cpu, description: "budget preset: auto, cpu, smoke or paper"}
 - node:
     pkg: vibr_sim
     exec: sim

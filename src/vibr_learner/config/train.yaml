@@ -56,7 +56,7 @@
     sim_mode: lockstep  # simulator mode of the own simulator nodes (lockstep)
     quality: fast  # render quality of the own simulator nodes (fast | standard)
     step_timeout_s: 5.0  # seconds to wait for the next synced step before giving the episode up
-    max_failures: 5  # consecutive failed episodes (timeouts) before training stops with an error
+    max_failures: 5  # consecutive failed episodes (timeouts) on one simulator before it is given up; training goes on with the others, and stops with an error when it was the last
     # dataset:  # MCAP episode files that fill the replay before training
     salvage: false  # read a truncated or corrupt dataset file up to where it breaks (its complete messages) instead of stopping with an error
     progress: true  # show a progress bar

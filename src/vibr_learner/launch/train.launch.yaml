@@ -7,7 +7,7 @@ launch:
 - arg: {name: task, default: cartpole_swingup, description: "a DCS or dm_control suite task, or a plug-in entry point (docs/own_robot.md)"}
 - arg: {name: observers, default: "[C0, C2]", description: "one curriculum domain per view (K views)"}
 - arg: {name: algo, default: vibr, description: "vibr, erm, minmax, drq, fm, curl, spr or dbc"}
-- arg: {name: preset, default: auto, description: "budget preset: auto, cpu or paper"}
+- arg: {name: preset, default: auto, description: "budget preset: auto, cpu, smoke or paper"}
 - node:
     pkg: vibr_sim
     exec: sim

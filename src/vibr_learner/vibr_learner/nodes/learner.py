@@ -133,6 +133,12 @@ def main(args: list[str] | None = None) -> int:
             for ns, sim in zip(namespaces, sims):
                 log.info(f"started own simulator (pid {sim.pid}, namespace /{ns}, ROS_DOMAIN_ID={domain}, "
                          f"log in {run.path})")
+            # One line to copy, for record, a policy node or Foxglove beside the run.
+            log.info(f"to join: export ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE="
+                     f"{os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')}; namespace "
+                     + " ".join(f"/{ns}" for ns in namespaces)
+                     + f" (e.g. ros_ws/run vibr_learner record --ros-args -r __ns:=/{namespaces[0]} "
+                       f"-p cameras:={len(config.observers)})")
         else:
             namespaces = ["" if ns == "/" else ns for ns in config.attach]
         # Every subscription, publisher and client exists before the executor spins: rclpy does not

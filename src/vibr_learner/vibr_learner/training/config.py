@@ -72,7 +72,8 @@ class TrainConfig:
     sim_mode: str = param("lockstep", "simulator mode of the own simulator nodes", choices=("lockstep",))
     quality: str = param("fast", "render quality of the own simulator nodes", choices=("fast", "standard"))
     step_timeout_s: float = param(5.0, "seconds to wait for the next synced step before giving the episode up")
-    max_failures: int = param(5, "consecutive failed episodes (timeouts) before training stops with an error")
+    max_failures: int = param(5, "consecutive failed episodes (timeouts) on one simulator before it is given up; "
+                              "training goes on with the others, and stops with an error when it was the last")
     dataset: list[str] = param([], "MCAP episode files that fill the replay before training")
     salvage: bool = param(False, "read a truncated or corrupt dataset file up to where it breaks "
                                  "(its complete messages) instead of stopping with an error")
