@@ -136,3 +136,16 @@ def test_importing_vibr_learner_bounds_the_spin_before_torch_loads():
     code = "import os, torch, vibr_learner; print(os.environ.get('GOMP_SPINCOUNT'))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["None"]
+
+
+def test_native_bf16_reads_the_cpu_flags(tmp_path):
+    from vibr_learner.cpu_threads import native_bf16
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 avx512f\n")
+    assert not native_bf16(info)
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx512f avx512_bf16\n")
+    assert native_bf16(info)
+    info.write_text("flags\t\t: fpu amx_bf16 amx_tile\n")
+    assert native_bf16(info)
+    assert not native_bf16(tmp_path / "missing")

@@ -302,3 +302,36 @@ def test_evaluate_merges_an_earlier_evaluation_and_refuses_other_settings(tmp_pa
     assert evaluate_cli.main([str(new), *common, "--out", str(tmp_path / "x"), "--merge", str(earlier)]) == 2
     assert "not an evaluation's episodes.json" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()  # refused before any episode: nothing written
+
+
+def test_evaluate_video_films_each_domains_first_episode_with_its_return(tmp_path):
+    from PIL import Image
+
+    from vibr_learner.evaluation.video import still
+
+    policy = make_policy(tmp_path / "vibr_0.pt", "vibr", seed=1)
+    out = tmp_path / "eval"
+    assert evaluate_cli.main([str(policy), "--episodes", "2", "--domains", "C0", "C2", "--reps", "50", "--out",
+                              str(out), "--video"]) == 0
+    episodes = json.loads((out / "episodes.json").read_text())
+    for domain in ("C0", "C2"):
+        gif = out / "videos" / f"vibr_0-{domain}.gif"
+        with Image.open(gif) as image:  # the first frame, then one per step of the episode
+            assert image.n_frames >= 2 and image.width > 4 * 16
+        png = still(gif, tmp_path / f"{domain}.png")
+        assert png.read_bytes()[:4] == b"\x89PNG"
+    assert len(list((out / "videos").iterdir())) == 2  # the first episode of each domain only
+    assert all(len(r) == 2 for r in episodes["runs"][0]["returns"].values())
+
+
+def test_episode_gif_needs_one_frame_more_than_rewards(tmp_path):
+    from vibr_learner.evaluation.video import write_episode_gif
+
+    frames = [np.full((8, 8, 3), v, np.uint8) for v in (0, 100, 200)]
+    path = write_episode_gif(tmp_path / "e.gif", frames, [1.0, 2.0], "test", fps=10)
+    from PIL import Image
+
+    with Image.open(path) as image:
+        assert image.n_frames == 3
+    with pytest.raises(ValueError, match="3 steps has 4 frames, got 3"):
+        write_episode_gif(tmp_path / "f.gif", frames, [1.0, 2.0, 3.0], "test", fps=10)

@@ -437,3 +437,16 @@ def test_recorded_episodes_fill_the_replay_and_count_as_initial_collection(world
         Trainer(tiny(), [world], RunDir(tmp_path / "run3")).load_dataset([str(half)])
     salvaged = Trainer(tiny(salvage=True), [world], RunDir(tmp_path / "run4")).load_dataset([str(half)])
     assert 0 < salvaged < 60  # the complete messages before the cut, no more
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_cpu_presets_take_bf16_where_the_cpu_has_it_unless_given(native, monkeypatch):
+    from vibr_learner.training import config as train_config
+
+    monkeypatch.setattr(train_config, "native_bf16", lambda: native)
+    for preset in ("cpu", "smoke"):
+        resolved = from_mapping({"preset": preset}).resolve(cuda_available=False)
+        assert resolved.agent.precision == ("bf16" if native else "fp32")
+    assert from_mapping({"agent.precision": "fp32"}).resolve(cuda_available=False).agent.precision == "fp32"
+    assert from_mapping({}).resolve(cuda_available=True).agent.precision == "fp32"  # paper, on CUDA
+    assert from_mapping({"device": "cuda", "preset": "cpu"}).resolve(cuda_available=True).agent.precision == "fp32"

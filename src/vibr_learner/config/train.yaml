@@ -31,7 +31,7 @@
       aug_pad: 4  # random shift of up to this many pixels, per view
       aug_copies: 1  # shifted copies of each view (DrQ's K = M): each view's target is the mean over its copies' targets and the critic loss the mean over its copies (DrQ: 2; 1: DrQ-v2)
       critic_grad_clip: 0.0  # max global norm of the critic's and encoder's gradient per update; 0: no clipping (the paper)
-      precision: fp32  # agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears (heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16) (fp32 | bf16)
+      precision: fp32  # agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears (heads and Q values stay fp32; faster on CPUs with AMX/AVX512-BF16, where train's cpu and smoke presets take it unless it is given) (fp32 | bf16)
       channels_last: true  # channels-last memory format of the conv stack (faster on CPU and GPU)
     n_step: 1  # steps of the critic's bootstrapped return (paper: 1; DrQ-v2 uses 3)
     threads: 0  # torch CPU threads (0: torch's default); 1 often wins on a loaded or 2-core machine

@@ -48,6 +48,17 @@ def prepare_openmp(environ: dict[str, str] | None = None) -> bool:
     return True
 
 
+def native_bf16(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
+    """Whether the CPU computes bf16 natively (AVX512-BF16 or AMX), where oneDNN's bf16 convs are
+    fast; elsewhere they run on generic kernels, several times slower than fp32."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
 def cgroup_cpu_quota(root: Path = CGROUP_ROOT) -> float | None:
     """The CPUs' worth of time the cgroup allows (cgroup v2 ``cpu.max``, v1 ``cfs_quota_us``), None if unlimited."""
     try:

@@ -51,7 +51,8 @@ class AgentConfig:
     critic_grad_clip: float = param(0.0, "max global norm of the critic's and encoder's gradient per update; "
                                     "0: no clipping (the paper)")
     precision: str = param("fp32", "agent's forward passes: fp32, or bf16 autocast for the convs and trunk linears "
-                           "(heads and Q values stay fp32; ~3x faster on CPUs with AMX/AVX512-BF16)",
+                           "(heads and Q values stay fp32; faster on CPUs with AMX/AVX512-BF16, where train's "
+                           "cpu and smoke presets take it unless it is given)",
                            choices=("fp32", "bf16"))
     channels_last: bool = param(True, "channels-last memory format of the conv stack (faster on CPU and GPU)")
     seed: int = internal(0, "seeds the agent's own generator (augmentation, action noise); train sets the run's seed")

@@ -78,10 +78,12 @@ def policy_camera(metadata: Mapping) -> int | str:
 
 
 def evaluate_policy(source: str, domains: Sequence[str], episodes: int, seed: int, quality: str,
-                    background_dir: str | None, bar: tqdm) -> RunResult:
+                    background_dir: str | None, bar: tqdm, video_dir: Path | None = None) -> RunResult:
     """``episodes`` episodes per domain, each domain from a world with one eval-split observer of
     it; episode i has seed ``seed + i`` in every domain and for every policy, so policies meet
-    the same episodes."""
+    the same episodes. With ``video_dir`` each domain's first episode is written there as
+    ``<run>-<domain>.gif`` (``evaluation.video``)."""
+    from vibr_learner.evaluation.video import EpisodeFilm
     from vibr_learner.training.export import load_policy
     from vibr_learner.training.rollout import run_episode
     from vibr_sim.observers import ObserverSpec
@@ -100,11 +102,22 @@ def evaluate_policy(source: str, domains: Sequence[str], episodes: int, seed: in
                    background_dir=background_dir) as world:
             for i in range(episodes):
                 bar.set_postfix_str(f"{Path(source).name} {domain} ep {i}", refresh=False)
-                episode = run_episode(world, policy.act, policy.frame_stack, views=[0], reset_kwargs={"seed": seed + i})
+                film = EpisodeFilm() if video_dir is not None and i == 0 else None
+                episode = run_episode(world, policy.act, policy.frame_stack, views=[0], reset_kwargs={"seed": seed + i},
+                                      on_step=film)
+                if film is not None:
+                    film.write(video_dir / f"{video_name(source)}-{domain}.gif",
+                               f"{result.algo} {result.task} {domain}", fps=1.0 / world.control_period_s)
                 returns.append(episode.return_)
                 bar.update(1)
         result.returns[domain] = returns
     return result
+
+
+def video_name(source: str) -> str:
+    """A file-name stem for a source: the run directory's name, or the policy file's stem."""
+    path = Path(source)
+    return (path.parent.name if path.name == POLICY_FILE else path.stem if path.suffix else path.name) or "policy"
 
 
 MERGE_KEYS = ("episodes", "domains", "seed", "quality", "background_dir")  # what makes episodes comparable
@@ -238,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "nothing from a second, which slows it beside other work (benchmarks/beside.py). The "
                              "returns are reproducible for one thread count, and a different count can change them "
                              "(the float sums differ and the task is chaotic), so it is recorded")
+    parser.add_argument("--video", action="store_true",
+                        help="also write each domain's first episode as an animated GIF with its return on it, "
+                             "under OUT/videos/<run>-<domain>.gif")
     parser.add_argument("--merge", type=Path, default=None, metavar="EPISODES_JSON",
                         help="an earlier evaluation's episodes.json with the same --episodes, --domains, --seed, "
                              "--quality and --background-dir: its runs that the sources do not replace join the "
@@ -284,7 +300,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tqdm(total=total, unit="episode", dynamic_ncols=True, desc="evaluate") as bar:
         for source in args.sources:
             runs.append(evaluate_policy(source, args.domains, args.episodes, args.seed, args.quality,
-                                        args.background_dir, bar))
+                                        args.background_dir, bar, args.out / "videos" if args.video else None))
     settings.update(threads=torch.get_num_threads(), machine=platform.node(), platform=platform.platform(),
                     wall_s=round(time.monotonic() - started, 1))
     try:

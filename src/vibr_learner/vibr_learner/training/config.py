@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
 from vibr_learner.agent.config import AgentConfig
-from vibr_learner.training.presets import CPU_SCALE, PRESET_FIELDS, PRESETS
+from vibr_learner.cpu_threads import native_bf16
+from vibr_learner.training.presets import CPU_PRESETS, CPU_SCALE, PRESET_FIELDS, PRESETS
 import vibr_params
 from vibr_params import param
 
@@ -89,6 +90,9 @@ class TrainConfig:
         preset = self.preset if self.preset != "auto" else ("paper" if cuda_available else "cpu")
         values = {name: value for name, value in PRESETS[preset].items()
                   if (getattr(self, name) is None if name in PRESET_FIELDS else name not in self.given)}
+        on_cpu = self.device == "cpu" or (self.device == "auto" and not cuda_available)
+        if preset in CPU_PRESETS and on_cpu and "agent.precision" not in self.given and native_bf16():
+            values["agent.precision"] = "bf16"  # as fast and as good where the CPU has bf16 (docs/results.md)
         resolved = vibr_params.replace(dataclasses.replace(self, preset=preset), values)
         resolved.validate()
         return resolved

@@ -22,6 +22,9 @@ CPU_SCALE: dict[str, Any] = {"image_size": 64, "agent.num_filters": 16, "agent.l
 # smoke: the same scale, a budget of minutes that runs the whole pipeline and learns nothing.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps); the scale is the defaults, the paper's.
+# The presets of the CPU scale: on a CPU with native bf16 (AVX512-BF16, AMX) they also take
+# agent.precision bf16 unless it is given (TrainConfig.resolve; the fp32/bf16 runs in docs/results.md).
+CPU_PRESETS = ("cpu", "smoke")
 PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {"steps": 12_500, "initial_steps": 1000, "updates_per_step": 1.0, "batch_size": 64,
             "replay_capacity": 100_000, "eval_every": 2500, "eval_episodes": 5, "checkpoint_every": 1250,
