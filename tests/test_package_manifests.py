@@ -84,7 +84,8 @@ LEARNER = REPO / "src" / "vibr_learner" / "vibr_learner"
 ROOMS = {"observations": set(), "agent": set(), "episodes": {"observations"},
          "training": {"agent", "observations", "episodes", "cpu_threads"},
          "serving": {"observations", "training"}, "evaluation": {"training", "agent", "observations"},
-         "nodes": {"training", "serving", "episodes"}, "cpu_threads": set(), "__init__": {"cpu_threads"}}
+         "nodes": {"training", "serving", "episodes", "cpu_threads"}, "cpu_threads": set(),
+         "__init__": {"cpu_threads"}}
 
 
 def learner_imports() -> dict[str, set[str]]:

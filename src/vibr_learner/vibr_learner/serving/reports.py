@@ -123,7 +123,7 @@ def camera_values(cameras: Sequence[CameraReport]) -> dict[str, str]:
     """Each camera's state, rate and skew against the newest frame of its last set."""
     values = {}
     for r in cameras:
-        values[f"camera_{r.view}_state"] = r.state
-        values[f"camera_{r.view}_rate_hz"] = f"{r.rate_hz:.1f}" if r.rate_hz is not None else "unknown"
-        values[f"camera_{r.view}_skew_ms"] = f"{r.skew_ms:.1f}" if r.skew_ms is not None else "unknown"
+        values[f"camera{r.view}_state"] = r.state
+        values[f"camera{r.view}_rate_hz"] = f"{r.rate_hz:.1f}" if r.rate_hz is not None else "unknown"
+        values[f"camera{r.view}_skew_ms"] = f"{r.skew_ms:.1f}" if r.skew_ms is not None else "unknown"
     return values
