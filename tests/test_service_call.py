@@ -42,6 +42,8 @@ def test_a_dropped_response_is_asked_for_again(client, processes, ros_env):
     response = call_service(client, ResetEpisode.Request(seed=1), timeout_s=30, resend_after_s=1.0)
     assert response is not None and response.success
     assert response.episode_index == 2  # the second request's answer; the first was never sent
+    # The server's line for a request may reach its log after the answer reached us.
+    wait_for(lambda: requests(log) >= 2, 10, "the server's log of the second request", log.proc, log)
     assert requests(log) == 2
     assert time.monotonic() - started >= 1.0
 
