@@ -572,7 +572,8 @@ class Operator:
         self.get_state = ros_node.create_client(GetState, f"{node}/get_state")
         self.set_parameters = ros_node.create_client(SetParameters, f"{node}/set_parameters")
         self.events: list[TransitionEvent] = []
-        ros_node.create_subscription(TransitionEvent, f"{node}/transition_event", self.events.append, 20)
+        self.event_sub = ros_node.create_subscription(TransitionEvent, f"{node}/transition_event",
+                                                      self.events.append, 20)
 
     def wait_ready(self, proc, log: LiveLog) -> None:
         """Until each service is matched and the node has answered the client made last (an empty
@@ -580,6 +581,8 @@ class Operator:
         announced, so after that answer no response of any of the three is dropped."""
         clients = (self.change_state, self.get_state, self.set_parameters)
         wait_for(lambda: all(c.service_is_ready() for c in clients), 60, "the node's lifecycle services", proc, log)
+        # An event published before its subscription matched is lost (the first transition's).
+        wait_for(lambda: self.event_sub.get_publisher_count() > 0, 60, "the node's transition_event", proc, log)
         self.call(self.set_parameters, SetParameters.Request())
 
     def call(self, client, request, timeout: float = 60.0, resend: bool = True):

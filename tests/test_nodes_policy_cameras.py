@@ -147,8 +147,13 @@ def test_a_camera_that_dies_leaves_the_set_and_returns_and_all_dead_is_the_safe_
     assert not any(safe for _, safe in after), "a safe action came though two cameras still stream"
     assert_paced(gaps(after, killed))
     wait_for(lambda: listener.diagnosed().get("camera1_state") == "silent", 10, "camera 1 reported silent")
-    said = [line for line in log.lines[logged:] if "camera 1 (" in line]
-    assert len(said) == 1 and "out of the set" in said[0], said  # its change of state is logged once
+
+    def said() -> list[str]:
+        return [line for line in list(log.lines)[logged:] if "camera 1 (" in line]
+
+    wait_for(lambda: said(), 10, "the log line of camera 1's failure", log.proc, log)
+    time.sleep(0.5)  # frames of the others keep coming: the change must not be logged again
+    assert len(said()) == 1 and "out of the set" in said()[0], said()  # its change of state is logged once
 
     cameras[1] = start_camera(processes, ros_env, 1, *RIG[1])
     wait_for(lambda: listener.diagnosed().get("camera1_state") == "live", 30, "camera 1 back in the set", log.proc,
