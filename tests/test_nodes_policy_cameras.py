@@ -96,12 +96,15 @@ def start_node(processes, ros_env, policy: Path, *params: str) -> LiveLog:
 
 
 def acting(listener: Listener, log: LiveLog, timeout: float = 60.0) -> None:
-    """Waits until the node sends the policy's actions (its cameras all matched and in sets)."""
+    """Waits until the node sends the policy's actions with every camera live in its sets (on a
+    loaded machine one camera's subscription can match seconds after the others')."""
     def policy_actions() -> bool:
         recent = listener.since(time.monotonic() - 1.0)
-        return len(recent) >= 5 and not any(safe for _, safe in recent)
+        diag = listener.diagnosed()
+        return (len(recent) >= 5 and not any(safe for _, safe in recent)
+                and all(diag.get(f"camera{k}_state") == "live" for k in range(len(TOPICS))))
 
-    wait_for(policy_actions, timeout, "the node to act from the cameras", log.proc, log)
+    wait_for(policy_actions, timeout, "the node to act from all three cameras", log.proc, log)
 
 
 def gaps(commands: list[tuple[float, bool]], start: float) -> np.ndarray:
