@@ -8,6 +8,8 @@
 # The services start in any order: the learner waits up to 120 s for the simulator, and a
 # lockstep simulator publishes the step that waits for its action again when a subscriber joins
 # (and every second while it waits), so a learner or policy node that comes up later gets it.
+# The sim renders at its default 84 px until the learner's reset asks for the learner's size (64 px
+# under the cpu preset that `auto` picks without a GPU), so it gives what train's own simulator does.
 # For simulators on other hosts see docs/training.md ("Simulators on other machines").
 x-vibr: &vibr
   image: vibr-ros

@@ -97,6 +97,43 @@ def test_the_rig_launch_file_brings_the_policy_node_up_unconfigured_and_the_othe
     assert autostart("sim_policy") == [True] and PolicyParameters().autostart is True
 
 
+TRAIN_LAUNCH_FILES = [p for p in LAUNCH_FILES + EXAMPLE_LAUNCH_FILES if p.name == "train.launch.yaml"]
+PIXEL_PARAMETERS = ("task", "observers", "cameras", "split", "image_size", "quality", "seed", "mode")
+
+
+def launched_simulator_and_learner(path: Path, preset: str) -> tuple[dict[str, Any], Any]:
+    """The launch file's simulator as it renders once the learner has reset it (the sim's
+    defaults, the file's parameters, then the learner's reset request) and the learner's
+    resolved TrainConfig, with ``preset:=<preset>``."""
+    from vibr_learner.training.config import from_mapping
+    from vibr_learner.training.ros_environment import reset_request
+    from vibr_sim.node import SimParameters
+
+    nodes = {node["exec"]: params for node, params in launch_nodes(path, {"preset": preset})}
+    assert {"sim", "train"} <= set(nodes), f"{path.name} starts no simulator and learner"
+    config = from_mapping(nodes["train"]).resolve(cuda_available=False)
+    sim = {name: getattr(SimParameters(), name) for name in PIXEL_PARAMETERS} | nodes["sim"]
+    request = reset_request(config.image_size)
+    if request.image_size:
+        sim["image_size"] = int(request.image_size)
+    return sim, config
+
+
+@pytest.mark.parametrize("preset", ["cpu", "smoke", "paper"])
+@pytest.mark.parametrize("path", TRAIN_LAUNCH_FILES, ids=lambda p: f"{p.parts[-3]}/{p.name}")
+def test_a_train_launch_files_simulator_renders_as_trains_own_simulator_does(path: Path, preset: str):
+    """What pixels the policy learns from: those of ``ros2 run vibr_learner train``'s own
+    simulator under the same preset (the cpu and smoke presets train at 64 px; a simulator left
+    at its 84 px would be shrunk by the learner, other pixels than its own simulators' and
+    evaluate's)."""
+    from vibr_learner.training.own_simulators import simulator_parameters
+
+    sim, config = launched_simulator_and_learner(path, preset)
+    own = {name: yaml.safe_load(value) for name, value in simulator_parameters(config, config.seed).items()}
+    assert {n: sim[n] for n in PIXEL_PARAMETERS} == {n: own[n] for n in PIXEL_PARAMETERS}
+    assert sim["image_size"] == config.image_size == {"cpu": 64, "smoke": 64, "paper": 84}[preset]
+
+
 def test_each_package_has_its_launch_files_installed():
     assert {(p.parts[-3], p.name.removesuffix(".launch.yaml")) for p in LAUNCH_FILES} == {
         (pkg, name) for pkg, names in EXPECTED.items() for name in names}

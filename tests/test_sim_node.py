@@ -232,6 +232,29 @@ def test_episode_end_starts_the_next_episode_by_itself(processes, ros_env, clien
     assert nxt.info.first and nxt.info.reward == 0.0
 
 
+def test_a_reset_that_asks_for_the_learners_image_size_gets_its_pixels(processes, ros_env, client_factory) -> None:
+    """A simulator started at its 84 px (a launch file, a container) renders at 64 px from the
+    reset of a learner that trains at 64 px: the pixels of a world made at 64 px, as the
+    learner's own simulators render."""
+    from vibr_sim.node import observer_specs
+    from vibr_sim.world import World
+
+    proc = _start(processes, ros_env, "observers:=[C0, C2]")
+    client = client_factory()
+    client.wait_ready(alive=lambda: proc.poll() is None)
+    _, first = client.reset(seed=5, image_size=64)
+    with World("cartpole_swingup", observer_specs(["C0", "C2"], "train", ["0"]), image_size=64) as world:
+        expected = world.reset(seed=5).images
+    assert [first.rgb(k).shape for k in range(2)] == [(64, 64, 3)] * 2
+    assert all(np.array_equal(first.rgb(k), expected[k]) for k in range(2))
+    wait_for(lambda: len(client.camera_infos.get(first.stamp_ns, {})) == 2, 10, "the step's camera_info")
+    info = client.camera_infos[first.stamp_ns]
+    assert [(info[k].width, info[k].height) for k in range(2)] == [(64, 64)] * 2
+    _, again = client.reset(seed=5)  # 0 keeps the size
+    assert again.rgb(0).shape == (64, 64, 3)
+    assert LiveLog(proc).wait_line(lambda line: "rendering 64 x 64 px from episode" in line, 10, "the size's log line")
+
+
 def test_two_instances_side_by_side_under_namespaces(processes, ros_env, client_factory) -> None:
     sims = {ns: _start(processes, ros_env, f"observers:=[C{i}]", "image_size:=16", f"task:={task}", namespace=ns)
             for i, (ns, task) in enumerate([("sim0", "reacher_easy"), ("sim1", "finger_spin")])}

@@ -289,6 +289,29 @@ def test_reset_can_change_domains_and_split() -> None:
             world.reset(domains=["C1", "C2", "C3"])
 
 
+@pytest.mark.parametrize("quality", ["fast", "standard"])
+def test_a_reset_to_another_image_size_renders_what_a_world_of_that_size_does(quality: str) -> None:
+    """What a learner gets from a simulator started at 84 px once it asks for its own 64 px:
+    the pixels its own simulators render, not 84 px shrunk; and back again."""
+    def episode(world: World, seed: int, **size) -> list[np.ndarray]:
+        steps = [world.reset(seed=seed, **size)] + [world.step([0.3]) for _ in range(3)]
+        return [np.stack(s.images) for s in steps]
+
+    with World("cartpole_swingup", ["C0", "C4"], image_size=84, quality=quality) as world, \
+            World("cartpole_swingup", ["C0", "C4"], image_size=64, quality=quality) as small, \
+            World("cartpole_swingup", ["C0", "C4"], image_size=84, quality=quality) as large:
+        episode(world, 3)
+        resized = episode(world, 7, image_size=64)
+        assert world.image_size == (64, 64) and resized[0].shape == (2, 64, 64, 3)
+        assert all(np.array_equal(a, b) for a, b in zip(resized, episode(small, 7)))
+        assert all(np.array_equal(a, b) for a, b in zip(episode(world, 9), episode(small, 9)))  # it stays
+        back = episode(world, 11, image_size=84)
+        assert all(np.array_equal(a, b) for a, b in zip(back, episode(large, 11)))
+        assert [c.width for c in world.camera_intrinsics] == [84, 84]
+        with pytest.raises(ValueError, match="positive"):
+            world.reset(image_size=-2)
+
+
 def test_observer_names_parse_back() -> None:
     spec = ObserverSpec("C3", "eval", 1, 7)
     assert ObserverSpec.parse(spec.name) == spec

@@ -28,4 +28,5 @@ launch:
     param:
     - {name: task, value: $(var task)}
     - {name: observers, value: $(var observers)}
+    - {name: cameras, value: $(var cameras)}
     - {name: preset, value: $(var preset)}

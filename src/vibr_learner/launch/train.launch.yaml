@@ -1,7 +1,9 @@
 # Training beside a simulator this file starts: ros2 launch vibr_learner train.launch.yaml task:=walker_walk
 # (the same as `ros2 run vibr_learner train`, with the simulator as a node of its own). The learner
 # attaches to the simulator's namespace; every TrainConfig field is also a parameter of the learner
-# (defaults: share/vibr_learner/config/train.yaml, docs/training.md).
+# (defaults: share/vibr_learner/config/train.yaml, docs/training.md). The simulator is started at its
+# default size; the learner's reset asks it for the preset's (64 px for cpu and smoke, 84 for paper),
+# so it renders what train's own simulator does (tests/test_launch_files.py).
 launch:
 - arg: {name: namespace, default: sim0, description: "namespace of the simulator the learner attaches to"}
 - arg: {name: task, default: cartpole_swingup, description: "a DCS or dm_control suite task, or a plug-in entry point (docs/own_robot.md)"}

@@ -9,7 +9,7 @@
     split: train  # background video split of observers that do not name one: train or eval
     cameras: ['0']  # MuJoCo camera per observer, by name or index; a single value applies to all observers
     seed: 0  # world seed; episode e without a reset seed is seeded from (seed, e)
-    image_size: 84  # width and height of every image, pixels
+    image_size: 84  # width and height of every image, pixels, until a reset asks for another size (a learner asks for its own)
     quality: fast  # render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard (DMC look)
     mode: lockstep  # lockstep (wait for the action of each step) or realtime (fixed rate, hold the last action)
     rate_hz: -1.0  # realtime mode: steps per second; negative: the task's control rate (1 / (action repeat x control timestep), what a policy trained on it acts at); 0 runs as fast as the simulator can

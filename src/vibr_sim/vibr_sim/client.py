@@ -105,11 +105,11 @@ class SimClient:
         wait_for_simulator(self.name, self.reset_client, self.action_pub, self._subs, timeout, alive)
 
     def reset(self, seed: int = -1, domains: Sequence[str] = (), split: str = "", timeout: float = 20.0,
-              wait_first: bool = True) -> tuple[ResetEpisode.Response, ReceivedStep | None]:
+              wait_first: bool = True, image_size: int = 0) -> tuple[ResetEpisode.Response, ReceivedStep | None]:
         """Calls reset; returns the response and (if it succeeded and ``wait_first``) the new
         episode's complete first step. A node running free may outpace this subscriber so that
         best-effort images of that step are dropped: pass ``wait_first=False`` there."""
-        request = ResetEpisode.Request(seed=seed, domains=list(domains), split=split)
+        request = ResetEpisode.Request(seed=seed, domains=list(domains), split=split, image_size=image_size)
         response = call_service(self.reset_client, request, timeout)  # a resend may start a spare episode
         if response is None:
             raise TimeoutError(f"reset: no response within {timeout} s")

@@ -68,7 +68,8 @@ class SimParameters:
     cameras: list[str] = param(["0"], "MuJoCo camera per observer, by name or index; a single value applies to "
                                "all observers")
     seed: int = param(0, "world seed; episode e without a reset seed is seeded from (seed, e)")
-    image_size: int = param(84, "width and height of every image, pixels")
+    image_size: int = param(84, "width and height of every image, pixels, until a reset asks for another size "
+                            "(a learner asks for its own)")
     quality: str = param("fast", "render quality: fast (no shadows, reflections, MSAA; ~1 ms/view) or standard "
                          "(DMC look)")
     mode: str = param("lockstep", "lockstep (wait for the action of each step) or realtime (fixed rate, hold the "
@@ -127,14 +128,8 @@ class SimNode(Node):
         self.mode = p.mode
         self.world = World(p.task, specs, image_size=p.image_size, quality=p.quality, seed=p.seed,
                            background_dir=p.background_dir or None)
-        height, width = self.world.image_size
-        # Reused per step: only the stamp and the pixels change; a view's camera_info shares its header.
-        self._image_msgs = [Image(header=Header(frame_id=f"{p.frame_id_prefix}{k}"), height=height, width=width,
-                                  encoding="rgb8", is_bigendian=0, step=3 * width)
-                            for k in range(self.world.num_views)]
-        self._info_msgs = [CameraInfo(header=Header(frame_id=image.header.frame_id), height=c.height, width=c.width,
-                                      distortion_model=DISTORTION_MODEL, d=c.d, k=c.k, r=c.r, p=c.p)
-                           for image, c in zip(self._image_msgs, self.world.camera_intrinsics)]
+        self._frame_id_prefix = p.frame_id_prefix
+        self._make_messages()
         self._info_msg = StepInfo()
         matched = PublisherEventCallbacks(matched=self._on_matched)
         self._image_pubs = [self.create_publisher(Image, camera_topic(k), IMAGE_PROFILE, event_callbacks=matched)
@@ -183,6 +178,17 @@ class SimNode(Node):
             f"{', '.join(self.world.camera_names)}), "
             f"{p.image_size} px, quality {p.quality}, {self.mode}"
             + (f" at {rate:g} Hz" if self.mode == "realtime" else ""))
+
+    def _make_messages(self) -> None:
+        """The messages reused per step, for the world's image size: only the stamp and the
+        pixels change; a view's camera_info shares its header."""
+        height, width = self.world.image_size
+        self._image_msgs = [Image(header=Header(frame_id=f"{self._frame_id_prefix}{k}"), height=height,
+                                  width=width, encoding="rgb8", is_bigendian=0, step=3 * width)
+                            for k in range(self.world.num_views)]
+        self._info_msgs = [CameraInfo(header=Header(frame_id=image.header.frame_id), height=c.height, width=c.width,
+                                      distortion_model=DISTORTION_MODEL, d=c.d, k=c.k, r=c.r, p=c.p)
+                           for image, c in zip(self._image_msgs, self.world.camera_intrinsics)]
 
     # --- publishing ------------------------------------------------------------------------
     def _publish_current(self) -> None:
@@ -308,14 +314,20 @@ class SimNode(Node):
         response.action_low, response.action_high = world.action_low.tolist(), world.action_high.tolist()
         response.control_timestep = world.control_timestep
         response.actuator_names = world.actuator_names
+        size = world.image_size
         try:
             self._current = world.reset(seed=None if request.seed < 0 else int(request.seed),
-                                        domains=list(request.domains) or None, split=request.split or None)
+                                        domains=list(request.domains) or None, split=request.split or None,
+                                        image_size=int(request.image_size) or None)
         except ValueError as error:
             response.success, response.message = False, str(error)
             response.episode_index = max(world.episode_index, 0)
             response.observer_names = world.observer_names
             return response
+        if world.image_size != size:
+            self._make_messages()
+            self.get_logger().info(f"rendering {world.image_size[1]} x {world.image_size[0]} px from episode "
+                                   f"{self._current.episode_index} on, as the reset asked")
         response.success = True
         response.message = f"episode {self._current.episode_index} started"
         response.episode_index = self._current.episode_index

@@ -74,14 +74,10 @@ class World:
         physics = self._env.physics
         model: mujoco.MjModel = physics.model.ptr
         data: mujoco.MjData = physics.data.ptr
-        backgrounds = open_background_source(background_dir)  # cheap: reads no frames yet
-        grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
-        floors = [g for g in range(model.ngeom)
-                  if model.geom_matid[g] == grid and int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
-        self._renderer = ViewRenderer(model, int(height), int(width), quality)
-        self._scene = Scene(model, data, self._renderer, backgrounds, floors, grid if floors else -1,
-                            self.settings.floor_alpha, self.settings.camera_upper_half,
-                            camera_body_id(model, self.settings))
+        self._backgrounds = open_background_source(background_dir)  # cheap: reads no frames yet
+        vis = model.vis  # what a renderer sizes to the image, as the model had it (see _resize)
+        self._model_buffers = (int(vis.global_.offwidth), int(vis.global_.offheight), int(vis.quality.shadowsize))
+        self._renderer, self._scene = self._make_scene(model, data, int(height), int(width))
         try:
             self._observers = [Observer(s, self._scene) for s in specs]
         except Exception:
@@ -108,6 +104,16 @@ class World:
         self._episode_index = -1
         self._step_index = 0
         self._last = True
+
+    def _make_scene(self, model: mujoco.MjModel, data: mujoco.MjData, height: int,
+                    width: int) -> tuple[ViewRenderer, Scene]:
+        grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
+        floors = [g for g in range(model.ngeom)
+                  if model.geom_matid[g] == grid and int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
+        renderer = ViewRenderer(model, height, width, self.quality)
+        return renderer, Scene(model, data, renderer, self._backgrounds, floors, grid if floors else -1,
+                               self.settings.floor_alpha, self.settings.camera_upper_half,
+                               camera_body_id(model, self.settings))
 
     @property
     def observer_names(self) -> list[str]:
@@ -140,9 +146,14 @@ class World:
         return self._episode_index
 
     def reset(self, seed: int | None = None, domains: Sequence[str] | None = None,
-              split: str | None = None) -> WorldStep:
+              split: str | None = None, image_size: int | None = None) -> WorldStep:
         """Starts a new episode. ``domains`` (one per observer) and ``split`` replace the
-        observers' own for this and later episodes; ``seed`` fixes this episode's randomness."""
+        observers' own for this and later episodes, and so does ``image_size`` (square, pixels)
+        the size of the images: a learner asks a simulator it did not start for its own size,
+        and gets the pixels of a world made at that size; ``seed`` fixes this episode's
+        randomness."""
+        if image_size is not None and (image_size, image_size) != self.image_size:
+            self._resize(int(image_size))
         if domains is not None or split is not None:
             self._reconfigure(domains, split)
         self._episode_index += 1
@@ -155,6 +166,24 @@ class World:
         self._step_index = 0
         self._last = False
         return self._make_step(reward=0.0, discount=1.0, first=True, last=False)
+
+    def _resize(self, side: int) -> None:
+        """A new renderer at ``side`` x ``side`` and the observers again on it (their state is
+        drawn at each reset, so the next episode is what a world of that size renders)."""
+        if side < 1:
+            raise ValueError(f"image size must be positive, got {side}")
+        model, data = self._scene.model, self._scene.data
+        vis = model.vis
+        vis.global_.offwidth, vis.global_.offheight, vis.quality.shadowsize = self._model_buffers
+        renderer, scene = self._make_scene(model, data, side, side)
+        try:
+            observers = [Observer(o.spec, scene) for o in self._observers]
+        except Exception:
+            renderer.close()
+            raise
+        self._renderer.close()
+        self._renderer, self._scene, self._observers = renderer, scene, observers
+        self.image_size = (side, side)
 
     def _reconfigure(self, domains: Sequence[str] | None, split: str | None) -> None:
         current = self.observers

@@ -41,15 +41,20 @@ def _die_with_parent() -> None:
         pass
 
 
+def simulator_parameters(config: TrainConfig, seed: int) -> dict[str, str]:
+    """The ``sim`` node's parameters (``-p name:=value`` text) of an own simulator of ``config``."""
+    return {"task": config.task, "observers": "[" + ", ".join(config.observers) + "]",
+            "cameras": "[" + ", ".join(f"'{c}'" for c in config.cameras) + "]",  # quoted: names and indices are text
+            "split": config.split, "mode": config.sim_mode, "image_size": str(config.image_size),
+            "quality": config.quality, "seed": str(seed)}
+
+
 def start_simulator(config: TrainConfig, namespace: str, seed: int, log_path: Path) -> subprocess.Popen:
     """One ``sim`` node under ``namespace``: config's task and observers, lockstep, on this
     process's DDS domain, its output appended to ``log_path``."""
-    observers = "[" + ", ".join(config.observers) + "]"
-    cameras = "[" + ", ".join(f"'{c}'" for c in config.cameras) + "]"  # quoted: names and indices alike are text
-    args = [str(sim_executable()), "--ros-args", "-r", f"__ns:=/{namespace}",
-            "-p", f"task:={config.task}", "-p", f"observers:={observers}", "-p", f"cameras:={cameras}",
-            "-p", f"split:={config.split}", "-p", f"mode:={config.sim_mode}", "-p", f"image_size:={config.image_size}",
-            "-p", f"quality:={config.quality}", "-p", f"seed:={seed}"]
+    args = [str(sim_executable()), "--ros-args", "-r", f"__ns:=/{namespace}"]
+    for name, value in simulator_parameters(config, seed).items():
+        args += ["-p", f"{name}:={value}"]
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log = open(log_path, "ab")
     try:

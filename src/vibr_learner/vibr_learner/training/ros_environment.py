@@ -34,6 +34,15 @@ READY_STEPS = 16  # completed steps the environment keeps; in lockstep only one 
 RESEND_AFTER_S = 0.5
 
 
+def reset_request(image_size: int, seed: int | None = None, domains: Sequence[str] | None = None,
+                  split: str | None = None) -> ResetEpisode.Request:
+    """The learner's reset: the simulator renders at the learner's ``image_size`` (not 84 px
+    shrunk here), so a simulator started by hand or by a launch file gives the pixels that own
+    simulators and ``evaluate`` render, whatever size it was started with."""
+    return ResetEpisode.Request(seed=-1 if seed is None else int(seed), domains=list(domains or []),
+                                split=split or "", image_size=image_size)
+
+
 class RosEnvironment:
     """One lockstep simulator node as an environment with the World shape.
 
@@ -125,8 +134,7 @@ class RosEnvironment:
 
     def reset(self, seed: int | None = None, domains: Sequence[str] | None = None,
               split: str | None = None) -> SyncedStep:
-        request = ResetEpisode.Request(seed=-1 if seed is None else int(seed), domains=list(domains or []),
-                                       split=split or "")
+        request = reset_request(self.image_size, seed, domains, split)
         with self._cond:
             self._ready.clear()
         self._action = None
