@@ -2,7 +2,7 @@
 
 Reads only committed files (each candidate's ``eval.csv``: ``docs/results/cpu_pilot/`` and the
 runs it refers to) and writes ``docs/results/cpu_pilot/c0_curves.png``; the table is in
-``docs/results.md``, "A CPU scale: the pilot".
+``docs/results.md``, "A CPU scale for cartpole_swingup" (notes: ``docs/results/cpu_pilot/notes.md``).
 
     source ros_ws/env.bash && python -m experiments.cpu_pilot
 """

@@ -82,7 +82,7 @@ SCALES: dict[str, dict[str, Any]] = {
     "paper": {**PAPER, "preset": "paper"},
     "cpu": {**PAPER, **{k: v for k, v in PRESETS["cpu"].items() if k not in GRID_BUDGET}, "preset": "cpu"},
 }
-# Why each cpu-scale setting departs from table F (the pilot: docs/results.md, "A CPU scale").
+# Why each cpu-scale setting departs from table F (the pilot: docs/results.md, "A CPU scale for cartpole_swingup").
 CPU_REASONS = {
     "image_size": "the conv stack's cost falls with the image's area (the pilot's update times)",
     "agent.num_filters": "the stride-1 convs' cost falls with the square of their width (the pilot's update times)",
@@ -90,7 +90,7 @@ CPU_REASONS = {
                   "16 filters batch 128 left the plateau no sooner (the pilot's F)",
     "agent.lr": "DrQ's and RAD's for 100k-frame budgets; the paper's 3e-4 is for 500k steps",
     "agent.tau": "DrQ's and DrQ-v2's; at 5e-3 the critic's Q rises at the EMA's pace, too slowly for "
-                 "12.5k updates (docs/results.md, the earlier runs)",
+                 "12.5k updates (docs/results/cpu_pilot/notes.md, the earlier runs)",
     "n_step": "DrQ-v2's 3-step return: the reward reaches the swing-up's early states in fewer updates",
     "initial_steps": "DrQ's 1000 random steps for 100k frames",
 }
