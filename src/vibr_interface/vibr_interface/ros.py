@@ -77,8 +77,12 @@ def wait_for_simulator(name: str, reset_client: Client, action_pub: Publisher, s
 SERVICE_RESEND_AFTER_S = 3.0
 
 
+ALIVE_POLL_S = 0.1  # how often a wait asks whether the server's process is still there
+
+
 def call_service(client: Client, request: Any, timeout_s: float,
-                 resend_after_s: float = SERVICE_RESEND_AFTER_S) -> Any | None:
+                 resend_after_s: float = SERVICE_RESEND_AFTER_S,
+                 alive: Callable[[], bool] | None = None) -> Any | None:
     """The answer to ``request``, or None after ``timeout_s``; the client's node must be spun
     elsewhere (``BackgroundSpin``).
 
@@ -88,7 +92,8 @@ def call_service(client: Client, request: Any, timeout_s: float,
     ``resend_after_s`` is sent again (pass ``math.inf`` for one that must not be served twice),
     and the answer returned is the last request's: a server that was only slow serves them all in
     order, and the last answer is its latest state. Once an earlier answer has come (the server
-    is slow, not deaf) nothing more is sent."""
+    is slow, not deaf) nothing more is sent. ``alive``, asked every ALIVE_POLL_S, ends the wait
+    (None) as soon as it says the server's process is gone."""
     wake = threading.Condition()
     futures = []
 
@@ -104,14 +109,14 @@ def call_service(client: Client, request: Any, timeout_s: float,
             send()
             while not futures[-1].done():
                 now = time.monotonic()
-                if now >= deadline:
+                if now >= deadline or (alive is not None and not alive()):
                     return None
                 if any(f.done() for f in futures[:-1]):
                     resend_at = math.inf
                 elif now >= resend_at:
                     send()
                     resend_at = now + resend_after_s
-                wake.wait(min(deadline, resend_at) - now)
+                wake.wait(min(deadline, resend_at, now + ALIVE_POLL_S if alive else math.inf) - now)
             return futures[-1].result()
     finally:
         for future in futures:

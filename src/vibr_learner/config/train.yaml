@@ -56,7 +56,9 @@
     sim_mode: lockstep  # simulator mode of the own simulator nodes (lockstep)
     quality: fast  # render quality of the own simulator nodes (fast | standard)
     step_timeout_s: 5.0  # seconds to wait for the next synced step before giving the episode up
-    max_failures: 5  # consecutive failed episodes (timeouts) on one simulator before it is given up; training goes on with the others, and stops with an error when it was the last
+    max_failures: 5  # consecutive failed episodes (timeouts) on one simulator, each lost and taken back, before it is given up for good; a simulator is lost at its first failure and training goes on with the others
+    sim_patience_s: 300.0  # seconds the run waits, with no simulator left, for one to come back; then it ends as a stop does (checkpoint, export, summary) and --resume continues it
+    sim_restarts: 3  # restarts of an own simulator (--sims) whose process exited; one that exits again is given up with its exit code and the end of its log
     # dataset:  # MCAP episode files that fill the replay before training
     salvage: false  # read a truncated or corrupt dataset file up to where it breaks (its complete messages) instead of stopping with an error
     progress: true  # show a progress bar

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
-import subprocess
 import sys
 from typing import Any, Callable, Sequence
 
@@ -27,15 +26,14 @@ from vibr_interface.dds import isolate_dds
 from vibr_interface.ros import BackgroundSpin
 from vibr_learner.training.config import (FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml,
                                           moved_error)
-from vibr_learner.training.own_simulators import start_errors, start_simulators, stop_simulators
-from vibr_learner.training.ros_environment import RosEnvironment
+from vibr_learner.training.own_simulators import OwnSimulator, start_errors, start_simulators, stop_simulators
+from vibr_learner.training.ros_environment import START_TIMEOUT_S, RosEnvironment
 import vibr_params
 
 # Fields a resumed run may change; the others define the run and come from its config.yaml.
 RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "eval_every", "eval_episodes", "eval_domains",
-                       "checkpoint_every", "device", "attach", "sims", "step_timeout_s", "max_failures", "progress",
-                       "resume", "quality", "agent.critic_grad_clip"})
-SIM_START_TIMEOUT_S = 120.0  # a simulator imports dm_control and sets up EGL before it serves
+                       "checkpoint_every", "device", "attach", "sims", "step_timeout_s", "max_failures",
+                       "sim_patience_s", "sim_restarts", "progress", "resume", "quality", "agent.critic_grad_clip"})
 
 
 # --- parameters ---------------------------------------------------------------------------
@@ -77,7 +75,7 @@ def split_argv(argv: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
 def connect(envs: Sequence[RosEnvironment], config: TrainConfig, alive: Callable[[], bool]) -> None:
     """Waits for every simulator and resets each once: its response tells what the simulator is."""
     for env in envs:
-        env.wait_ready(SIM_START_TIMEOUT_S, alive)
+        env.wait_ready(START_TIMEOUT_S, alive)
     for env in envs:
         env.reset(domains=list(config.observers), split=config.split)
 
@@ -121,7 +119,7 @@ def main(args: list[str] | None = None) -> int:
         return 2
 
     executor = SingleThreadedExecutor()  # callbacks only feed the synchronizers; the loop waits on Conditions
-    sims: list[subprocess.Popen] = []
+    sims: list[OwnSimulator] = []
     envs: list[RosEnvironment] = []
     run: RunDir | None = None
     spin: BackgroundSpin | None = None
@@ -129,10 +127,11 @@ def main(args: list[str] | None = None) -> int:
     try:
         if own_simulators:
             run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
-            namespaces, sims = start_simulators(config, run.path)
-            for ns, sim in zip(namespaces, sims):
-                log.info(f"started own simulator (pid {sim.pid}, namespace /{ns}, ROS_DOMAIN_ID={domain}, "
-                         f"log in {run.path})")
+            sims = start_simulators(config, run.path, log=lambda m: _log(log, m))
+            namespaces = [sim.namespace for sim in sims]
+            for sim in sims:
+                log.info(f"started own simulator (pid {sim.proc.pid}, namespace /{sim.namespace}, "
+                         f"ROS_DOMAIN_ID={domain}, log in {run.path})")
             # One line to copy, for record, a policy node or Foxglove beside the run.
             log.info(f"to join: export ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE="
                      f"{os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')}; namespace "
@@ -143,14 +142,16 @@ def main(args: list[str] | None = None) -> int:
             namespaces = ["" if ns == "/" else ns for ns in config.attach]
         # Every subscription, publisher and client exists before the executor spins: rclpy does not
         # like entities made from one thread while another waits on them.
+        # An own simulator's exit is seen within ALIVE_POLL_S, and the next try to take it back starts it again.
         envs = [RosEnvironment(node, ns, len(config.observers), config.image_size, config.step_timeout_s,
-                               StepTimeout) for ns in namespaces]
+                               StepTimeout, **({"alive": sims[k].alive, "restart": sims[k].restart} if sims else {}))
+                for k, ns in enumerate(namespaces)]
         executor.add_node(node)
         spin = BackgroundSpin(executor, name="ros-executor")
         try:
-            connect(envs, config, alive=lambda: all(p.poll() is None for p in sims))
+            connect(envs, config, alive=lambda: all(sim.alive() for sim in sims))
         except RuntimeError as err:
-            said = start_errors(run.path, sims) if run is not None else []
+            said = start_errors(sims)
             raise RuntimeError("; ".join([str(err), *said])) from err
         if not own_simulators:
             config = with_simulators_task(config, envs, explicit)
@@ -176,13 +177,23 @@ def main(args: list[str] | None = None) -> int:
         evals = ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items()) or "none"
         if summary["random_return"] is not None:
             evals += f" (random policy {summary['random_return']:.1f})"
-        ending = "stopped" if summary["stopped"] else "time limit" if summary["time_limited"] else "done"
-        lost = [f"{d['namespace']} at step {d['lost_at_step']}" for d in summary["drops"] if d["lost_at_step"]]
+        ending = ("stopped" if summary["stopped"] else "no simulator left" if summary["no_simulator_left"]
+                  else "time limit" if summary["time_limited"] else "done")
+        lost = [f"{e['name']} at step {e['lost_at_step']}" for e in summary["environments"]
+                if e["lost_at_step"] is not None]
+        regained = sum(loss["regained_at_step"] is not None for e in summary["environments"] for loss in e["losses"])
+        restarts = sum(e["restarts"] for e in summary["environments"])
         print(f"train: {ending}: {summary['steps']} steps "
               f"({summary['frames']} frames), {summary['updates']} updates in {summary['wall_s']:.0f} s "
               f"({summary['steps_per_s']:.1f} steps/s, {summary['updates_per_s']:.2f} updates/s), "
               f"eval return {evals}, {summary['failed_episodes']} failed episodes"
-              + (f", simulators lost: {', '.join(lost)}" if lost else "") + f"; results in {run.path}", flush=True)
+              + (f", simulators lost: {', '.join(lost)}" if lost else "")
+              + (f", {regained} taken back after a loss" if regained else "")
+              + (f", {restarts} own simulator restart(s)" if restarts else "") + f"; results in {run.path}"
+              + (f"; continue it with: train --resume {run.path}" if summary["no_simulator_left"] else ""),
+              flush=True)
+        if summary["no_simulator_left"]:
+            code = 1  # its steps are not done: a script must not take it for a finished run
     except (TrainingError, RuntimeError, ValueError) as err:
         print(f"train: error: {err}", file=sys.stderr, flush=True)
         code = 1

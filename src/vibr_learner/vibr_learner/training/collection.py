@@ -1,7 +1,8 @@
 """Collection from several environments at once, for the training loop (no ROS here).
 
 - :class:`Stream`: one environment and the episode it is running (frame stack, return, failures,
-  the action in flight: :class:`Sent`).
+  the action in flight: :class:`Sent`), and whether it is lost (out of the loop, its taking back
+  tried in the background) or gone (given up for good), with each loss and regain.
 - :class:`SplitStep`: an in-process environment stepped in two halves like a remote one
   (``step_async`` keeps the action, ``step_wait`` steps), so the loop is the same for both.
 - :class:`ReplayFeed`: the steps of N concurrent episodes into one ``MultiViewReplay``, which
@@ -50,6 +51,10 @@ def split_step(env: Any) -> Any:
     return env if hasattr(env, "step_async") else SplitStep(env)
 
 
+class SimulatorGone(RuntimeError):
+    """An environment cannot come back (its process keeps dying): its stream is given up for good."""
+
+
 @dataclass(frozen=True)
 class Sent:
     """An action on its way: what the replay stores of it, the updates charged for its step, and
@@ -74,15 +79,31 @@ class Stream:
     length: int = 0
     steps: int = 0  # steps collected from this environment in this run
     failures: int = 0  # consecutive failed episodes
-    lost_at_step: int | None = None  # given up for good at this step (too many failures)
+    lost_at_step: int | None = None  # lost (out of the loop) since this step; None while it is used
+    gone: bool = False  # given up for good: not tried again
     sent: Sent | None = None  # the action whose step has not been received yet
+    probe: Future | None = None  # the reset that tries to take it back, running in a worker thread
+    next_probe: float = 0.0  # time.monotonic() of the next try
+    losses: list[dict] = field(default_factory=list)  # each loss: step, time, reason, and when regained
     _recent: deque = field(default_factory=deque)  # the episode's newest frame_stack views
     _frames: FrameStack | None = None  # built on the first call of stacks() in an episode, then kept up
     _stacks: np.ndarray | None = None
 
     @property
     def live(self) -> bool:
-        return self.lost_at_step is None
+        return self.lost_at_step is None and not self.gone
+
+    def lose(self, step: int, elapsed_s: float, reason: str) -> None:
+        """Out of the loop from ``step`` (``elapsed_s`` into the run) for ``reason``."""
+        self.lost_at_step = step
+        self.waiting = False
+        self.losses.append({"lost_at_step": step, "lost_at_s": round(elapsed_s, 2), "reason": reason,
+                            "regained_at_step": None, "regained_at_s": None})
+
+    def regain(self, step: int, elapsed_s: float) -> None:
+        """Back in the loop at ``step``, at the start of an episode."""
+        self.lost_at_step = None
+        self.losses[-1].update(regained_at_step=step, regained_at_s=round(elapsed_s, 2))
 
     def observe(self, views: np.ndarray, first: bool) -> None:
         """The newest views of the running episode (``first``: of a new one), waiting for an action.

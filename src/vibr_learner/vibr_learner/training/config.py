@@ -73,8 +73,13 @@ class TrainConfig:
     sim_mode: str = param("lockstep", "simulator mode of the own simulator nodes", choices=("lockstep",))
     quality: str = param("fast", "render quality of the own simulator nodes", choices=("fast", "standard"))
     step_timeout_s: float = param(5.0, "seconds to wait for the next synced step before giving the episode up")
-    max_failures: int = param(5, "consecutive failed episodes (timeouts) on one simulator before it is given up; "
-                              "training goes on with the others, and stops with an error when it was the last")
+    max_failures: int = param(5, "consecutive failed episodes (timeouts) on one simulator, each lost and taken back, "
+                              "before it is given up for good; a simulator is lost at its first failure and "
+                              "training goes on with the others")
+    sim_patience_s: float = param(300.0, "seconds the run waits, with no simulator left, for one to come back; then "
+                                  "it ends as a stop does (checkpoint, export, summary) and --resume continues it")
+    sim_restarts: int = param(3, "restarts of an own simulator (--sims) whose process exited; one that exits again "
+                              "is given up with its exit code and the end of its log")
     dataset: list[str] = param([], "MCAP episode files that fill the replay before training")
     salvage: bool = param(False, "read a truncated or corrupt dataset file up to where it breaks "
                                  "(its complete messages) instead of stopping with an error")
@@ -115,6 +120,9 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name}={value}: must not be negative")
+        for name in ("sim_patience_s", "sim_restarts"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)}: must not be negative")
         if self.step_timeout_s <= 0:
             raise ValueError(f"step_timeout_s={self.step_timeout_s}: must be positive")
 

@@ -9,6 +9,12 @@ Random actions for the initial collection, then ensembled acting and
 ``updates_per_step`` updates per step of any environment; deterministic single-view evaluation on
 the eval split; checkpoints (agent, loop state, replay snapshot) that a run killed with
 ``kill -9`` resumes from.
+
+A simulator that fails (no step or reset within ``step_timeout_s``, or its process exited) is
+lost at once: the loop stops waiting for it and trains on from the others, while a worker thread
+tries, every ``RETRY_S``, to take it back with a reset (an own simulator whose process exited is
+started again first, up to ``sim_restarts`` times); it rejoins at that episode's start. With no
+simulator left the loop waits ``sim_patience_s`` for one, then ends as a stop does.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from tqdm import tqdm
 
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from vibr_learner.training.collection import ReplayFeed, Sent, Stream, split_step
+from vibr_learner.training.collection import ReplayFeed, Sent, SimulatorGone, Stream, split_step
 from vibr_learner.training.config import TrainConfig
 from vibr_learner.cpu_threads import torch_governor
 from vibr_learner.training.export import export_policy
@@ -38,6 +44,8 @@ from vibr_learner.training.run_dir import RunDir
 
 EVAL_SEED_BASE = 1_000_000_000  # evaluation episodes use seeds disjoint from training episodes
 UPDATE_LOG_EVERY = 25  # updates averaged per row of updates.csv
+RETRY_S = 1.0  # between two tries to take a lost simulator back
+IDLE_WAIT_S = 0.1  # the loop's wait when no step is in flight (every simulator lost)
 
 
 class StepTimeout(RuntimeError):
@@ -125,6 +133,9 @@ class Trainer:
         self.rng = np.random.default_rng(config.seed)
         self._stop = False
         self._time_up = False
+        self._alone_since: float | None = None  # since when no simulator is live
+        self._no_simulator = False  # none came back within sim_patience_s: the run ends as a stop does
+        self._waiters: ThreadPoolExecutor | None = None
         self._eval_due = False  # the episode evaluations wait for (the first live environment's) ended
         self.feed = ReplayFeed(self.replay, len(self.streams))  # made again by train(), after a restore
         self._update_sums: dict[str, float] = {}
@@ -145,7 +156,8 @@ class Trainer:
         return self._stop
 
     def _finished(self) -> bool:
-        return self._stop or self.state.step >= self.config.steps or self._out_of_time()
+        return (self._stop or self._no_simulator or self.state.step >= self.config.steps
+                or self._out_of_time())
 
     def _out_of_time(self) -> bool:
         limit = self.config.time_limit_s
@@ -174,9 +186,10 @@ class Trainer:
         self.feed = ReplayFeed(self.replay, len(self.streams))
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
                          disable=not cfg.progress, desc=f"{cfg.agent.algo} {cfg.task}")
-        waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
+        waiters = self._waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
         try:
             while not self._finished() or self._in_flight():
+                self._take_back()
                 finishing = self._finished()  # then only the steps in flight are received
                 for stream in [] if finishing else self._live():
                     if not stream.waiting and stream.sent is None:
@@ -204,12 +217,13 @@ class Trainer:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
             self.feed.flush()
             self._flush_updates()
-            if not self._stop and self._needs_final_eval():
+            if not (self._stop or self._no_simulator) and self._needs_final_eval():
                 self.evaluate()
             if not self.run.checkpoint_path(self.state.step).exists():
                 self.checkpoint()
             self.export()
         finally:
+            self._end_probes()
             waiters.shutdown(wait=False, cancel_futures=True)
             self._bar.close()
             self._bar = None
@@ -222,10 +236,11 @@ class Trainer:
             "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
             "updates_per_s": round((self.state.updates - self._started_updates) / max(loop_s, 1e-9), 3),
             "eval": self.last_eval, "random_return": self.random_return(),
-            "stopped": self._stop, "time_limited": self._time_up,
+            "stopped": self._stop, "time_limited": self._time_up, "no_simulator_left": self._no_simulator,
             "resumed_from": self._resumed_from,
             "threads": torch.get_num_threads(), "thread_switches": self.threads.switches if self.threads else 0,
-            "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step}
+            "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step, "gone": s.gone,
+                              "losses": s.losses, "restarts": int(getattr(s.env, "restarts", 0))}
                              for s in self.streams],
             "drops": [{**s.env.drop_stats(), "lost_at_step": s.lost_at_step} for s in self.streams
                       if hasattr(s.env, "drop_stats")],
@@ -235,18 +250,106 @@ class Trainer:
         self.run.flush()
         return summary
 
-    def _start_episode(self, stream: Stream) -> None:
+    def _reset_kwargs(self) -> dict[str, Any]:
+        """The next training episode's reset (seeds distinct over all simulators)."""
         reset = {"seed": self.config.seed * 1_000_000 + self.state.episode, "domains": list(self.config.observers),
                  "split": self.config.split}
         self.state.episode += 1
+        return reset
+
+    def _start_episode(self, stream: Stream) -> None:
         try:
-            step = stream.env.reset(**reset)
+            step = stream.env.reset(**self._reset_kwargs())
         except StepTimeout as err:
             self._give_up(stream, err)
             return
+        except SimulatorGone as err:
+            self._gone(stream, str(err))
+            return
+        self._first_step(stream, step)
+
+    def _first_step(self, stream: Stream, step: Any) -> None:
         views = np.stack(step.images)
         self.feed.add(stream.index, views, None, 0.0, 1.0, first=True)
         stream.observe(views, first=True)
+
+    # --- lost simulators ---------------------------------------------------------------
+    def _take_back(self) -> None:
+        """Each lost simulator: the outcome of the reset that tried to take it back (back in the
+        loop at that episode's start, or another try in RETRY_S), or a new try when one is due;
+        with none live, the wait of ``sim_patience_s``."""
+        now = time.monotonic()
+        for stream in self.streams:
+            if stream.gone or stream.live:
+                continue
+            if stream.probe is not None:
+                if not stream.probe.done():
+                    continue
+                probe, stream.probe = stream.probe, None
+                try:
+                    step = probe.result()
+                except StepTimeout:
+                    stream.next_probe = now + RETRY_S
+                    continue
+                except (SimulatorGone, ValueError) as err:  # it cannot come back, or not as this run's
+                    self._gone(stream, str(err))
+                    continue
+                if self._finished():
+                    continue  # the episode it began is not taken
+                stream.regain(self.state.step, now - self._started)
+                self.log(f"{stream.name} taken back at step {self.state.step}, "
+                         f"{stream.losses[-1]['regained_at_s'] - stream.losses[-1]['lost_at_s']:.1f} s after "
+                         f"it was lost; training goes on with {', '.join(s.name for s in self._live())}")
+                self._first_step(stream, step)
+            elif now >= stream.next_probe and not self._finished() and self._waiters is not None:
+                stream.probe = self._waiters.submit(_reconnect, stream.env, self._reset_kwargs())
+        self._wait_for_simulators(now)
+
+    def _wait_for_simulators(self, now: float) -> None:
+        if self._live() or self._stop:
+            self._alone_since = None
+            return
+        patience = self.config.sim_patience_s
+        if all(s.gone for s in self.streams):
+            reason = "every simulator is given up for good"
+        elif self._alone_since is None:
+            self._alone_since = now
+            return
+        elif now - self._alone_since >= patience:
+            reason = f"no simulator came back within {patience:.0f} s (sim_patience_s)"
+        else:
+            return
+        self._no_simulator = True
+        self.log(f"warning: {reason}: the run ends at step {self.state.step} with a checkpoint; "
+                 f"train --resume {self.run.path} continues it")
+
+    def _lose(self, stream: Stream, reason: str) -> None:
+        """Out of the loop now; the others go on while it is tried again in the background."""
+        stream.lose(self.state.step, time.monotonic() - self._started, reason)
+        stream.next_probe = time.monotonic() + RETRY_S
+        live = self._live()
+        going_on = (f"training goes on with {', '.join(s.name for s in live)}" if live else
+                    f"no simulator left: waiting up to {self.config.sim_patience_s:.0f} s (sim_patience_s) "
+                    f"for one to come back")
+        self.log(f"warning: {stream.name} lost at step {self.state.step} ({reason}); {going_on}; it is taken "
+                 f"back at an episode start once it answers again")
+
+    def _gone(self, stream: Stream, reason: str) -> None:
+        """Given up for good: never tried again."""
+        if stream.live:
+            stream.lose(self.state.step, time.monotonic() - self._started, reason)
+        stream.gone = True
+        live = self._live()
+        self.log(f"warning: {stream.name} given up for good at step {self.state.step}: {reason}"
+                 + (f"; training goes on with {', '.join(s.name for s in live)}" if live else ""))
+
+    def _end_probes(self) -> None:
+        """The tries still running are interrupted and awaited (the environments close next)."""
+        probing = [s for s in self.streams if s.probe is not None]
+        for stream in probing:
+            if hasattr(stream.env, "interrupt"):
+                stream.env.interrupt()
+        futures.wait([s.probe for s in probing], timeout=self.config.step_timeout_s + 1.0)
 
     def _in_flight(self) -> list[Stream]:
         return [s for s in self.streams if s.sent is not None]
@@ -256,8 +359,14 @@ class Trainer:
         that never comes is given up and its charge of updates taken back: the step is taken
         again, and charged again, so a run stopped mid-step resumes with exactly its updates."""
         sent = self._in_flight()
+        probes = [s.probe for s in self.streams if s.probe is not None]
+        if not sent:  # every simulator lost (or none acting): wait a moment for a try to come back
+            futures.wait(probes, timeout=IDLE_WAIT_S, return_when=futures.FIRST_COMPLETED)
+            if not probes:
+                time.sleep(IDLE_WAIT_S)
+            return
         if not any(s.sent.waiting is None for s in sent):  # all are awaited elsewhere: the first to come
-            futures.wait([s.sent.waiting for s in sent], return_when=futures.FIRST_COMPLETED)
+            futures.wait([s.sent.waiting for s in sent] + probes, return_when=futures.FIRST_COMPLETED)
         for stream in sent:
             pending = stream.sent
             if pending.waiting is not None and not pending.waiting.done():
@@ -265,7 +374,7 @@ class Trainer:
             stream.sent = None
             try:
                 step = stream.env.step_wait() if pending.waiting is None else pending.waiting.result()
-            except StepTimeout as err:
+            except (StepTimeout, SimulatorGone) as err:
                 self.state.update_debt -= pending.owed
                 self._give_up(stream, err)
                 continue
@@ -299,7 +408,8 @@ class Trainer:
         self._log_episode(stream, EpisodeResult(stream.return_, stream.length))
 
     def _give_up(self, stream: Stream, err: Exception) -> None:
-        """``stream``'s episode is given up (a timeout); too many in a row and the environment is lost."""
+        """``stream``'s episode is given up (a timeout, its process gone): the simulator is lost,
+        and after ``max_failures`` such episodes in a row given up for good."""
         stream.waiting = False
         self.feed.end(stream.index)  # the steps it had make a truncated episode
         if self._stop:
@@ -308,15 +418,12 @@ class Trainer:
         self.state.failed_episodes += 1
         self.log(f"warning: episode on {stream.name} given up "
                  f"({stream.failures}/{self.config.max_failures} in a row): {err}")
-        if stream.failures < self.config.max_failures:
-            return
-        stream.lost_at_step = self.state.step
-        live = self._live()
-        if not live:
-            raise TrainingError(f"{stream.failures} consecutive episodes failed on {stream.name}, the last "
-                                f"environment left; last error: {err}")
-        self.log(f"warning: {stream.name} lost at step {self.state.step} after {stream.failures} failed episodes in "
-                 f"a row; training goes on with {', '.join(s.name for s in live)}")
+        if isinstance(err, SimulatorGone):
+            self._gone(stream, str(err))
+        elif stream.failures >= self.config.max_failures:
+            self._gone(stream, f"{stream.failures} consecutive episodes failed; last error: {err}")
+        else:
+            self._lose(stream, str(err))
 
     def to_task_units(self, unit_action: np.ndarray) -> np.ndarray:
         """[-1, 1] -> the task's action bounds."""
@@ -387,7 +494,11 @@ class Trainer:
         """Deterministic episodes from view 0 on the eval split of each ``eval_domains`` entry, on
         the first live environment (between its training episodes; the others wait)."""
         cfg = self.config
-        env = self._live()[0].env
+        live = self._live()
+        if not live:
+            self.log(f"warning: no simulator to evaluate on at step {self.state.step}: evaluation skipped")
+            return {}
+        env = live[0].env
         means: dict[str, float] = {}
         for domain in cfg.eval_domains:
             returns = []
@@ -396,9 +507,10 @@ class Trainer:
                 try:
                     result = run_episode(env, self._deterministic, cfg.frame_stack, views=[0],
                                          reset_kwargs=reset, on_step=lambda step, action: self._stop)
-                except StepTimeout as err:
+                except (StepTimeout, SimulatorGone) as err:
                     self.log(f"warning: evaluation episode on {domain} given up: {err}")
-                    continue
+                    self._lose(live[0], f"evaluation: {err}")  # not waited for again, episode by episode
+                    return self._record_eval(means)
                 if not result.completed:
                     break
                 returns.append(result.return_)
@@ -407,6 +519,11 @@ class Trainer:
                                           "length": result.length})
             if returns:
                 means[domain] = float(np.mean(returns))
+        return self._record_eval(means)
+
+    def _record_eval(self, means: dict[str, float]) -> dict[str, float]:
+        """The evaluation's means into the logs (none: nothing is written)."""
+        cfg = self.config
         if means:
             self.last_eval = means
             self.run.scalars(self.state.step, {f"eval/{d}": v for d, v in means.items()})
@@ -493,6 +610,15 @@ class Trainer:
             "algo": self.config.agent.algo, "step": self.state.step, "control_period_s": self.control_period_s,
             **({"actuator_names": names} if names else {}),
         })
+
+
+def _reconnect(env: Any, reset: dict[str, Any]) -> Any:
+    """In a worker thread: an own simulator whose process exited is started again
+    (``env.recover``), then the reset that takes the environment back; its first step."""
+    recover = getattr(env, "recover", None)
+    if recover is not None:
+        recover()
+    return env.reset(**reset)
 
 
 def budget_text(config: TrainConfig, action_repeat: int) -> str:

@@ -2,7 +2,9 @@
 
 ``train`` without ``--attach`` starts ``sims`` simulator nodes (``ros2 run vibr_sim sim``) with
 the run's task, observers and image size, each under a namespace of its own; they get SIGTERM
-when the learner dies, even by ``kill -9``.
+when the learner dies, even by ``kill -9``. One whose process exits is started again under its
+namespace (:class:`OwnSimulator`), ``sim_restarts`` times; then it is given up with its exit code
+and the end of its log.
 """
 
 from __future__ import annotations
@@ -11,9 +13,14 @@ import os
 import random
 import signal
 import subprocess
+import threading
 from pathlib import Path
+from typing import Callable
 
+from vibr_learner.training.collection import SimulatorGone
 from vibr_learner.training.config import TrainConfig
+
+LOG_TAIL_LINES = 5  # lines of its log that a simulator given up is reported with
 
 
 def own_namespaces(count: int) -> list[str]:
@@ -64,34 +71,77 @@ def simulator_logs(run_path: Path, count: int) -> list[Path]:
     return [run_path / "sim.log"] if count == 1 else [run_path / f"sim{k}.log" for k in range(count)]
 
 
-def start_simulators(config: TrainConfig, run_path: Path) -> tuple[list[str], list[subprocess.Popen]]:
+def log_lines(log: Path) -> list[str]:
+    """The non-empty lines of a simulator's log (none if it cannot be read)."""
+    try:
+        return [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        return []
+
+
+class OwnSimulator:
+    """One own simulator process under its namespace, started again by ``restart`` (from a
+    worker thread of the training loop) up to ``restarts`` times."""
+
+    def __init__(self, config: TrainConfig, namespace: str, seed: int, log_path: Path,
+                 log: Callable[[str], None] = print) -> None:
+        self.config, self.namespace, self.seed, self.log_path, self._log = config, namespace, seed, log_path, log
+        self.restarts = 0
+        self._lock = threading.Lock()
+        self.proc = start_simulator(config, namespace, seed, log_path)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def exit_text(self, lines: int = 1) -> str:
+        """Its exit code and the last ``lines`` lines of its log."""
+        tail = log_lines(self.log_path)[-lines:]
+        return (f"exit code {self.proc.returncode}; last lines of {self.log_path}: " + " | ".join(tail) if tail
+                else f"exit code {self.proc.returncode}; nothing in {self.log_path}")
+
+    def restart(self) -> None:
+        """Starts it again; SimulatorGone once it has been restarted ``sim_restarts`` times."""
+        with self._lock:
+            if self.alive():
+                return
+            limit = self.config.sim_restarts
+            if self.restarts >= limit:
+                raise SimulatorGone(f"/{self.namespace}: its process exited again after {self.restarts} restarts "
+                                    f"(sim_restarts {limit}): {self.exit_text(LOG_TAIL_LINES)}")
+            self.restarts += 1
+            self._log(f"warning: own simulator /{self.namespace} (pid {self.proc.pid}) exited, {self.exit_text()}: "
+                      f"restarting it ({self.restarts}/{limit})")
+            self.proc = start_simulator(self.config, self.namespace, self.seed, self.log_path)
+            self._log(f"own simulator /{self.namespace} restarted (pid {self.proc.pid})")
+
+
+def start_simulators(config: TrainConfig, run_path: Path,
+                     log: Callable[[str], None] = print) -> list[OwnSimulator]:
     """``config.sims`` simulators, started together (they import dm_control side by side), logging
-    to ``simulator_logs``. Returns namespaces and processes."""
+    to ``simulator_logs``."""
     namespaces = own_namespaces(config.sims)
     logs = simulator_logs(run_path, config.sims)
-    return namespaces, [start_simulator(config, ns, config.seed + k, log)
-                        for k, (ns, log) in enumerate(zip(namespaces, logs))]
+    return [OwnSimulator(config, ns, config.seed + k, path, log)
+            for k, (ns, path) in enumerate(zip(namespaces, logs))]
 
 
-def start_errors(run_path: Path, procs: list[subprocess.Popen]) -> list[str]:
+def start_errors(sims: list[OwnSimulator]) -> list[str]:
     """What the own simulators that exited said last: the sim node's one-line start-up error (a bad
     task, camera or parameter), else the last line of its log."""
     errors = []
-    for proc, log in zip(procs, simulator_logs(run_path, len(procs))):
-        if proc.poll() is None:
+    for sim in sims:
+        if sim.alive():
             continue
-        try:
-            lines = [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
-        except OSError:
-            lines = []
+        lines = log_lines(sim.log_path)
         said = [line for line in lines if line.startswith("vibr_sim sim:")] or lines[-1:]
-        errors.append(f"{log.name} (exit code {proc.returncode}): {said[-1] if said else 'nothing logged'}")
+        errors.append(f"{sim.log_path.name} (exit code {sim.proc.returncode}): "
+                      f"{said[-1] if said else 'nothing logged'}")
     return errors
 
 
-def stop_simulators(procs: list[subprocess.Popen]) -> None:
+def stop_simulators(sims: list[OwnSimulator]) -> None:
     """SIGINT to every one still running, then a wait (and SIGKILL after 10 s)."""
-    running = [p for p in procs if p.poll() is None]
+    running = [s.proc for s in sims if s.alive()]
     for proc in running:
         proc.send_signal(signal.SIGINT)
     for proc in running:

@@ -23,7 +23,8 @@ from vibr_msgs.srv import ResetEpisode
 
 from vibr_interface import (ACTION_TOPIC, JOINT_STATES_TOPIC, RESET_SERVICE, STEP_INFO_TOPIC, camera_topic,
                             full_topic, stamp_ns)
-from vibr_interface.ros import IMAGE_PROFILE, STATE_PROFILE, call_service, to_stamp, wait_for_simulator
+from vibr_interface.ros import (ALIVE_POLL_S, IMAGE_PROFILE, STATE_PROFILE, call_service, to_stamp,
+                                wait_for_simulator)
 from vibr_learner.observations.images import decode_image, fit_to
 from vibr_learner.observations.sync import StepSynchronizer, SyncedStep
 
@@ -32,6 +33,7 @@ READY_STEPS = 16  # completed steps the environment keeps; in lockstep only one 
 # image (the simulator answers in milliseconds): the action goes out again, and the simulator
 # publishes the step again.
 RESEND_AFTER_S = 0.5
+START_TIMEOUT_S = 120.0  # a simulator imports dm_control and sets up EGL before it serves
 
 
 class RosEnvironment:
@@ -48,6 +50,10 @@ class RosEnvironment:
     subscribers) are counted by the synchronizer as ``late`` and never taken for a new step; an
     incomplete set older than the step taken (such a copy, part of it lost) is ``abandoned``,
     not dropped: nothing the learner waits for was lost.
+
+    For a simulator process of the learner's own, ``alive`` says whether it still runs: every wait
+    asks it every ALIVE_POLL_S and gives up at once when it has exited, and ``recover`` (before a
+    try to take it back) has ``restart`` start it again and waits until it serves.
     """
 
     # Its steps are computed by another process and step_wait only waits (thread-safe, GIL released):
@@ -55,13 +61,16 @@ class RosEnvironment:
     parallel_steps = True
 
     def __init__(self, node: Node, namespace: str, num_views: int, image_size: int, timeout_s: float,
-                 timeout_error: type[Exception]) -> None:
+                 timeout_error: type[Exception], alive: Callable[[], bool] = lambda: True,
+                 restart: Callable[[], None] | None = None) -> None:
         self.namespace = namespace
         self.name = full_topic(namespace, "")
         self.num_views = num_views
         self.image_size = image_size
         self.timeout_s = timeout_s
         self._timeout_error = timeout_error
+        self._process_alive = alive
+        self._restart = restart
         # What the simulator is, from its reset response (unknown before the first reset).
         self.task = ""
         self.action_low = self.action_high = np.zeros(0)
@@ -118,6 +127,25 @@ class RosEnvironment:
             step = self.sync.add_step_info(stamp_ns(msg.header.stamp), msg)
         self._deliver(step)
 
+    def _alive(self) -> bool:
+        """Its process runs and no interrupt asked the waits to end."""
+        return not self._interrupted and self._process_alive()
+
+    def _gone_error(self) -> Exception:
+        return self._timeout_error(f"{self.name}: interrupted" if self._interrupted
+                                   else f"{self.name}: its simulator process exited")
+
+    def recover(self) -> None:
+        """Before a try to take it back: an own simulator whose process exited is started again
+        (``restart`` raises once it may not) and waited for until it serves."""
+        if self._restart is None or self._process_alive():
+            return
+        self._restart()
+        try:
+            self.wait_ready(START_TIMEOUT_S, self._alive)
+        except RuntimeError as err:  # it exited again while starting: the next try restarts it
+            raise self._timeout_error(str(err)) from err
+
     # --- the World shape -----------------------------------------------------------------
     def wait_ready(self, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> None:
         """Waits until the reset service is up and every topic is matched both ways."""
@@ -131,8 +159,13 @@ class RosEnvironment:
             self._ready.clear()
         self._action = None
         service = full_topic(self.namespace, RESET_SERVICE)
-        response = call_service(self._reset_client, request, self.timeout_s)  # a resend may start a spare episode
+        if not self._alive():
+            raise self._gone_error()
+        # A resend may start a spare episode.
+        response = call_service(self._reset_client, request, self.timeout_s, alive=self._alive)
         if response is None:
+            if not self._alive():
+                raise self._gone_error()
             raise self._timeout_error(f"{service}: no response within {self.timeout_s} s")
         if not response.success:
             raise ValueError(f"{service} refused {request}: {response.message}")
@@ -193,8 +226,8 @@ class RosEnvironment:
         resend_at = time.monotonic() + RESEND_AFTER_S
         with self._cond:
             while True:
-                if self._interrupted:
-                    raise self._timeout_error(f"{self.name}: interrupted")
+                if not self._alive():
+                    raise self._gone_error()
                 while self._ready:
                     step = self._ready.popleft()
                     if step.episode_index == episode and step.step_index == step_index:
@@ -204,13 +237,13 @@ class RosEnvironment:
                 if now >= deadline:
                     break
                 if self._action is None:  # the first step of an episode: nothing to send again
-                    self._cond.wait(deadline - now)
+                    self._cond.wait(min(deadline - now, ALIVE_POLL_S))
                     continue
                 if now >= resend_at:
                     self._action_pub.publish(self._action)
                     self.resent_actions += 1
                     resend_at = now + RESEND_AFTER_S
-                self._cond.wait(min(deadline, resend_at) - now)
+                self._cond.wait(min(deadline, resend_at, now + ALIVE_POLL_S) - now)
             dropped = self.sync.expire(time.monotonic_ns() + self.sync.timeout_ns + 1)
         stats = self.sync.stats
         missing = sorted({part for d in dropped for part in d.missing})
