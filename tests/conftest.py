@@ -69,11 +69,12 @@ class Processes:
         return self.start([sys.executable, *code_or_args], env=env, **kwargs)
 
     def executable(self, pkg: str, exe: str, args: list[str] = (), env: dict[str, str] | None = None,
-                   **kwargs) -> subprocess.Popen:
-        """Runs what ``ros2 run pkg exe`` would run: install/<pkg>/lib/<pkg>/<exe>."""
+                   prefix: list[str] = (), **kwargs) -> subprocess.Popen:
+        """Runs what ``ros2 run pkg exe`` would run: install/<pkg>/lib/<pkg>/<exe>, after ``prefix``
+        (e.g. ``ip netns exec NS``, which execs it: the process is the executable's)."""
         path = WS / "install" / pkg / "lib" / pkg / exe
         assert path.exists(), f"{path} is not built; run ros_ws/setup"
-        return self.start([str(path), *args], env=env, **kwargs)
+        return self.start([*prefix, str(path), *args], env=env, **kwargs)
 
     @staticmethod
     def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:

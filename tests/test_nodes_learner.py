@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -269,18 +271,73 @@ def test_a_lost_image_is_published_again_and_costs_no_episode(processes, ros_env
     assert drops["duplicates"] >= 1  # the parts that had arrived came twice; the first copy is kept
 
 
-def test_a_camera_that_never_comes_back_ends_training_with_a_clear_error(processes, ros_env, tmp_path):
+def test_a_camera_that_never_comes_back_ends_training_after_its_patience_with_a_checkpoint(processes, ros_env,
+                                                                                           tmp_path):
     start_sim(processes, ros_env, ["-r", "camera_1/image_raw:=camera_1/unrelayed"])
     relay = processes.python([str(PEERS / "camera_relay.py"), "/camera_1/unrelayed", "/camera_1/image_raw",
                               "60", "inf"], env=ros_env)
     assert relay.stdout.readline().strip() == "ready"
-    log = tmp_path / "train.log"
-    proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(tmp_path / "run"),
+    run, log = tmp_path / "run", tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--attach", "/", "--run-dir", str(run),
                                                  "--steps", "300", "--initial-steps", "300",
-                                                 "--step-timeout-s", "1", "--max-failures", "3"])
+                                                 "--step-timeout-s", "1", "--sim-patience-s", "2"])
     out = wait_exit(proc, log, 180)
     assert proc.returncode == 1, out
-    assert "3 consecutive episodes failed" in out and "missing camera_1" in out
+    assert "missing camera_1" in out and "no simulator came back within 2 s" in out, out
+    assert f"continue it with: train --resume {run}" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["no_simulator_left"] and 0 < summary["steps"] < 60
+    assert checkpoint_steps(run) == [summary["steps"]] and (run / "policy.pt").exists()
+
+
+def own_sim_pid(log: Path) -> int:
+    """The pid of the learner's (newest) own simulator, from its log."""
+    pids = [int(m) for m in re.findall(r"own simulator (?:\(pid |/\S+ restarted \(pid )(\d+)", log.read_text())]
+    return pids[-1]
+
+
+def logged_at(log: Path, text: str) -> float:
+    """The ROS time stamp (s) of the first log line that holds ``text``."""
+    return next(float(m.group(1)) for m in re.finditer(r"\[(\d+\.\d+)\] \[learner\]: (.*)", log.read_text())
+                if text in m.group(2))
+
+
+def test_an_own_simulator_killed_is_seen_within_a_second_restarted_and_the_run_finishes(processes, ros_env,
+                                                                                       tmp_path):
+    run, log = tmp_path / "run", tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--run-dir", str(run), "--steps", "400", "--initial-steps", "400",
+                                                 "--checkpoint-every", "200"])
+    wait_for(lambda: (run / "train.csv").exists() and len(train_steps(run)) >= 1, 150, "an episode", proc, log)
+    killed_at = time.time()
+    os.kill(own_sim_pid(log), signal.SIGKILL)
+    out = wait_exit(proc, log, 240)
+    assert proc.returncode == 0, out
+    assert logged_at(log, "lost at step") - killed_at < 1.0, out  # seen by its exit, not by a timeout
+    assert "exited, exit code -9" in out and "restarting it (1/3)" in out and "taken back at step" in out
+    summary = json.loads((run / "summary.json").read_text())
+    [env] = summary["environments"]
+    assert summary["steps"] == 400 and env["restarts"] == 1 and env["losses"][0]["regained_at_step"] is not None
+    assert "1 own simulator restart(s)" in out
+    from vibr_learner.training.replay import MultiViewReplay
+    from vibr_learner.training.run_dir import RunDir
+
+    assert checkpoint_steps(run) == [200, 400]
+    assert len(MultiViewReplay.load(RunDir(run).replay_path(400))) == 400  # every step it collected
+
+
+def test_an_own_simulator_that_keeps_dying_is_given_up_with_its_exit_code_and_log(processes, ros_env, tmp_path):
+    run, log = tmp_path / "run", tmp_path / "train.log"
+    proc = start_train(processes, ros_env, log, ["--run-dir", str(run), "--steps", "400", "--initial-steps", "400",
+                                                 "--sim-restarts", "0"])
+    wait_for(lambda: (run / "train.csv").exists() and len(train_steps(run)) >= 1, 150, "an episode", proc, log)
+    os.kill(own_sim_pid(log), signal.SIGKILL)
+    out = wait_exit(proc, log, 120)
+    assert proc.returncode == 1, out
+    assert "given up for good" in out and "after 0 restarts (sim_restarts 0): exit code -9" in out, out
+    assert f"last lines of {run / 'sim.log'}" in out and "every simulator is given up for good" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["no_simulator_left"] and summary["environments"][0]["gone"]
+    assert checkpoint_steps(run) == [summary["steps"]]
 
 
 def test_ctrl_c_ends_training_cleanly_with_a_checkpoint(processes, ros_env, tmp_path):

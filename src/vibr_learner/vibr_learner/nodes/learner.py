@@ -144,7 +144,7 @@ def main(args: list[str] | None = None) -> int:
         # like entities made from one thread while another waits on them.
         # An own simulator's exit is seen within ALIVE_POLL_S, and the next try to take it back starts it again.
         envs = [RosEnvironment(node, ns, len(config.observers), config.image_size, config.step_timeout_s,
-                               StepTimeout, **({"alive": sims[k].alive, "restart": sims[k].restart} if sims else {}))
+                               StepTimeout, process=sims[k] if sims else None)
                 for k, ns in enumerate(namespaces)]
         executor.add_node(node)
         spin = BackgroundSpin(executor, name="ros-executor")

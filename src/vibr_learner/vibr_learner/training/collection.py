@@ -82,8 +82,8 @@ class Stream:
     lost_at_step: int | None = None  # lost (out of the loop) since this step; None while it is used
     gone: bool = False  # given up for good: not tried again
     sent: Sent | None = None  # the action whose step has not been received yet
-    probe: Future | None = None  # the reset that tries to take it back, running in a worker thread
-    next_probe: float = 0.0  # time.monotonic() of the next try
+    resetting: Future | None = None  # a reset running in a worker thread: an episode start, or a try to take it back
+    next_try: float = 0.0  # time.monotonic() of the next try to take it back
     losses: list[dict] = field(default_factory=list)  # each loss: step, time, reason, and when regained
     _recent: deque = field(default_factory=deque)  # the episode's newest frame_stack views
     _frames: FrameStack | None = None  # built on the first call of stacks() in an episode, then kept up

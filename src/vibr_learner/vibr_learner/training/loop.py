@@ -10,7 +10,8 @@ Random actions for the initial collection, then ensembled acting and
 the eval split; checkpoints (agent, loop state, replay snapshot) that a run killed with
 ``kill -9`` resumes from.
 
-A simulator that fails (no step or reset within ``step_timeout_s``, or its process exited) is
+A remote simulator's steps and resets are awaited in worker threads, so the loop never blocks on
+one. A simulator that fails (no step or reset within ``step_timeout_s``, or its process exited) is
 lost at once: the loop stops waiting for it and trains on from the others, while a worker thread
 tries, every ``RETRY_S``, to take it back with a reset (an own simulator whose process exited is
 started again first, up to ``sim_restarts`` times); it rejoins at that episode's start. With no
@@ -189,10 +190,10 @@ class Trainer:
         waiters = self._waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
         try:
             while not self._finished() or self._in_flight():
-                self._take_back()
+                self._take_resets()
                 finishing = self._finished()  # then only the steps in flight are received
                 for stream in [] if finishing else self._live():
-                    if not stream.waiting and stream.sent is None:
+                    if not stream.waiting and stream.sent is None and stream.resetting is None:
                         self._start_episode(stream)
                 acting = [] if finishing else [s for s in self._live() if s.waiting and s.sent is None][
                     :cfg.steps - self.state.step - len(self._in_flight())]
@@ -212,6 +213,7 @@ class Trainer:
                     self.state.next_eval = self.state.step + self._eval_interval
                 self._eval_due = False
             loop_s, loop_cpu_s = time.monotonic() - self._started, time.process_time() - started_cpu
+            self._end_resets(interrupt=False)  # an episode start still running: the evaluation resets that env too
             for stream in self._live():  # the episodes cut by the end of training, with what they got
                 if stream.waiting and stream.length:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
@@ -223,7 +225,7 @@ class Trainer:
                 self.checkpoint()
             self.export()
         finally:
-            self._end_probes()
+            self._end_resets(interrupt=True)
             waiters.shutdown(wait=False, cancel_futures=True)
             self._bar.close()
             self._bar = None
@@ -258,6 +260,10 @@ class Trainer:
         return reset
 
     def _start_episode(self, stream: Stream) -> None:
+        """A reset: in a worker thread for a simulator of another process, else here."""
+        if getattr(stream.env, "parallel_steps", False) and self._waiters is not None:
+            stream.resetting = self._waiters.submit(stream.env.reset, **self._reset_kwargs())
+            return
         try:
             step = stream.env.reset(**self._reset_kwargs())
         except StepTimeout as err:
@@ -274,35 +280,40 @@ class Trainer:
         stream.observe(views, first=True)
 
     # --- lost simulators ---------------------------------------------------------------
-    def _take_back(self) -> None:
-        """Each lost simulator: the outcome of the reset that tried to take it back (back in the
-        loop at that episode's start, or another try in RETRY_S), or a new try when one is due;
-        with none live, the wait of ``sim_patience_s``."""
+    def _take_resets(self) -> None:
+        """The resets that came back: an episode's start, or a lost simulator back in the loop at
+        that episode's start (a failed try: another in RETRY_S). New tries where one is due; with
+        none live, the wait of ``sim_patience_s``."""
         now = time.monotonic()
         for stream in self.streams:
-            if stream.gone or stream.live:
+            if stream.gone:
                 continue
-            if stream.probe is not None:
-                if not stream.probe.done():
+            if stream.resetting is not None:
+                if not stream.resetting.done():
                     continue
-                probe, stream.probe = stream.probe, None
+                future, stream.resetting = stream.resetting, None
                 try:
-                    step = probe.result()
-                except StepTimeout:
-                    stream.next_probe = now + RETRY_S
+                    step = future.result()
+                except StepTimeout as err:
+                    if stream.live:
+                        self._give_up(stream, err)  # an episode start that failed
+                    stream.next_try = now + RETRY_S
                     continue
-                except (SimulatorGone, ValueError) as err:  # it cannot come back, or not as this run's
-                    self._gone(stream, str(err))
+                except (SimulatorGone, ValueError) as err:
+                    if stream.live and isinstance(err, ValueError):
+                        raise  # the simulator refused the run's reset: a configuration error
+                    self._gone(stream, str(err))  # it cannot come back, or not as this run's
                     continue
                 if self._finished():
                     continue  # the episode it began is not taken
-                stream.regain(self.state.step, now - self._started)
-                self.log(f"{stream.name} taken back at step {self.state.step}, "
-                         f"{stream.losses[-1]['regained_at_s'] - stream.losses[-1]['lost_at_s']:.1f} s after "
-                         f"it was lost; training goes on with {', '.join(s.name for s in self._live())}")
+                if not stream.live:
+                    stream.regain(self.state.step, now - self._started)
+                    self.log(f"{stream.name} taken back at step {self.state.step}, "
+                             f"{stream.losses[-1]['regained_at_s'] - stream.losses[-1]['lost_at_s']:.1f} s after "
+                             f"it was lost; training goes on with {', '.join(s.name for s in self._live())}")
                 self._first_step(stream, step)
-            elif now >= stream.next_probe and not self._finished() and self._waiters is not None:
-                stream.probe = self._waiters.submit(_reconnect, stream.env, self._reset_kwargs())
+            elif not stream.live and now >= stream.next_try and not self._finished() and self._waiters is not None:
+                stream.resetting = self._waiters.submit(_reconnect, stream.env, self._reset_kwargs())
         self._wait_for_simulators(now)
 
     def _wait_for_simulators(self, now: float) -> None:
@@ -326,7 +337,7 @@ class Trainer:
     def _lose(self, stream: Stream, reason: str) -> None:
         """Out of the loop now; the others go on while it is tried again in the background."""
         stream.lose(self.state.step, time.monotonic() - self._started, reason)
-        stream.next_probe = time.monotonic() + RETRY_S
+        stream.next_try = time.monotonic() + RETRY_S
         live = self._live()
         going_on = (f"training goes on with {', '.join(s.name for s in live)}" if live else
                     f"no simulator left: waiting up to {self.config.sim_patience_s:.0f} s (sim_patience_s) "
@@ -343,13 +354,16 @@ class Trainer:
         self.log(f"warning: {stream.name} given up for good at step {self.state.step}: {reason}"
                  + (f"; training goes on with {', '.join(s.name for s in live)}" if live else ""))
 
-    def _end_probes(self) -> None:
-        """The tries still running are interrupted and awaited (the environments close next)."""
-        probing = [s for s in self.streams if s.probe is not None]
-        for stream in probing:
-            if hasattr(stream.env, "interrupt"):
+    def _end_resets(self, interrupt: bool) -> None:
+        """Waits for the resets still running (``interrupt``: of lost simulators too, which are
+        interrupted, as the environments close next); their episodes are not taken."""
+        resetting = [s for s in self.streams if s.resetting is not None and (interrupt or s.live)]
+        for stream in resetting:
+            if interrupt and hasattr(stream.env, "interrupt"):
                 stream.env.interrupt()
-        futures.wait([s.probe for s in probing], timeout=self.config.step_timeout_s + 1.0)
+        futures.wait([s.resetting for s in resetting], timeout=self.config.step_timeout_s + 1.0)
+        for stream in resetting:
+            stream.resetting = None
 
     def _in_flight(self) -> list[Stream]:
         return [s for s in self.streams if s.sent is not None]
@@ -359,14 +373,14 @@ class Trainer:
         that never comes is given up and its charge of updates taken back: the step is taken
         again, and charged again, so a run stopped mid-step resumes with exactly its updates."""
         sent = self._in_flight()
-        probes = [s.probe for s in self.streams if s.probe is not None]
-        if not sent:  # every simulator lost (or none acting): wait a moment for a try to come back
-            futures.wait(probes, timeout=IDLE_WAIT_S, return_when=futures.FIRST_COMPLETED)
-            if not probes:
+        resets = [s.resetting for s in self.streams if s.resetting is not None]
+        if not sent:  # resets only (or every simulator lost): wait a moment for one to come
+            futures.wait(resets, timeout=IDLE_WAIT_S, return_when=futures.FIRST_COMPLETED)
+            if not resets:
                 time.sleep(IDLE_WAIT_S)
             return
         if not any(s.sent.waiting is None for s in sent):  # all are awaited elsewhere: the first to come
-            futures.wait([s.sent.waiting for s in sent] + probes, return_when=futures.FIRST_COMPLETED)
+            futures.wait([s.sent.waiting for s in sent] + resets, return_when=futures.FIRST_COMPLETED)
         for stream in sent:
             pending = stream.sent
             if pending.waiting is not None and not pending.waiting.done():

@@ -51,9 +51,10 @@ class RosEnvironment:
     incomplete set older than the step taken (such a copy, part of it lost) is ``abandoned``,
     not dropped: nothing the learner waits for was lost.
 
-    For a simulator process of the learner's own, ``alive`` says whether it still runs: every wait
-    asks it every ALIVE_POLL_S and gives up at once when it has exited, and ``recover`` (before a
-    try to take it back) has ``restart`` start it again and waits until it serves.
+    For a simulator process of the learner's own, ``process`` (an ``own_simulators.OwnSimulator``:
+    ``alive()``, ``restart()``, ``restarts``) says whether it still runs: every wait asks it every
+    ALIVE_POLL_S and gives up at once when it has exited, and ``recover`` (before a try to take it
+    back) has it start again and waits until it serves.
     """
 
     # Its steps are computed by another process and step_wait only waits (thread-safe, GIL released):
@@ -61,16 +62,14 @@ class RosEnvironment:
     parallel_steps = True
 
     def __init__(self, node: Node, namespace: str, num_views: int, image_size: int, timeout_s: float,
-                 timeout_error: type[Exception], alive: Callable[[], bool] = lambda: True,
-                 restart: Callable[[], None] | None = None) -> None:
+                 timeout_error: type[Exception], process: Any = None) -> None:
         self.namespace = namespace
         self.name = full_topic(namespace, "")
         self.num_views = num_views
         self.image_size = image_size
         self.timeout_s = timeout_s
         self._timeout_error = timeout_error
-        self._process_alive = alive
-        self._restart = restart
+        self._process = process
         # What the simulator is, from its reset response (unknown before the first reset).
         self.task = ""
         self.action_low = self.action_high = np.zeros(0)
@@ -127,9 +126,14 @@ class RosEnvironment:
             step = self.sync.add_step_info(stamp_ns(msg.header.stamp), msg)
         self._deliver(step)
 
+    @property
+    def restarts(self) -> int:
+        """How often its process was started again."""
+        return self._process.restarts if self._process is not None else 0
+
     def _alive(self) -> bool:
-        """Its process runs and no interrupt asked the waits to end."""
-        return not self._interrupted and self._process_alive()
+        """Its process runs (if it is ours) and no interrupt asked the waits to end."""
+        return not self._interrupted and (self._process is None or self._process.alive())
 
     def _gone_error(self) -> Exception:
         return self._timeout_error(f"{self.name}: interrupted" if self._interrupted
@@ -138,9 +142,9 @@ class RosEnvironment:
     def recover(self) -> None:
         """Before a try to take it back: an own simulator whose process exited is started again
         (``restart`` raises once it may not) and waited for until it serves."""
-        if self._restart is None or self._process_alive():
+        if self._process is None or self._process.alive():
             return
-        self._restart()
+        self._process.restart()
         try:
             self.wait_ready(START_TIMEOUT_S, self._alive)
         except RuntimeError as err:  # it exited again while starting: the next try restarts it
