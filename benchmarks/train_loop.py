@@ -81,7 +81,8 @@ def run_inprocess(values: dict, out: Path) -> dict:
         return Trainer(config, [world], RunDir(out), log=lambda m: None).train()
 
 
-def run_ros(values: dict, out: Path) -> dict:
+def train_flags(values: dict) -> list[str]:
+    """``train``'s flags for TrainConfig ``values``."""
     flags = []
     for key, value in values.items():
         flag = "--" + key.replace("_", "-")
@@ -91,6 +92,11 @@ def run_ros(values: dict, out: Path) -> dict:
             flags += [flag, *map(str, value)]
         else:
             flags += [flag, str(value)]
+    return flags
+
+
+def run_ros(values: dict, out: Path) -> dict:
+    flags = train_flags(values)
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_DOMAIN_ID=str(free_domain_id()), MUJOCO_GL="egl")
     env.pop("ROS_STATIC_PEERS", None)
