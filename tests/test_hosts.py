@@ -95,6 +95,10 @@ def test_a_learner_trains_from_two_hosts_goes_on_when_one_drops_off_and_takes_it
     assert envs["/sim0/"]["losses"] == []
     assert any(env == 1 and step > loss["regained_at_step"] for step, env in rows(run)), "/sim1/ used again"
     assert "/sim1/ taken back at step" in out and "1 taken back after a loss" in out
+    from vibr_learner.training.replay import MultiViewReplay
+    from vibr_learner.training.run_dir import RunDir
+
+    assert len(MultiViewReplay.load(RunDir(run).replay_path(1500))) == 1500  # nothing collected was lost
 
 
 def test_a_lone_host_cut_for_30_s_finishes_its_run_and_one_cut_past_the_patience_resumes(processes, ros_env,
