@@ -9,6 +9,13 @@ Random actions for the initial collection, then ensembled acting and
 ``updates_per_step`` updates per step of any environment; deterministic single-view evaluation on
 the eval split; checkpoints (agent, loop state, replay snapshot) that a run killed with
 ``kill -9`` resumes from.
+
+A remote simulator's steps and resets are awaited in worker threads, so the loop never blocks on
+one. A simulator that fails (no step or reset within ``step_timeout_s``, or its process exited) is
+lost at once: the loop stops waiting for it and trains on from the others, while a worker thread
+tries, every ``RETRY_S``, to take it back with a reset (an own simulator whose process exited is
+started again first, up to ``sim_restarts`` times); it rejoins at that episode's start. With no
+simulator left the loop waits ``sim_patience_s`` for one, then ends as a stop does.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from tqdm import tqdm
 
 from vibr_learner.agent.sac import VIBRSAC
 from vibr_learner.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from vibr_learner.training.collection import ReplayFeed, Sent, Stream, split_step
+from vibr_learner.training.collection import ReplayFeed, Sent, SimulatorGone, Stream, split_step
 from vibr_learner.training.config import TrainConfig
 from vibr_learner.cpu_threads import torch_governor
 from vibr_learner.training.export import export_policy
@@ -38,6 +45,8 @@ from vibr_learner.training.run_dir import RunDir
 
 EVAL_SEED_BASE = 1_000_000_000  # evaluation episodes use seeds disjoint from training episodes
 UPDATE_LOG_EVERY = 25  # updates averaged per row of updates.csv
+RETRY_S = 1.0  # between two tries to take a lost simulator back
+IDLE_WAIT_S = 0.1  # the loop's wait when no step is in flight (every simulator lost)
 
 
 class StepTimeout(RuntimeError):
@@ -125,6 +134,9 @@ class Trainer:
         self.rng = np.random.default_rng(config.seed)
         self._stop = False
         self._time_up = False
+        self._alone_since: float | None = None  # since when no simulator is live
+        self._no_simulator = False  # none came back within sim_patience_s: the run ends as a stop does
+        self._waiters: ThreadPoolExecutor | None = None
         self._eval_due = False  # the episode evaluations wait for (the first live environment's) ended
         self.feed = ReplayFeed(self.replay, len(self.streams))  # made again by train(), after a restore
         self._update_sums: dict[str, float] = {}
@@ -145,7 +157,8 @@ class Trainer:
         return self._stop
 
     def _finished(self) -> bool:
-        return self._stop or self.state.step >= self.config.steps or self._out_of_time()
+        return (self._stop or self._no_simulator or self.state.step >= self.config.steps
+                or self._out_of_time())
 
     def _out_of_time(self) -> bool:
         limit = self.config.time_limit_s
@@ -174,12 +187,13 @@ class Trainer:
         self.feed = ReplayFeed(self.replay, len(self.streams))
         self._bar = tqdm(total=cfg.steps, initial=self.state.step, unit="step", dynamic_ncols=True,
                          disable=not cfg.progress, desc=f"{cfg.agent.algo} {cfg.task}")
-        waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
+        waiters = self._waiters = ThreadPoolExecutor(max_workers=len(self.streams), thread_name_prefix="step-wait")
         try:
             while not self._finished() or self._in_flight():
+                self._take_resets()
                 finishing = self._finished()  # then only the steps in flight are received
                 for stream in [] if finishing else self._live():
-                    if not stream.waiting and stream.sent is None:
+                    if not stream.waiting and stream.sent is None and stream.resetting is None:
                         self._start_episode(stream)
                 acting = [] if finishing else [s for s in self._live() if s.waiting and s.sent is None][
                     :cfg.steps - self.state.step - len(self._in_flight())]
@@ -199,17 +213,19 @@ class Trainer:
                     self.state.next_eval = self.state.step + self._eval_interval
                 self._eval_due = False
             loop_s, loop_cpu_s = time.monotonic() - self._started, time.process_time() - started_cpu
+            self._end_resets(interrupt=False)  # an episode start still running: the evaluation resets that env too
             for stream in self._live():  # the episodes cut by the end of training, with what they got
                 if stream.waiting and stream.length:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
             self.feed.flush()
             self._flush_updates()
-            if not self._stop and self._needs_final_eval():
+            if not (self._stop or self._no_simulator) and self._needs_final_eval():
                 self.evaluate()
             if not self.run.checkpoint_path(self.state.step).exists():
                 self.checkpoint()
             self.export()
         finally:
+            self._end_resets(interrupt=True)
             waiters.shutdown(wait=False, cancel_futures=True)
             self._bar.close()
             self._bar = None
@@ -222,10 +238,11 @@ class Trainer:
             "steps_per_s": round((self.state.step - start_step) / max(loop_s, 1e-9), 3),
             "updates_per_s": round((self.state.updates - self._started_updates) / max(loop_s, 1e-9), 3),
             "eval": self.last_eval, "random_return": self.random_return(),
-            "stopped": self._stop, "time_limited": self._time_up,
+            "stopped": self._stop, "time_limited": self._time_up, "no_simulator_left": self._no_simulator,
             "resumed_from": self._resumed_from,
             "threads": torch.get_num_threads(), "thread_switches": self.threads.switches if self.threads else 0,
-            "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step}
+            "environments": [{"name": s.name, "steps": s.steps, "lost_at_step": s.lost_at_step, "gone": s.gone,
+                              "losses": s.losses, "restarts": int(getattr(s.env, "restarts", 0))}
                              for s in self.streams],
             "drops": [{**s.env.drop_stats(), "lost_at_step": s.lost_at_step} for s in self.streams
                       if hasattr(s.env, "drop_stats")],
@@ -235,18 +252,118 @@ class Trainer:
         self.run.flush()
         return summary
 
-    def _start_episode(self, stream: Stream) -> None:
+    def _reset_kwargs(self) -> dict[str, Any]:
+        """The next training episode's reset (seeds distinct over all simulators)."""
         reset = {"seed": self.config.seed * 1_000_000 + self.state.episode, "domains": list(self.config.observers),
                  "split": self.config.split}
         self.state.episode += 1
+        return reset
+
+    def _start_episode(self, stream: Stream) -> None:
+        """A reset: in a worker thread for a simulator of another process, else here."""
+        if getattr(stream.env, "parallel_steps", False) and self._waiters is not None:
+            stream.resetting = self._waiters.submit(stream.env.reset, **self._reset_kwargs())
+            return
         try:
-            step = stream.env.reset(**reset)
+            step = stream.env.reset(**self._reset_kwargs())
         except StepTimeout as err:
             self._give_up(stream, err)
             return
+        except SimulatorGone as err:
+            self._gone(stream, str(err))
+            return
+        self._first_step(stream, step)
+
+    def _first_step(self, stream: Stream, step: Any) -> None:
         views = np.stack(step.images)
         self.feed.add(stream.index, views, None, 0.0, 1.0, first=True)
         stream.observe(views, first=True)
+
+    # --- lost simulators ---------------------------------------------------------------
+    def _take_resets(self) -> None:
+        """The resets that came back: an episode's start, or a lost simulator back in the loop at
+        that episode's start (a failed try: another in RETRY_S). New tries where one is due; with
+        none live, the wait of ``sim_patience_s``."""
+        now = time.monotonic()
+        for stream in self.streams:
+            if stream.gone:
+                continue
+            if stream.resetting is not None:
+                if not stream.resetting.done():
+                    continue
+                future, stream.resetting = stream.resetting, None
+                try:
+                    step = future.result()
+                except StepTimeout as err:
+                    if stream.live:
+                        self._give_up(stream, err)  # an episode start that failed
+                    stream.next_try = now + RETRY_S
+                    continue
+                except (SimulatorGone, ValueError) as err:
+                    if stream.live and isinstance(err, ValueError):
+                        raise  # the simulator refused the run's reset: a configuration error
+                    self._gone(stream, str(err))  # it cannot come back, or not as this run's
+                    continue
+                if self._finished():
+                    continue  # the episode it began is not taken
+                if not stream.live:
+                    stream.regain(self.state.step, now - self._started)
+                    self.log(f"{stream.name} taken back at step {self.state.step}, "
+                             f"{stream.losses[-1]['regained_at_s'] - stream.losses[-1]['lost_at_s']:.1f} s after "
+                             f"it was lost; training goes on with {', '.join(s.name for s in self._live())}")
+                self._first_step(stream, step)
+            elif not stream.live and now >= stream.next_try and not self._finished() and self._waiters is not None:
+                stream.resetting = self._waiters.submit(_reconnect, stream.env, self._reset_kwargs())
+        self._wait_for_simulators(now)
+
+    def _wait_for_simulators(self, now: float) -> None:
+        if self._live() or self._stop:
+            self._alone_since = None
+            return
+        patience = self.config.sim_patience_s
+        if all(s.gone for s in self.streams):
+            reason = "every simulator is given up for good"
+        elif self._alone_since is None:
+            self._alone_since = now
+            return
+        elif now - self._alone_since >= patience:
+            reason = f"no simulator came back within {patience:.0f} s (sim_patience_s)"
+        else:
+            return
+        self._no_simulator = True
+        self.log(f"warning: {reason}: the run ends at step {self.state.step} with a checkpoint; "
+                 f"train --resume {self.run.path} continues it")
+
+    def _lose(self, stream: Stream, reason: str) -> None:
+        """Out of the loop now; the others go on while it is tried again in the background."""
+        stream.lose(self.state.step, time.monotonic() - self._started, reason)
+        stream.next_try = time.monotonic() + RETRY_S
+        live = self._live()
+        going_on = (f"training goes on with {', '.join(s.name for s in live)}" if live else
+                    f"no simulator left: waiting up to {self.config.sim_patience_s:.0f} s (sim_patience_s) "
+                    f"for one to come back")
+        self.log(f"warning: {stream.name} lost at step {self.state.step} ({reason}); {going_on}; it is taken "
+                 f"back at an episode start once it answers again")
+
+    def _gone(self, stream: Stream, reason: str) -> None:
+        """Given up for good: never tried again."""
+        if stream.live:
+            stream.lose(self.state.step, time.monotonic() - self._started, reason)
+        stream.gone = True
+        live = self._live()
+        self.log(f"warning: {stream.name} given up for good at step {self.state.step}: {reason}"
+                 + (f"; training goes on with {', '.join(s.name for s in live)}" if live else ""))
+
+    def _end_resets(self, interrupt: bool) -> None:
+        """Waits for the resets still running (``interrupt``: of lost simulators too, which are
+        interrupted, as the environments close next); their episodes are not taken."""
+        resetting = [s for s in self.streams if s.resetting is not None and (interrupt or s.live)]
+        for stream in resetting:
+            if interrupt and hasattr(stream.env, "interrupt"):
+                stream.env.interrupt()
+        futures.wait([s.resetting for s in resetting], timeout=self.config.step_timeout_s + 1.0)
+        for stream in resetting:
+            stream.resetting = None
 
     def _in_flight(self) -> list[Stream]:
         return [s for s in self.streams if s.sent is not None]
@@ -256,8 +373,14 @@ class Trainer:
         that never comes is given up and its charge of updates taken back: the step is taken
         again, and charged again, so a run stopped mid-step resumes with exactly its updates."""
         sent = self._in_flight()
+        resets = [s.resetting for s in self.streams if s.resetting is not None]
+        if not sent:  # resets only (or every simulator lost): wait a moment for one to come
+            futures.wait(resets, timeout=IDLE_WAIT_S, return_when=futures.FIRST_COMPLETED)
+            if not resets:
+                time.sleep(IDLE_WAIT_S)
+            return
         if not any(s.sent.waiting is None for s in sent):  # all are awaited elsewhere: the first to come
-            futures.wait([s.sent.waiting for s in sent], return_when=futures.FIRST_COMPLETED)
+            futures.wait([s.sent.waiting for s in sent] + resets, return_when=futures.FIRST_COMPLETED)
         for stream in sent:
             pending = stream.sent
             if pending.waiting is not None and not pending.waiting.done():
@@ -265,7 +388,7 @@ class Trainer:
             stream.sent = None
             try:
                 step = stream.env.step_wait() if pending.waiting is None else pending.waiting.result()
-            except StepTimeout as err:
+            except (StepTimeout, SimulatorGone) as err:
                 self.state.update_debt -= pending.owed
                 self._give_up(stream, err)
                 continue
@@ -299,7 +422,8 @@ class Trainer:
         self._log_episode(stream, EpisodeResult(stream.return_, stream.length))
 
     def _give_up(self, stream: Stream, err: Exception) -> None:
-        """``stream``'s episode is given up (a timeout); too many in a row and the environment is lost."""
+        """``stream``'s episode is given up (a timeout, its process gone): the simulator is lost,
+        and after ``max_failures`` such episodes in a row given up for good."""
         stream.waiting = False
         self.feed.end(stream.index)  # the steps it had make a truncated episode
         if self._stop:
@@ -308,15 +432,12 @@ class Trainer:
         self.state.failed_episodes += 1
         self.log(f"warning: episode on {stream.name} given up "
                  f"({stream.failures}/{self.config.max_failures} in a row): {err}")
-        if stream.failures < self.config.max_failures:
-            return
-        stream.lost_at_step = self.state.step
-        live = self._live()
-        if not live:
-            raise TrainingError(f"{stream.failures} consecutive episodes failed on {stream.name}, the last "
-                                f"environment left; last error: {err}")
-        self.log(f"warning: {stream.name} lost at step {self.state.step} after {stream.failures} failed episodes in "
-                 f"a row; training goes on with {', '.join(s.name for s in live)}")
+        if isinstance(err, SimulatorGone):
+            self._gone(stream, str(err))
+        elif stream.failures >= self.config.max_failures:
+            self._gone(stream, f"{stream.failures} consecutive episodes failed; last error: {err}")
+        else:
+            self._lose(stream, str(err))
 
     def to_task_units(self, unit_action: np.ndarray) -> np.ndarray:
         """[-1, 1] -> the task's action bounds."""
@@ -387,7 +508,11 @@ class Trainer:
         """Deterministic episodes from view 0 on the eval split of each ``eval_domains`` entry, on
         the first live environment (between its training episodes; the others wait)."""
         cfg = self.config
-        env = self._live()[0].env
+        live = self._live()
+        if not live:
+            self.log(f"warning: no simulator to evaluate on at step {self.state.step}: evaluation skipped")
+            return {}
+        env = live[0].env
         means: dict[str, float] = {}
         for domain in cfg.eval_domains:
             returns = []
@@ -396,9 +521,10 @@ class Trainer:
                 try:
                     result = run_episode(env, self._deterministic, cfg.frame_stack, views=[0],
                                          reset_kwargs=reset, on_step=lambda step, action: self._stop)
-                except StepTimeout as err:
+                except (StepTimeout, SimulatorGone) as err:
                     self.log(f"warning: evaluation episode on {domain} given up: {err}")
-                    continue
+                    self._lose(live[0], f"evaluation: {err}")  # not waited for again, episode by episode
+                    return self._record_eval(means)
                 if not result.completed:
                     break
                 returns.append(result.return_)
@@ -407,6 +533,11 @@ class Trainer:
                                           "length": result.length})
             if returns:
                 means[domain] = float(np.mean(returns))
+        return self._record_eval(means)
+
+    def _record_eval(self, means: dict[str, float]) -> dict[str, float]:
+        """The evaluation's means into the logs (none: nothing is written)."""
+        cfg = self.config
         if means:
             self.last_eval = means
             self.run.scalars(self.state.step, {f"eval/{d}": v for d, v in means.items()})
@@ -493,6 +624,15 @@ class Trainer:
             "algo": self.config.agent.algo, "step": self.state.step, "control_period_s": self.control_period_s,
             **({"actuator_names": names} if names else {}),
         })
+
+
+def _reconnect(env: Any, reset: dict[str, Any]) -> Any:
+    """In a worker thread: an own simulator whose process exited is started again
+    (``env.recover``), then the reset that takes the environment back; its first step."""
+    recover = getattr(env, "recover", None)
+    if recover is not None:
+        recover()
+    return env.reset(**reset)
 
 
 def budget_text(config: TrainConfig, action_repeat: int) -> str:
