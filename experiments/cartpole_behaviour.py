@@ -2,10 +2,10 @@
 
 A return near 200-250 (of 1000) is what a policy earns by swinging the pole over the top again
 and again: it passes through upright every turn but never slows down there. The pilot's runs sit
-on that plateau (docs/results.md, "A CPU scale for cartpole_swingup"; docs/results/cpu_pilot/notes.md); this tells the two apart from the
-pole's angle along evaluation episodes (eval split, the policy's own camera, as `evaluate`):
-the share of steps upright (cos of the pole angle > 0.9), full turns of the pole, and the
-longest upright stretch, per episode.
+on that plateau (docs/results.md, "A CPU scale for cartpole_swingup"; docs/results/cpu_pilot/notes.md);
+this tells the two apart from the pole's angle along evaluation episodes (eval split, the
+policy's own camera, as `evaluate`): the share of steps upright (cos of the pole angle > 0.9),
+full turns of the pole, and the longest upright stretch, per episode.
 
     source ros_ws/env.bash
     MUJOCO_GL=egl python -m experiments.cartpole_behaviour RUN_DIR_OR_POLICY [--domain C0] [--episodes 3]
