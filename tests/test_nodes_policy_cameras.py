@@ -164,9 +164,9 @@ def test_a_camera_that_dies_leaves_the_set_and_returns_and_all_dead_is_the_safe_
     assert "back in the set" in log.text()
 
     acting(listener, log)
-    killed = time.monotonic()
     for camera in cameras:
         processes.stop(camera, sig=signal.SIGKILL)
+    killed = time.monotonic()  # the last camera is gone (stopping each waits for its exit, slow on a loaded machine)
     wait_for(lambda: any(safe for _, safe in listener.since(killed)), 10, "the safe action after all cameras died")
     first_safe = next(at for at, safe in listener.since(killed) if safe)
     assert first_safe - killed <= 0.5 + 0.1 + 0.15  # the image timeout, a watchdog period and the wire
