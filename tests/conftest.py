@@ -34,12 +34,16 @@ random.Random(os.getpid() ^ time.time_ns()).shuffle(_DOMAINS)
 
 
 @pytest.fixture
-def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
-    """Loopback-only discovery and a fresh ROS_DOMAIN_ID, for this process and its children."""
-    while _DOMAINS:
+def ros_env(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]]:
+    """Loopback-only discovery and a ROS_DOMAIN_ID no other running test holds, for this process
+    and its children. The domain goes back to the end of the worker's queue when the test ends
+    (its processes are gone by then, and one still held is passed over), so a worker that runs
+    more ROS tests than it has domains does not run out."""
+    for _ in range(len(_DOMAINS)):
         domain = _DOMAINS.pop()
         if not domain_in_use(domain):  # else another run's (or a leftover) participant holds it
             break
+        _DOMAINS.insert(0, domain)
     else:
         pytest.fail("ran out of free ROS domain ids for this test run")
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -47,7 +51,8 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.setenv("MUJOCO_GL", "egl")
-    return dict(os.environ)
+    yield dict(os.environ)
+    _DOMAINS.insert(0, domain)
 
 
 class Processes:

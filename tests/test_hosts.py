@@ -106,7 +106,8 @@ def test_a_lone_host_cut_for_30_s_finishes_its_run_and_one_cut_past_the_patience
     net = network(["learner", "sim0"])
     start_sim(processes, net, ros_env, "sim0", 40)
     run, log = tmp_path / "run", tmp_path / "train.log"
-    args = ["--attach", "sim0", "--steps", "300", "--initial-steps", "300"]
+    steps = 600  # a cut after the first episode (125 steps) lands well inside the run, also on a loaded machine
+    args = ["--attach", "sim0", "--steps", str(steps), "--initial-steps", str(steps)]
     proc = start_train(processes, net, ros_env, log, [*args, "--run-dir", str(run)])
     wait_for(lambda: rows(run), 180, "an episode", proc, log)
     time.sleep(0.5)  # mid-episode
@@ -118,7 +119,8 @@ def test_a_lone_host_cut_for_30_s_finishes_its_run_and_one_cut_past_the_patience
     assert proc.returncode == 0, out
     summary = json.loads((run / "summary.json").read_text())
     [loss] = summary["environments"][0]["losses"]
-    assert summary["steps"] == 300 and loss["regained_at_s"] - loss["lost_at_s"] >= 30, loss
+    assert summary["steps"] == steps and loss["lost_at_step"] < steps, (loss, out[-3000:])
+    assert loss["regained_at_s"] is not None and loss["regained_at_s"] - loss["lost_at_s"] >= 30, (loss, out[-3000:])
 
     # Cut longer than the patience: the run ends as a stop does, and --resume continues it.
     run2, log2 = tmp_path / "run2", tmp_path / "train2.log"
@@ -130,7 +132,7 @@ def test_a_lone_host_cut_for_30_s_finishes_its_run_and_one_cut_past_the_patience
     assert "no simulator came back within 3 s" in out and f"continue it with: train --resume {run2}" in out
     summary = json.loads((run2 / "summary.json").read_text())
     stopped_at = summary["steps"]
-    assert summary["no_simulator_left"] and 125 <= stopped_at < 300
+    assert summary["no_simulator_left"] and 125 <= stopped_at < steps
     assert checkpoint_steps(run2) == [stopped_at] and (run2 / "policy.pt").exists()
     net.restore("sim0")
     log3 = tmp_path / "train3.log"
@@ -138,4 +140,4 @@ def test_a_lone_host_cut_for_30_s_finishes_its_run_and_one_cut_past_the_patience
     out = wait_exit(proc, log3, 180)
     assert proc.returncode == 0, out
     assert f"resumed from step {stopped_at}" in out
-    assert json.loads((run2 / "summary.json").read_text())["steps"] == 300
+    assert json.loads((run2 / "summary.json").read_text())["steps"] == steps
