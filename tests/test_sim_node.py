@@ -327,7 +327,11 @@ def test_free_running_realtime_still_answers_reset(processes, ros_env, client_fa
     # check the new episode through step_info.
     response, _ = client.reset(seed=2, wait_first=False)
     assert response.success
-    wait_for(lambda: client.last_step_index(response.episode_index) >= 5, 20, "step 5 of the new episode")
+    # At ~300 steps/s an episode lasts 0.4 s, and step_info keeps the last 10 samples: a starved
+    # subscriber may see none of the new episode, but steps of an episode after it mean it ran.
+    episode = response.episode_index
+    wait_for(lambda: client.last_step_index(episode) >= 5 or client.last_step_index(episode + 1) >= 0, 20,
+             "step 5 of the new episode, or the one after it")
     code = processes.stop(proc)
     log = proc.stdout.read()
     assert code == 0 and "stats: " in log, log
