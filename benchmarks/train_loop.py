@@ -68,7 +68,8 @@ def settings(args: argparse.Namespace, regime: str) -> dict:
     values = REGIMES[regime]
     return {"task": args.task, "observers": ["C0", "C2"], **values,
             "replay_capacity": max(int(values["steps"]), 1000), "eval_every": 0, "eval_episodes": 1,
-            "eval_domains": [], "checkpoint_every": 0, "image_size": args.image_size or PRESETS["cpu"]["image_size"],
+            "eval_domains": [], "final_eval_domains": [], "checkpoint_every": 0,
+            "image_size": args.image_size or PRESETS["cpu"]["image_size"],
             "seed": args.seed,
             "device": "cpu", "preset": "cpu", "time_limit_s": 0.0, "progress": False}
 

@@ -30,7 +30,7 @@ services:
     <<: *vibr
     command: >
       ros2 run vibr_sim sim --ros-args -r __ns:=/sim0
-      -p task:=cartpole_swingup -p "observers:=[C0, C2]" -p mode:=lockstep
+      -p task:=finger_spin -p "observers:=[C0, C2]" -p mode:=lockstep
   learner:
     <<: *vibr
     restart: on-failure  # e.g. no simulator within 120 s

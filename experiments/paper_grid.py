@@ -143,6 +143,7 @@ def train_values(args: argparse.Namespace, task: str) -> dict[str, object]:
     eval_every = max(1, eval_frames(args) // action_repeat(task))
     values = {**scale, "task": task, "steps": steps, "initial_steps": initial_steps(scale, steps),
               "eval_every": eval_every, "eval_episodes": args.eval_episodes, "eval_domains": ["C0", "C2"],
+              "final_eval_domains": [],
               "checkpoint_every": max(1, min(eval_every, 1000)), "threads": train_threads(args), "device": args.device,
               "progress": args.jobs == 1, "time_limit_s": 0.0, "step_timeout_s": STEP_TIMEOUT_S}
     return {**values, **SMOKE} if args.smoke else values
@@ -236,7 +237,9 @@ def recorded(args: argparse.Namespace, run: Run) -> bool:
     return True
 
 
-UNRECORDED = frozenset({"threads", "device", "progress", "step_timeout_s"})  # how a run was computed, not what it is
+# How a run was computed, not what it is; final_eval_domains [] (train's final evaluation on
+# eval_domains, the grid's own evaluation comes after it) is what every run did before the field.
+UNRECORDED = frozenset({"threads", "device", "progress", "step_timeout_s", "final_eval_domains"})
 
 
 def run_settings(args: argparse.Namespace, run: Run) -> dict[str, Any]:

@@ -19,7 +19,8 @@ REPO = Path(__file__).resolve().parents[1]
 PEERS = REPO / "tests" / "ros_peers"
 IMAGE = 48
 # Tiny budgets: small frames and batches, few updates, one C0 evaluation episode at the end.
-COMMON = ["--image-size", str(IMAGE), "--batch-size", "16", "--updates-per-step", "0.1", "--eval-domains", "C0",
+COMMON = ["--image-size", str(IMAGE), "--batch-size", "16", "--updates-per-step", "0.1",
+          "--final-eval-domains", "--eval-domains", "C0",
           "--eval-episodes", "1", "--eval-every", "0", "--no-progress", "--device", "cpu", "--preset", "cpu"]
 
 

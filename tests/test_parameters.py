@@ -138,7 +138,8 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
     from vibr_sim.world import World
 
     values = dict(steps=40, initial_steps=20, updates_per_step=0.1, batch_size=4, replay_capacity=200, eval_every=0,
-                  eval_episodes=1, checkpoint_every=20, eval_domains=[], image_size=32, progress=False, device="cpu",
+                  eval_episodes=1, checkpoint_every=20, eval_domains=[], final_eval_domains=[],
+                  image_size=32, progress=False, device="cpu",
                   seed=3, agent={"algo": "drq", "hidden_dim": 16, "lr": 1e-3},
                   preset="paper")  # the scale of a run of before: the paper's (the cpu preset set none)
     config = from_mapping(values).resolve(False)
@@ -182,3 +183,23 @@ def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones(ros_e
     assert configured(["--agent.tau", "0.01"]).agent.tau == 0.01
     with pytest.raises(ValueError, match="ROS parameters: .*lr -> agent.lr"):
         configured(["--ros-args", "-p", "lr:=0.001"])
+    # The budget follows a task given as a ROS parameter, as it does a flag's (a launch file's task).
+    assert configured(["--ros-args", "-p", "task:=cartpole_swingup"]).steps == 12_500
+    assert configured(["--ros-args", "-p", "task:=cartpole_swingup", "-p", "steps:=40"]).steps == 40
+    assert configured([]).steps == 30_000
+
+
+def test_an_attached_learner_takes_the_simulators_task_and_its_budget():
+    from types import SimpleNamespace
+
+    from vibr_learner.nodes.learner import with_simulators_task
+    from vibr_learner.training.config import TrainConfig
+
+    sims = [SimpleNamespace(task="cartpole_swingup", name="/sim0/")]
+    config = TrainConfig().resolve(cuda_available=False)
+    taken = with_simulators_task(config, sims, {})
+    assert (taken.task, taken.steps, taken.eval_every, taken.time_limit_s) == ("cartpole_swingup", 12_500, 2500, 0.0)
+    given = with_simulators_task(dataclasses.replace(config, steps=77), sims, {"steps": 77}, ros_given={"eval_every"})
+    assert (given.steps, given.eval_every, given.checkpoint_every) == (77, config.eval_every, 1250)
+    with pytest.raises(ValueError, match="the simulators run cartpole_swingup"):
+        with_simulators_task(config, sims, {"task": "finger_spin"})

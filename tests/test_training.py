@@ -31,7 +31,8 @@ def world():
 
 def tiny(**overrides) -> TrainConfig:
     base = dict(steps=160, initial_steps=100, updates_per_step=0.1, batch_size=8, replay_capacity=600,
-                eval_every=0, eval_episodes=1, checkpoint_every=60, eval_domains=["C0"], image_size=IMAGE,
+                eval_every=0, eval_episodes=1, checkpoint_every=60, eval_domains=["C0"], final_eval_domains=[],
+                image_size=IMAGE,
                 progress=False, device="cpu")
     base.update(overrides)
     return from_mapping(base).resolve(cuda_available=False)
@@ -233,6 +234,20 @@ def test_a_finished_run_continued_evaluates_a_whole_interval_after_its_final_eva
     assert sorted({int(r["step"]) for r in run.eval_log.rows()}) == [250, 260, 510, 600]
 
 
+def test_the_final_evaluation_runs_the_curriculum_once_after_the_periodic_domains(world, tmp_path):
+    config = tiny(steps=130, eval_every=125, eval_domains=["C0"], final_eval_domains=["C0", "C1", "C4"])
+    run = RunDir(tmp_path / "run")
+    summary = Trainer(config, [world], run).train()
+    run.close()
+    rows = [(int(r["step"]), r["domain"]) for r in run.eval_log.rows()]
+    assert rows == [(125, "C0"), (130, "C0"), (130, "C1"), (130, "C4")]
+    assert list(summary["eval"]) == ["C0", "C1", "C4"]
+    again = RunDir(tmp_path / "run")  # a finished run resumed: nothing owed, the same means
+    trainer = Trainer(config, [world], again)
+    assert trainer.restore() == 130
+    assert trainer.train()["eval"] == summary["eval"] and len(again.eval_log.rows()) == len(rows)
+
+
 class StopDuringStep:
     """The world, except that its step call number ``at`` never answers: the trainer is asked to
     stop while that step is computed and the step times out, as under SIGTERM over ROS."""
@@ -356,6 +371,28 @@ def test_the_cpu_preset_sets_its_scale_where_no_parameter_is_given(tmp_path):
     assert again.resolve(cuda_available=False).to_dict() == again.to_dict()
     smoke = TrainConfig(preset="smoke").resolve(cuda_available=False)
     assert smoke.steps < cpu.steps and smoke.image_size == CPU_SCALE["image_size"]
+
+
+def test_the_cpu_budget_is_the_tasks_frames_and_the_default_task_fits_45_minutes():
+    from vibr_learner.training.presets import CPU_FRAMES, DEFAULT_TASK
+    from vibr_sim.tasks import TASKS
+
+    default = TrainConfig().resolve(cuda_available=False)
+    assert default.task == DEFAULT_TASK == "finger_spin"
+    # finger_spin (action repeat 2): 60k frames, and at most 40 minutes of training.
+    assert (default.steps, default.eval_every, default.checkpoint_every, default.time_limit_s) == (
+        30_000, 10_000, 5000, 2400.0)
+    assert default.final_eval_domains == ["C0", "C1", "C2", "C3", "C4"]
+    for task, spec in TASKS.items():
+        if task != DEFAULT_TASK:
+            config = TrainConfig(task=task).resolve(cuda_available=False)
+            assert config.steps * spec.action_repeat == CPU_FRAMES and config.time_limit_s == 0.0
+            assert config.eval_every * spec.action_repeat == 20_000
+    assert TrainConfig(task="cartpole_swingup").resolve(False).steps == 12_500  # the comparison's budget
+    # A suite task outside DCS keeps the table's budget; a flag wins over the task's.
+    assert TrainConfig(task="hopper_stand").resolve(False).steps == PRESETS["cpu"]["steps"]
+    assert parse_args(["--task", "walker_walk", "--steps", "99"]).resolve(False).steps == 99
+    assert TrainConfig(task="walker_walk", preset="paper").resolve(False).steps == PRESETS["paper"]["steps"]
 
 
 def test_bad_parameters_are_named(tmp_path):

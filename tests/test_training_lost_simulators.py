@@ -96,7 +96,8 @@ def quick_retries(monkeypatch):
 
 def config(**overrides):
     base = dict(steps=120, initial_steps=120, updates_per_step=0.0, batch_size=8, replay_capacity=1000,
-                eval_every=0, eval_episodes=1, checkpoint_every=0, eval_domains=[], image_size=IMAGE,
+                eval_every=0, eval_episodes=1, checkpoint_every=0, eval_domains=[], final_eval_domains=[],
+                image_size=IMAGE,
                 progress=False, device="cpu", agent={"hidden_dim": 32, "num_filters": 8, "feature_dim": 8})
     base.update(overrides)
     return from_mapping(base).resolve(cuda_available=False)

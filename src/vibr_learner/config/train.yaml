@@ -6,11 +6,13 @@
 # lists stay commented out (a ROS params file cannot give an empty array a type). The cpu and
 # smoke presets also set image_size, agent.num_filters, agent.lr, agent.tau, n_step unless given: a copy of
 # this whole file gives them (the paper's values), so delete those lines to keep the preset's.
-# Presets: cpu: steps=12500, initial_steps=1000, updates_per_step=1.0, batch_size=64, replay_capacity=100000, eval_every=2500, eval_episodes=5, checkpoint_every=1250, time_limit_s=0.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; smoke: steps=1000, initial_steps=500, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=0, eval_episodes=1, checkpoint_every=500, time_limit_s=300.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0
+# Presets: cpu: steps=12500, initial_steps=1000, updates_per_step=1.0, batch_size=64, replay_capacity=100000, eval_every=2500, eval_episodes=5, checkpoint_every=1250, time_limit_s=0.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; smoke: steps=1000, initial_steps=500, updates_per_step=0.25, batch_size=32, replay_capacity=10000, eval_every=0, eval_episodes=1, checkpoint_every=500, time_limit_s=300.0, image_size=64, agent.num_filters=16, agent.lr=0.001, agent.tau=0.01, n_step=3; paper: steps=525000, initial_steps=25000, updates_per_step=1.0, batch_size=128, replay_capacity=100000, eval_every=50000, eval_episodes=10, checkpoint_every=10000, time_limit_s=0.0.
+# The cpu preset's steps, eval_every, checkpoint_every and time_limit_s follow a DCS task:
+# cartpole_swingup: steps=12500, eval_every=2500, checkpoint_every=1250, time_limit_s=0.0; walker_walk: steps=50000, eval_every=10000, checkpoint_every=5000, time_limit_s=0.0; cheetah_run: steps=25000, eval_every=5000, checkpoint_every=2500, time_limit_s=0.0; finger_spin: steps=30000, eval_every=10000, checkpoint_every=5000, time_limit_s=2400.0; reacher_easy: steps=25000, eval_every=5000, checkpoint_every=2500, time_limit_s=0.0; ball_in_cup_catch: steps=25000, eval_every=5000, checkpoint_every=2500, time_limit_s=0.0
 /**:
   ros__parameters:
-    preset: auto  # budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, about 31 minutes on 2 cores; does not swing up), smoke (that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise) (auto | cpu | smoke | paper)
-    task: cartpole_swingup  # task: a DCS task, any dm_control suite task (domain_task), or a plug-in entry point package.module:factory or path/file.py:factory (docs/own_robot.md)
+    preset: auto  # budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k frames of a DCS task, 60k and at most 40 minutes of training for finger_spin; docs/results.md), smoke (that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise) (auto | cpu | smoke | paper)
+    task: finger_spin  # task: a DCS task, any dm_control suite task (domain_task), or a plug-in entry point package.module:factory or path/file.py:factory (docs/own_robot.md)
     observers: [C0, C2]  # curriculum domain of each training observer (K = their number)
     cameras: ['0']  # MuJoCo camera of each training observer, by name or index (one value applies to all): the own simulators' cameras; attached simulators have their own
     split: train  # curriculum split of the training observers (train | eval)
@@ -44,7 +46,8 @@
     # eval_episodes:  # deterministic episodes per evaluation domain
     # checkpoint_every:  # agent steps between checkpoints (also on SIGINT/SIGTERM and at the end)
     # time_limit_s:  # seconds of training loop after which training ends as if its steps were done (final evaluation, checkpoint, export); 0: no limit
-    eval_domains: [C0, C2]  # domains evaluated (eval split, single view 0)
+    eval_domains: [C0, C2]  # domains evaluated along training (eval split, single view 0)
+    final_eval_domains: [C0, C1, C2, C3, C4]  # domains evaluated when training ends (the curriculum; empty: eval_domains)
     frame_stack: 3  # frames stacked per observation
     image_size: 84  # side of the square images the policy sees
     seed: 0  # seed of the agent, the replay sampling and the simulator's episodes

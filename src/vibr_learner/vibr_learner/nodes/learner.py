@@ -13,7 +13,7 @@ import dataclasses
 import os
 import signal
 import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -26,6 +26,7 @@ from vibr_interface.dds import isolate_dds
 from vibr_interface.ros import BackgroundSpin
 from vibr_learner.training.config import (FIELD_NAMES, MOVED, TrainConfig, build_parser, from_mapping, load_yaml,
                                           moved_error)
+from vibr_learner.training.presets import PRESET_FIELDS, preset_values
 from vibr_learner.training.own_simulators import OwnSimulator, start_errors, start_simulators, stop_simulators
 from vibr_learner.training.ros_environment import START_TIMEOUT_S, RosEnvironment
 import vibr_params
@@ -46,8 +47,11 @@ def configure(node: Node, explicit: dict[str, Any], cuda_available: bool, load_r
     resume = explicit.get("resume", "")
     base = load_run_config(resume) if resume else TrainConfig()
     config = from_mapping(explicit, base)
-    config = vibr_params.declare(node, config, only=["preset"]).resolve(cuda_available)
-    config = vibr_params.declare(node, config, only=[name for name in FIELD_NAMES if name != "preset"],
+    # The preset's budget depends on the task (presets.cpu_task_budget): both first, then the rest
+    # declared with the budget resolved as their defaults.
+    first = ["preset", "task"]
+    config = vibr_params.declare(node, config, only=first).resolve(cuda_available)
+    config = vibr_params.declare(node, config, only=[name for name in FIELD_NAMES if name not in first],
                                  int_as_float=True)
     config = dataclasses.replace(config, task=canonical_task(config.task))  # a plug-in file found from anywhere
     config.validate()
@@ -80,15 +84,23 @@ def connect(envs: Sequence[RosEnvironment], config: TrainConfig, alive: Callable
         env.reset(domains=list(config.observers), split=config.split)
 
 
-def with_simulators_task(config: TrainConfig, envs: Sequence[RosEnvironment], explicit: dict[str, Any]) -> TrainConfig:
-    """The config with the attached simulators' task; a task given or resumed that differs is an error."""
+def with_simulators_task(config: TrainConfig, envs: Sequence[RosEnvironment], explicit: dict[str, Any],
+                         ros_given: Collection[str] = ()) -> TrainConfig:
+    """The config with the attached simulators' task (and the preset's budget for it); a task given
+    or resumed that differs is an error. ``ros_given``: the parameters ROS was given."""
     tasks = sorted({canonical_task(env.task) for env in envs})
     if len(tasks) > 1:
         raise ValueError("the simulators run different tasks: " + ", ".join(f"{e.name} {e.task}" for e in envs))
     chosen = "task" in explicit or config.task != TrainConfig().task or config.resume
     if tasks[0] != config.task and chosen:
         raise ValueError(f"the simulators run {tasks[0]}, the run is configured for {config.task}")
-    return dataclasses.replace(config, task=tasks[0])
+    if tasks[0] == config.task:
+        return config
+    # The preset's budget of the simulators' task, where it differs and was not given.
+    old, new = preset_values(config.preset, config.task), preset_values(config.preset, tasks[0])
+    budget = {name: new[name] for name in PRESET_FIELDS if name in new and new[name] != old.get(name)
+              and name not in explicit and name not in ros_given}
+    return vibr_params.replace(dataclasses.replace(config, task=tasks[0]), budget)
 
 
 # --- main ---------------------------------------------------------------------------------
@@ -154,7 +166,7 @@ def main(args: list[str] | None = None) -> int:
             said = start_errors(sims)
             raise RuntimeError("; ".join([str(err), *said])) from err
         if not own_simulators:
-            config = with_simulators_task(config, envs, explicit)
+            config = with_simulators_task(config, envs, explicit, getattr(node, "_parameter_overrides", {}))
             run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
         run.save_config(dataclasses.replace(config, resume=""))
         trainer = Trainer(config, envs, run, log=lambda m: _log(log, m))
@@ -184,9 +196,10 @@ def main(args: list[str] | None = None) -> int:
         regained = sum(loss["regained_at_step"] is not None for e in summary["environments"] for loss in e["losses"])
         restarts = sum(e["restarts"] for e in summary["environments"])
         print(f"train: {ending}: {summary['steps']} steps "
-              f"({summary['frames']} frames), {summary['updates']} updates in {summary['wall_s']:.0f} s "
+              f"({summary['frames']} frames), {summary['updates']} updates in {summary['wall_s'] / 60:.1f} min "
               f"({summary['steps_per_s']:.1f} steps/s, {summary['updates_per_s']:.2f} updates/s), "
-              f"eval return {evals}, {summary['failed_episodes']} failed episodes"
+              f"{'last' if summary['stopped'] or summary['no_simulator_left'] else 'final'} eval return {evals}, "
+              f"{summary['failed_episodes']} failed episodes"
               + (f", simulators lost: {', '.join(lost)}" if lost else "")
               + (f", {regained} taken back after a loss" if regained else "")
               + (f", {restarts} own simulator restart(s)" if restarts else "") + f"; results in {run.path}"

@@ -21,7 +21,9 @@ from typing import Any, ClassVar, Mapping, Sequence
 
 from vibr_learner.agent.config import AgentConfig
 from vibr_learner.cpu_threads import native_bf16
-from vibr_learner.training.presets import CPU_PRESETS, CPU_SCALE, PRESET_FIELDS, PRESETS
+from vibr_learner.training.presets import (CPU_PRESETS, CPU_SCALE, DEFAULT_TASK, PRESET_FIELDS, PRESETS,
+                                          cpu_task_budget, preset_values)
+from vibr_sim.tasks import TASKS
 import vibr_params
 from vibr_params import param
 
@@ -36,11 +38,12 @@ class TrainConfig:
 
     YAML_HEADER: ClassVar[str]  # of config/train.yaml, below
 
-    preset: str = param("auto", "budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k cartpole frames, "
-                        "about 31 minutes on 2 cores; does not swing up), smoke (that scale, minutes, learns "
-                        "nothing), paper (appendix F), auto (paper on CUDA, cpu otherwise)",
+    preset: str = param("auto", "budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k frames of a DCS "
+                        "task, 60k and at most 40 minutes of training for finger_spin; docs/results.md), smoke "
+                        "(that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu "
+                        "otherwise)",
                         choices=("auto", "cpu", "smoke", "paper"))
-    task: str = param("cartpole_swingup", "task: a DCS task, any dm_control suite task (domain_task), or a plug-in "
+    task: str = param(DEFAULT_TASK, "task: a DCS task, any dm_control suite task (domain_task), or a plug-in "
                       "entry point package.module:factory or path/file.py:factory (docs/own_robot.md)")
     observers: list[str] = param(["C0", "C2"], "curriculum domain of each training observer (K = their number)")
     cameras: list[str] = param(["0"], "MuJoCo camera of each training observer, by name or index (one value applies "
@@ -59,7 +62,9 @@ class TrainConfig:
     checkpoint_every: int = preset_param("agent steps between checkpoints (also on SIGINT/SIGTERM and at the end)")
     time_limit_s: float = preset_param("seconds of training loop after which training ends as if its steps were "
                                        "done (final evaluation, checkpoint, export); 0: no limit")
-    eval_domains: list[str] = param(["C0", "C2"], "domains evaluated (eval split, single view 0)")
+    eval_domains: list[str] = param(["C0", "C2"], "domains evaluated along training (eval split, single view 0)")
+    final_eval_domains: list[str] = param(["C0", "C1", "C2", "C3", "C4"], "domains evaluated when training ends "
+                                          "(the curriculum; empty: eval_domains)")
     frame_stack: int = param(3, "frames stacked per observation")
     image_size: int = param(84, "side of the square images the policy sees")
     seed: int = param(0, "seed of the agent, the replay sampling and the simulator's episodes")
@@ -93,7 +98,7 @@ class TrainConfig:
         """A copy with the preset chosen, every budget field filled and the preset's scale set where
         no parameter was given."""
         preset = self.preset if self.preset != "auto" else ("paper" if cuda_available else "cpu")
-        values = {name: value for name, value in PRESETS[preset].items()
+        values = {name: value for name, value in preset_values(preset, self.task).items()
                   if (getattr(self, name) is None if name in PRESET_FIELDS else name not in self.given)}
         on_cpu = self.device == "cpu" or (self.device == "auto" and not cuda_available)
         if preset in CPU_PRESETS and on_cpu and "agent.precision" not in self.given and native_bf16():
@@ -149,7 +154,9 @@ lists stay commented out (a ROS params file cannot give an empty array a type). 
 smoke presets also set """ + ", ".join(CPU_SCALE) + """ unless given: a copy of
 this whole file gives them (the paper's values), so delete those lines to keep the preset's.
 Presets: """ + "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.items())
-                         for name, values in PRESETS.items())
+                         for name, values in PRESETS.items()) + """.
+The cpu preset's steps, eval_every, checkpoint_every and time_limit_s follow a DCS task:
+""" + "; ".join(f"{task}: " + ", ".join(f"{k}={v}" for k, v in cpu_task_budget(task).items()) for task in TASKS)
 
 
 def field_kind(name: str) -> type:
@@ -198,7 +205,8 @@ def load_yaml(path: str | Path, upgrade_flat: bool = False) -> dict[str, Any]:
 
 def default_text(s: vibr_params.Spec) -> str:
     if s.metadata.get("preset"):
-        return ", ".join(f"{name}: {values[s.name]}" for name, values in PRESETS.items())
+        return ", ".join(f"{name}: {values[s.name]}" for name, values in PRESETS.items()) + (
+            " (cpu: per DCS task, see the presets)" if s.name in cpu_task_budget(DEFAULT_TASK) else "")
     if isinstance(s.default, list):
         return " ".join(map(str, s.default)) if s.default else "none"
     text = repr(s.default) if isinstance(s.default, str) else str(s.default)

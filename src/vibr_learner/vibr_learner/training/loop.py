@@ -219,8 +219,8 @@ class Trainer:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
             self.feed.flush()
             self._flush_updates()
-            if not (self._stop or self._no_simulator) and self._needs_final_eval():
-                self.evaluate()
+            if not (self._stop or self._no_simulator) and self._final_eval_owed():
+                self.final_evaluation()
             if not self.run.checkpoint_path(self.state.step).exists():
                 self.checkpoint()
             self.export()
@@ -482,8 +482,26 @@ class Trainer:
         returns = [float(row["return"]) for row in self.run.train_log.rows() if int(row["step"]) <= last_random]
         return round(float(np.mean(returns)), 2) if returns else None
 
-    def _needs_final_eval(self) -> bool:
-        return bool(self.config.eval_domains) and self._last_eval_step() != self.state.step
+    def _final_domains(self) -> list[str]:
+        return list(self.config.final_eval_domains or self.config.eval_domains)
+
+    def _final_eval_owed(self) -> list[str]:
+        """The final evaluation's domains not yet evaluated at this step (a resumed finished run
+        owes none)."""
+        done = {row["domain"] for row in self.run.eval_log.rows() if int(row["step"]) == self.state.step}
+        return [domain for domain in self._final_domains() if domain not in done]
+
+    def final_evaluation(self) -> dict[str, float]:
+        """The curriculum at the end of training: the owed domains, then the means of every final
+        domain at this step (from the log, so an evaluation cut by a resume counts once)."""
+        self.evaluate(self._final_eval_owed())
+        returns: dict[str, list[float]] = {}
+        for row in self.run.eval_log.rows():
+            if int(row["step"]) == self.state.step and row["domain"] in self._final_domains():
+                returns.setdefault(row["domain"], []).append(float(row["return"]))
+        if returns:
+            self.last_eval = {d: float(np.mean(returns[d])) for d in self._final_domains() if d in returns}
+        return self.last_eval
 
     def _last_eval_step(self) -> int | None:
         """The step of the newest evaluation in the log (None before the first)."""
@@ -504,9 +522,10 @@ class Trainer:
                                   **({"envs": len(self._live())} if len(self.streams) > 1 else {}), refresh=False)
 
     # --- evaluation ----------------------------------------------------------------------
-    def evaluate(self) -> dict[str, float]:
-        """Deterministic episodes from view 0 on the eval split of each ``eval_domains`` entry, on
-        the first live environment (between its training episodes; the others wait)."""
+    def evaluate(self, domains: Sequence[str] | None = None) -> dict[str, float]:
+        """Deterministic episodes from view 0 on the eval split of each of ``domains`` (default
+        ``eval_domains``), on the first live environment (between its training episodes; the
+        others wait)."""
         cfg = self.config
         live = self._live()
         if not live:
@@ -514,7 +533,7 @@ class Trainer:
             return {}
         env = live[0].env
         means: dict[str, float] = {}
-        for domain in cfg.eval_domains:
+        for domain in cfg.eval_domains if domains is None else domains:
             returns = []
             for i in range(cfg.eval_episodes):
                 reset = {"seed": EVAL_SEED_BASE + i, "domains": [domain] * self.num_views, "split": "eval"}

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from vibr_sim.tasks import TASKS
+
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
 
@@ -16,9 +18,8 @@ PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "re
 # rate and the n-step return; a parameter given explicitly (flag, YAML, ROS) always wins.
 CPU_SCALE: dict[str, Any] = {"image_size": 64, "agent.num_filters": 16, "agent.lr": 1e-3, "agent.tau": 0.01,
                              "n_step": 3}
-# cpu: cartpole_swingup's 100k frames at that scale, the cheapest the pilot tried. Its aim, a policy
-# that swings up (C0 >= 600), is not met: at K = 2 no scale the pilot could afford on a 2-core CPU
-# left the plateau near C0 200-370 where the pole spins (docs/results.md).
+# cpu: 100k frames of the task (DrQ's budget, and the task pilot's), at that scale; its budget per
+# DCS task is CPU_TASK_BUDGETS (below), the one of the table for any other task.
 # smoke: the same scale, a budget of minutes that runs the whole pipeline and learns nothing.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps); the scale is the defaults, the paper's.
@@ -36,3 +37,29 @@ PRESETS: dict[str, dict[str, Any]] = {
               "replay_capacity": 100_000, "eval_every": 50_000, "eval_episodes": 10,
               "checkpoint_every": 10_000, "time_limit_s": 0.0},
 }
+
+# train's default task: the task pilot's task on which vibr learned most within 45 minutes of a
+# quiet 2-core run (docs/results.md, "Which task learns on a CPU").
+DEFAULT_TASK = "finger_spin"
+CPU_FRAMES = 100_000
+# Frames of a task's cpu budget where they are not CPU_FRAMES: the default task's are what a quiet
+# 2-core CPU trains in well under 45 minutes with its final evaluation (its curve rises on to 100k
+# frames, 1 h on that CPU: the task pilot); time_limit_s ends it sooner on a slower CPU.
+CPU_TASK_FRAMES = {DEFAULT_TASK: 60_000}
+CPU_TASK_TIME_LIMIT_S = {DEFAULT_TASK: 40 * 60.0}
+
+
+def cpu_task_budget(task: str) -> dict[str, Any]:
+    """The cpu preset's budget for a DCS task, in agent steps of its action repeat (cartpole's 100k
+    frames are 12 500 steps): evaluations every 20k frames, checkpoints every 10k. Another task
+    (a suite or plug-in task) keeps PRESETS["cpu"]."""
+    if task not in TASKS:
+        return {}
+    repeat = TASKS[task].action_repeat
+    return {"steps": CPU_TASK_FRAMES.get(task, CPU_FRAMES) // repeat, "eval_every": 20_000 // repeat,
+            "checkpoint_every": 10_000 // repeat, "time_limit_s": CPU_TASK_TIME_LIMIT_S.get(task, 0.0)}
+
+
+def preset_values(preset: str, task: str) -> dict[str, Any]:
+    """What ``preset`` sets for a run of ``task``."""
+    return {**PRESETS[preset], **(cpu_task_budget(task) if preset == "cpu" else {})}
