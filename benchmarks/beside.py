@@ -28,7 +28,6 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -37,7 +36,7 @@ from pathlib import Path
 
 from train_loop import REGIMES, run_ros, settings  # noqa: I001  (a script beside this one)
 from vibr_interface.dds import free_domain_id
-from vibr_learner.cpu_threads import usable_cpus
+from vibr_learner.cpu_threads import cpu_model, usable_cpus
 
 REPO = Path(__file__).resolve().parents[1]
 EVALUATE = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "evaluate"
@@ -57,14 +56,6 @@ def busy_neighbours(count: int, niceness: int) -> Iterator[list[int]]:
             p.kill()
         for p in procs:
             p.wait()
-
-
-def cpu_model() -> str:
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.machine()
 
 
 def run_train(args: argparse.Namespace, out: Path, base: bool) -> dict[str, float]:

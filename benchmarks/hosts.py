@@ -38,6 +38,7 @@ sys.path.insert(0, str(REPO))  # tests.netns: the stand-in hosts the tests use
 from tests.netns import HostNetwork, unavailable  # noqa: E402
 from train_loop import TRAIN, settings, train_flags  # noqa: E402
 from vibr_interface.dds import free_domain_id  # noqa: E402
+from vibr_learner.cpu_threads import cpu_model  # noqa: E402
 from vibr_learner.training.config import PRESETS  # noqa: E402
 
 SIM = REPO / "ros_ws" / "install" / "vibr_sim" / "lib" / "vibr_sim" / "sim"
@@ -97,14 +98,6 @@ class Hosts:
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-
-
-def cpu_model() -> str:
-    """lscpu's model name with its family and model numbers."""
-    fields = dict(line.split(":", 1) for line in subprocess.run(["lscpu"], capture_output=True, text=True)
-                  .stdout.splitlines() if ":" in line)
-    get = lambda key: fields.get(key, "?").strip()  # noqa: E731
-    return f"{get('Model name')} (family {get('CPU family')}, model {get('Model')}), {os.cpu_count()} CPUs"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -40,7 +40,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from experiments.paper_grid import cpu_model
+from vibr_learner.cpu_threads import cpu_model
 from experiments.results_doc import REPO, RESULTS_MD, update_section
 from vibr_learner.evaluation import scores as ev
 from vibr_learner.agent.config import AgentConfig

@@ -55,7 +55,7 @@ from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
 from vibr_interface import task_label
-from vibr_learner.cpu_threads import usable_cpus
+from vibr_learner.cpu_threads import cpu_model, usable_cpus
 from vibr_learner.training.presets import PRESETS
 from vibr_params import nest
 
@@ -183,17 +183,6 @@ def deviations(args: argparse.Namespace, task: str) -> list[tuple[str, str, str,
     if args.device != "cuda":
         rows.append(("hardware", "GPU", f"{args.device}: {cpu_model()}", "no GPU in this task; the code is the same"))
     return rows
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else the machine type."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()}, {os.cpu_count()} cores"
-    except OSError:
-        pass
-    return platform.machine()
 
 
 def commit_of(repo: Path) -> str:

@@ -149,3 +149,16 @@ def test_native_bf16_reads_the_cpu_flags(tmp_path):
     info.write_text("flags\t\t: fpu amx_bf16 amx_tile\n")
     assert native_bf16(info)
     assert not native_bf16(tmp_path / "missing")
+
+
+def test_cpu_model_names_the_family_and_model_that_one_model_name_hides(tmp_path):
+    from vibr_learner.cpu_threads import cpu_model
+
+    info = tmp_path / "cpuinfo"
+    processor = ("processor\t: {n}\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n"
+                 "flags\t\t: fpu avx2{extra}\n\n")
+    info.write_text(processor.format(n=0, extra=" avx512_bf16") + processor.format(n=1, extra=" avx512_bf16"))
+    assert cpu_model(info) == f"AMD EPYC (family 26, model 2, bf16), {os.cpu_count()} cores"
+    info.write_text(processor.format(n=0, extra="").replace("26", "25").replace(": 2\n", ": 1\n"))
+    assert cpu_model(info) == f"AMD EPYC (family 25, model 1), {os.cpu_count()} cores"
+    assert cpu_model(tmp_path / "missing").endswith(f", {os.cpu_count()} cores")

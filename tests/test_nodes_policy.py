@@ -437,12 +437,13 @@ def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, messag
     assert message in proc.stdout.read()
 
 
-def start_driven_episode(client, actions: list[ActionCommand], attempts: int = 3) -> int:
-    """Resets the sim until the policy node answers the new episode's first step; returns the
-    episode. The graph can show the node's subscriptions a moment before they match the sim's
-    publishers, and a first step published then is lost to it (best effort)."""
+def start_driven_episode(client, actions: list[ActionCommand], attempts: int = 3, seed: int = 3, **reset) -> int:
+    """Resets the sim (``seed``, the ``reset`` of SimClient.reset) until the policy node answers the
+    new episode's first step; returns the episode. The graph can show the node's subscriptions a
+    moment before they match the sim's publishers, and a first step published then is lost to it
+    (best effort)."""
     for _ in range(attempts):
-        response, _ = client.reset(seed=3, wait_first=False)
+        response, _ = client.reset(seed=seed, wait_first=False, **reset)
         assert response.success, response.message
         episode = response.episode_index
         try:

@@ -47,10 +47,16 @@ def test_the_paper_scale_is_table_f_and_parses_back_into_train():
 
 def test_the_cpu_scale_is_the_cpu_preset_of_train(tmp_path):
     """One place for the scale: the grid's cpu runs are what ``train --preset cpu`` runs."""
-    values = paper_grid.train_values(_args(), "cartpole_swingup")  # --scale cpu is the default
-    preset = TrainConfig(preset="cpu").resolve(cuda_available=False)
-    for name in (*CPU_SCALE, "batch_size", "initial_steps", "updates_per_step", "steps", "replay_capacity"):
-        assert values[name] == vibr_params.value(preset, name), name
+    for task in ("cartpole_swingup", "ball_in_cup_catch", "walker_walk"):  # 100k frames: 12 500, 25 000, 50 000
+        values = paper_grid.train_values(_args(), task)  # --scale cpu is the default
+        preset = TrainConfig(preset="cpu", task=task).resolve(cuda_available=False)
+        for name in (*CPU_SCALE, "batch_size", "initial_steps", "updates_per_step", "steps", "replay_capacity",
+                     "eval_every"):
+            assert values[name] == vibr_params.value(preset, name), (task, name)
+    # train's default task is cut to 45 minutes (60k frames); the grid's runs are 100k frames.
+    assert paper_grid.train_values(_args(), "finger_spin")["steps"] == 50_000
+    assert TrainConfig(preset="cpu", task="finger_spin").resolve(cuda_available=False).steps == 30_000
+    values = paper_grid.train_values(_args(), "cartpole_swingup")
     config_file = tmp_path / "run.yaml"
     config_file.write_text(yaml.safe_dump(nest(values)))
     config = parse_args(["--config", str(config_file)]).resolve(cuda_available=False)

@@ -59,6 +59,26 @@ def native_bf16(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU as results name their machine: model name, family and model (which tell apart the
+    CPUs one cloud model name covers: Zen 3, Zen 4, Zen 5), its native bf16 and the cores, e.g.
+    "AMD EPYC (family 26, model 2, bf16), 2 cores"; elsewhere the machine type."""
+    import platform
+
+    try:
+        fields: dict[str, str] = {}
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())  # the first processor's
+    except OSError:
+        fields = {}
+    if "model name" not in fields:
+        return f"{platform.machine()}, {os.cpu_count()} cores"
+    detail = [f"family {fields['cpu family']}" if "cpu family" in fields else "",
+              f"model {fields['model']}" if "model" in fields else "", "bf16" if native_bf16(cpuinfo) else ""]
+    return f"{fields['model name']} ({', '.join(d for d in detail if d)}), {os.cpu_count()} cores"
+
+
 def cgroup_cpu_quota(root: Path = CGROUP_ROOT) -> float | None:
     """The CPUs' worth of time the cgroup allows (cgroup v2 ``cpu.max``, v1 ``cfs_quota_us``), None if unlimited."""
     try:
