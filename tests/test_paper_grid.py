@@ -53,9 +53,9 @@ def test_the_cpu_scale_is_the_cpu_preset_of_train(tmp_path):
         for name in (*CPU_SCALE, "batch_size", "initial_steps", "updates_per_step", "steps", "replay_capacity",
                      "eval_every"):
             assert values[name] == vibr_params.value(preset, name), (task, name)
-    # train's default task is cut to 45 minutes (60k frames); the grid's runs are 100k frames.
-    assert paper_grid.train_values(_args(), "finger_spin")["steps"] == 50_000
-    assert TrainConfig(preset="cpu", task="finger_spin").resolve(cuda_available=False).steps == 30_000
+    # train's default task also stops at 40 minutes of training; the grid's runs train all 100k frames.
+    assert paper_grid.train_values(_args(), "finger_spin")["time_limit_s"] == 0.0
+    assert TrainConfig(preset="cpu", task="finger_spin").resolve(cuda_available=False).time_limit_s == 2400.0
     values = paper_grid.train_values(_args(), "cartpole_swingup")
     config_file = tmp_path / "run.yaml"
     config_file.write_text(yaml.safe_dump(nest(values)))

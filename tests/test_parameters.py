@@ -186,7 +186,7 @@ def test_the_learner_takes_nested_ros_parameters_and_refuses_old_flat_ones(ros_e
     # The budget follows a task given as a ROS parameter, as it does a flag's (a launch file's task).
     assert configured(["--ros-args", "-p", "task:=cartpole_swingup"]).steps == 12_500
     assert configured(["--ros-args", "-p", "task:=cartpole_swingup", "-p", "steps:=40"]).steps == 40
-    assert configured([]).steps == 30_000
+    assert configured([]).steps == 50_000
 
 
 def test_an_attached_learner_takes_the_simulators_task_and_its_budget():

@@ -373,21 +373,20 @@ def test_the_cpu_preset_sets_its_scale_where_no_parameter_is_given(tmp_path):
     assert smoke.steps < cpu.steps and smoke.image_size == CPU_SCALE["image_size"]
 
 
-def test_the_cpu_budget_is_the_tasks_frames_and_the_default_task_fits_45_minutes():
+def test_the_cpu_budget_is_100k_frames_of_the_task_and_the_default_task_ends_within_45_minutes():
     from vibr_learner.training.presets import CPU_FRAMES, DEFAULT_TASK
     from vibr_sim.tasks import TASKS
 
     default = TrainConfig().resolve(cuda_available=False)
     assert default.task == DEFAULT_TASK == "finger_spin"
-    # finger_spin (action repeat 2): 60k frames, and at most 40 minutes of training.
+    # finger_spin (action repeat 2): 100k frames, or 40 minutes of training if they come first.
     assert (default.steps, default.eval_every, default.checkpoint_every, default.time_limit_s) == (
-        30_000, 10_000, 5000, 2400.0)
+        50_000, 10_000, 5000, 2400.0)
     assert default.final_eval_domains == ["C0", "C1", "C2", "C3", "C4"]
     for task, spec in TASKS.items():
-        if task != DEFAULT_TASK:
-            config = TrainConfig(task=task).resolve(cuda_available=False)
-            assert config.steps * spec.action_repeat == CPU_FRAMES and config.time_limit_s == 0.0
-            assert config.eval_every * spec.action_repeat == 20_000
+        config = TrainConfig(task=task).resolve(cuda_available=False)
+        assert config.steps * spec.action_repeat == CPU_FRAMES and config.eval_every * spec.action_repeat == 20_000
+        assert config.time_limit_s == (2400.0 if task == DEFAULT_TASK else 0.0)
     assert TrainConfig(task="cartpole_swingup").resolve(False).steps == 12_500  # the comparison's budget
     # A suite task outside DCS keeps the table's budget; a flag wins over the task's.
     assert TrainConfig(task="hopper_stand").resolve(False).steps == PRESETS["cpu"]["steps"]

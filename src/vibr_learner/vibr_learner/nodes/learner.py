@@ -190,7 +190,8 @@ def main(args: list[str] | None = None) -> int:
         if summary["random_return"] is not None:
             evals += f" (random policy {summary['random_return']:.1f})"
         ending = ("stopped" if summary["stopped"] else "no simulator left" if summary["no_simulator_left"]
-                  else "time limit" if summary["time_limited"] else "done")
+                  else f"done at the time limit ({config.time_limit_s / 60:.0f} min)" if summary["time_limited"]
+                  else "done")
         lost = [f"{e['name']} at step {e['lost_at_step']}" for e in summary["environments"]
                 if e["lost_at_step"] is not None]
         regained = sum(loss["regained_at_step"] is not None for e in summary["environments"] for loss in e["losses"])

@@ -39,7 +39,7 @@ class TrainConfig:
     YAML_HEADER: ClassVar[str]  # of config/train.yaml, below
 
     preset: str = param("auto", "budget and scale: cpu (the CPU scale: 64 px, 16 filters, 100k frames of a DCS "
-                        "task, 60k and at most 40 minutes of training for finger_spin; docs/results.md), smoke "
+                        "task, at most 40 minutes of training for finger_spin; docs/results.md), smoke "
                         "(that scale, minutes, learns nothing), paper (appendix F), auto (paper on CUDA, cpu "
                         "otherwise)",
                         choices=("auto", "cpu", "smoke", "paper"))

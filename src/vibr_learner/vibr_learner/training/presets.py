@@ -42,10 +42,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # quiet 2-core run (docs/results.md, "Which task learns on a CPU").
 DEFAULT_TASK = "finger_spin"
 CPU_FRAMES = 100_000
-# Frames of a task's cpu budget where they are not CPU_FRAMES: the default task's are what a quiet
-# 2-core CPU trains in well under 45 minutes with its final evaluation (its curve rises on to 100k
-# frames, 1 h on that CPU: the task pilot); time_limit_s ends it sooner on a slower CPU.
-CPU_TASK_FRAMES = {DEFAULT_TASK: 60_000}
+# The default task trains for at most 40 minutes (then ends as if its steps were done: the final
+# evaluation, checkpoint and export), so that train ends within 45 minutes on any 2-core CPU; a
+# quiet one with native bf16 gets about 70k of its 100k frames by then (docs/results.md).
 CPU_TASK_TIME_LIMIT_S = {DEFAULT_TASK: 40 * 60.0}
 
 
@@ -56,7 +55,7 @@ def cpu_task_budget(task: str) -> dict[str, Any]:
     if task not in TASKS:
         return {}
     repeat = TASKS[task].action_repeat
-    return {"steps": CPU_TASK_FRAMES.get(task, CPU_FRAMES) // repeat, "eval_every": 20_000 // repeat,
+    return {"steps": CPU_FRAMES // repeat, "eval_every": 20_000 // repeat,
             "checkpoint_every": 10_000 // repeat, "time_limit_s": CPU_TASK_TIME_LIMIT_S.get(task, 0.0)}
 
 
