@@ -25,7 +25,10 @@ COMMON = ["--image-size", str(IMAGE), "--batch-size", "16", "--updates-per-step"
 
 
 def start_train(processes, ros_env, log: Path, args: list[str]):
-    return processes.executable("vibr_learner", "train", [*COMMON, *args], env=ros_env,
+    """train with the tiny budget; its own simulators run cartpole_swingup (125-step episodes),
+    an attached learner takes the simulators' task."""
+    task = [] if "--task" in args or "--attach" in args else ["--task", "cartpole_swingup"]
+    return processes.executable("vibr_learner", "train", [*COMMON, *task, *args], env=ros_env,
                                 stdout=open(log, "w"), stderr=subprocess.STDOUT)
 
 

@@ -245,7 +245,8 @@ def test_episodes_recorded_as_jpeg_train_with_train_dataset(rig, processes, ros_
     processes.stop(sim)
     run = tmp_path / "run"
     train = processes.executable("vibr_learner", "train", [
-        "--dataset", *map(str, files), "--run-dir", str(run), "--steps", "5", "--initial-steps", "5",
+        "--dataset", *map(str, files), "--task", "cartpole_swingup", "--run-dir", str(run), "--steps", "5",
+        "--initial-steps", "5",
         "--image-size", "48", "--batch-size", "16", "--eval-every", "0", "--final-eval-domains", "--eval-domains", "C0",
         "--eval-episodes", "1", "--checkpoint-every", "0", "--no-progress", "--device", "cpu"], env=ros_env)
     out_text, _ = train.communicate(timeout=240)

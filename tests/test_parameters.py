@@ -137,7 +137,8 @@ def test_an_old_run_directory_resumes_with_its_flat_config_and_checkpoint(tmp_pa
     from vibr_learner.training.loop import Trainer
     from vibr_sim.world import World
 
-    values = dict(steps=40, initial_steps=20, updates_per_step=0.1, batch_size=4, replay_capacity=200, eval_every=0,
+    values = dict(task="cartpole_swingup",
+                  steps=40, initial_steps=20, updates_per_step=0.1, batch_size=4, replay_capacity=200, eval_every=0,
                   eval_episodes=1, checkpoint_every=20, eval_domains=[], final_eval_domains=[],
                   image_size=32, progress=False, device="cpu",
                   seed=3, agent={"algo": "drq", "hidden_dim": 16, "lr": 1e-3},

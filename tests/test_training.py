@@ -30,7 +30,8 @@ def world():
 
 
 def tiny(**overrides) -> TrainConfig:
-    base = dict(steps=160, initial_steps=100, updates_per_step=0.1, batch_size=8, replay_capacity=600,
+    base = dict(task="cartpole_swingup",
+                steps=160, initial_steps=100, updates_per_step=0.1, batch_size=8, replay_capacity=600,
                 eval_every=0, eval_episodes=1, checkpoint_every=60, eval_domains=["C0"], final_eval_domains=[],
                 image_size=IMAGE,
                 progress=False, device="cpu")

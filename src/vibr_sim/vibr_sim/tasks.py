@@ -19,6 +19,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from vibr_interface import DCS_ACTION_REPEATS
+
 
 @dataclass(frozen=True)
 class TaskSettings:
@@ -70,14 +72,14 @@ class TaskSpec:
 
 
 TASKS: dict[str, TaskSpec] = {
-    spec.name: spec
-    for spec in (
-        TaskSpec("cartpole_swingup", "cartpole", "swingup", 8, 0.3, True),
-        TaskSpec("walker_walk", "walker", "walk", 2, 1.0, True),
-        TaskSpec("cheetah_run", "cheetah", "run", 4, 1.0, True),
-        TaskSpec("finger_spin", "finger", "spin", 2, 0.3, True),
-        TaskSpec("reacher_easy", "reacher", "easy", 4, 0.0, False),
-        TaskSpec("ball_in_cup_catch", "ball_in_cup", "catch", 4, 0.3, True),
+    name: TaskSpec(name, domain, task, DCS_ACTION_REPEATS[name], floor_alpha, upper_half)
+    for name, domain, task, floor_alpha, upper_half in (
+        ("cartpole_swingup", "cartpole", "swingup", 0.3, True),
+        ("walker_walk", "walker", "walk", 1.0, True),
+        ("cheetah_run", "cheetah", "run", 1.0, True),
+        ("finger_spin", "finger", "spin", 0.3, True),
+        ("reacher_easy", "reacher", "easy", 0.0, False),
+        ("ball_in_cup_catch", "ball_in_cup", "catch", 0.3, True),
     )
 }
 # The other tasks of a DCS domain take its constants (DCS keeps them per domain).

@@ -23,7 +23,7 @@ from vibr_learner.agent.config import AgentConfig
 from vibr_learner.cpu_threads import native_bf16
 from vibr_learner.training.presets import (CPU_PRESETS, CPU_SCALE, DEFAULT_TASK, PRESET_FIELDS, PRESETS,
                                           cpu_task_budget, preset_values)
-from vibr_sim.tasks import TASKS
+from vibr_interface import DCS_ACTION_REPEATS
 import vibr_params
 from vibr_params import param
 
@@ -156,7 +156,8 @@ this whole file gives them (the paper's values), so delete those lines to keep t
 Presets: """ + "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.items())
                          for name, values in PRESETS.items()) + """.
 The cpu preset's steps, eval_every, checkpoint_every and time_limit_s follow a DCS task:
-""" + "; ".join(f"{task}: " + ", ".join(f"{k}={v}" for k, v in cpu_task_budget(task).items()) for task in TASKS)
+""" + "; ".join(f"{task}: " + ", ".join(f"{k}={v}" for k, v in cpu_task_budget(task).items())
+                for task in DCS_ACTION_REPEATS)
 
 
 def field_kind(name: str) -> type:

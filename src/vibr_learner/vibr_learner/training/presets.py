@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from vibr_sim.tasks import TASKS
+from vibr_interface import DCS_ACTION_REPEATS
 
 PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "replay_capacity",
                  "eval_every", "eval_episodes", "checkpoint_every", "time_limit_s")
@@ -52,9 +52,9 @@ def cpu_task_budget(task: str) -> dict[str, Any]:
     """The cpu preset's budget for a DCS task, in agent steps of its action repeat (cartpole's 100k
     frames are 12 500 steps): evaluations every 20k frames, checkpoints every 10k. Another task
     (a suite or plug-in task) keeps PRESETS["cpu"]."""
-    if task not in TASKS:
+    if task not in DCS_ACTION_REPEATS:
         return {}
-    repeat = TASKS[task].action_repeat
+    repeat = DCS_ACTION_REPEATS[task]
     return {"steps": CPU_FRAMES // repeat, "eval_every": 20_000 // repeat,
             "checkpoint_every": 10_000 // repeat, "time_limit_s": CPU_TASK_TIME_LIMIT_S.get(task, 0.0)}
 
