@@ -32,7 +32,8 @@ from vibr_learner.training.ros_environment import START_TIMEOUT_S, RosEnvironmen
 import vibr_params
 
 # Fields a resumed run may change; the others define the run and come from its config.yaml.
-RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "eval_every", "eval_episodes", "eval_domains",
+RESUMABLE = frozenset({"dataset", "salvage", "threads", "steps", "time_limit_s", "eval_every", "eval_episodes",
+                       "eval_domains", "final_eval_domains",
                        "checkpoint_every", "device", "attach", "sims", "step_timeout_s", "max_failures",
                        "sim_patience_s", "sim_restarts", "progress", "resume", "quality", "agent.critic_grad_clip"})
 
