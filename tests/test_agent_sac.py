@@ -116,6 +116,17 @@ def test_the_critic_step_takes_the_gradient_of_one_backward_through_critic_and_c
         assert p.grad is not None and torch.allclose(p.grad, g, rtol=1e-4, atol=1e-7)
 
 
+def test_the_logged_residual_terms_are_the_two_terms_of_vibrs_critic_loss():
+    """critic_loss = residual_mean + beta * residual_var, for every beta: the beta study reads
+    the two apart from updates.csv."""
+    for beta in (0.0, 3.0):
+        agent = VIBRSAC(OBS, 2, 2, small_config(beta=beta), "cpu")
+        metrics = agent.update(make_batch(8, 2))
+        assert metrics["residual_var"] > 0
+        assert metrics["critic_loss"] == pytest.approx(metrics["residual_mean"] + beta * metrics["residual_var"],
+                                                       rel=1e-5)
+
+
 class WithAuxiliary(VIBRSAC):
     """An agent whose auxiliary loss is half the mean square of the conv features."""
 

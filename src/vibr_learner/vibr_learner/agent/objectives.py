@@ -74,6 +74,15 @@ class CriticTerms:
     features: torch.Tensor
 
 
+def residual_terms(terms: CriticTerms) -> dict[str, torch.Tensor]:
+    """The two terms of VIBR's loss, apart and detached, for the log of any objective: the mean
+    of the K^2 residuals and their population variance, each summed over the Q heads (so vibr's
+    loss is ``residual_mean + beta * residual_var``). The beta study weighs the variance term
+    against the mean along training; erm's and drq's show how large it is unpenalized."""
+    flat = pairwise_residuals(terms.q.detach(), terms.target.detach()).flatten(-2)
+    return {"residual_mean": flat.mean(dim=-1).sum(), "residual_var": flat.var(dim=-1, unbiased=False).sum()}
+
+
 @dataclass(frozen=True)
 class Objective:
     """A critic objective by name: the loss on CriticTerms, given beta and the aux-loss weight;

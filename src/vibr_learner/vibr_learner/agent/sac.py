@@ -32,7 +32,7 @@ from vibr_learner.agent.allocator import keep_freed_memory
 from vibr_learner.agent.augment import random_shift
 from vibr_learner.agent.config import AgentConfig
 from vibr_learner.agent.networks import Actor, Critic, Encoder, adam, sample_action
-from vibr_learner.agent.objectives import CriticTerms, get_objective
+from vibr_learner.agent.objectives import CriticTerms, get_objective, residual_terms
 from vibr_learner.agent.representation import AuxInputs
 
 
@@ -345,7 +345,8 @@ class VIBRSAC:
                                                        foreach=True)
             self.critic_opt.step()
         metrics = {"critic_loss": critic_loss.detach(), "critic_grad_norm": grad_norm,
-                   "q_mean": terms.q.detach().mean(), "target_mean": target.mean()}
+                   "q_mean": terms.q.detach().mean(), "target_mean": target.mean(),
+                   **residual_terms(terms)}
         if self.representation is not None:
             with self._phase("representation"):
                 metrics |= self.representation.step(self, aux)
