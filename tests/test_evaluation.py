@@ -146,6 +146,26 @@ def test_the_gap_bootstrap_is_paired_over_runs():
         ev.gap_estimate(runs, shifted[:3])
 
 
+def test_the_ragged_stratified_bootstrap_keeps_tasks_and_runs_together():
+    """Tasks of unequal runs: the IQM of a rectangular matrix equals rliable's point; each
+    replicate draws runs within each task only (an easy task's runs never stand in for a hard
+    one's); a task of one run adds no spread; a run's columns stay one run."""
+    def pooled(strata):
+        return ev.row_iqm(np.concatenate([s.reshape(len(s), -1) for s in strata], axis=1))
+
+    square = [SCORES[:, [t]] for t in range(2)]
+    assert ev.stratified_estimate(square, pooled, reps=200).point == pytest.approx(SCORES_IQM)
+    easy, hard = np.array([0.9, 0.92, 0.94, 0.96]), np.array([0.1])
+    within = ev.stratified_estimate([easy, hard], pooled, reps=500, seed=1)
+    assert 0.9 <= within.low <= within.high <= 0.96  # trims the hard task's one run in every replicate
+    assert ev.stratified_estimate([hard, hard], pooled, reps=50) == ev.Estimate(0.1, 0.1, 0.1)
+    runs = np.array([[0.2, 0.1], [0.6, 0.3], [0.8, 0.4]])  # C0 and Ci of three runs, Ci half of C0
+    ratio = ev.stratified_estimate([runs], lambda s: ev.row_iqm(s[0][..., 1]) / ev.row_iqm(s[0][..., 0]), reps=300)
+    assert (ratio.low, ratio.high) == pytest.approx((0.5, 0.5))
+    with pytest.raises(ValueError, match="every stratum needs a run"):
+        ev.stratified_estimate([easy, hard[:0]], pooled)
+
+
 def test_table_json_and_plots(tmp_path):
     summary = {algo: ev.curriculum_summary({"C0": SCORES, "C1": SCORES * f}, reps=200)
                for algo, f in (("vibr", 0.9), ("drq", 0.6))}

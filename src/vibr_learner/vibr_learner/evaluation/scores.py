@@ -15,9 +15,10 @@ import math
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
+import scipy.stats
 
 with warnings.catch_warnings():  # arch (rliable's bootstrap) warns about optional numba on import
     warnings.simplefilter("ignore")
@@ -112,6 +113,38 @@ def gap_estimate(reference: np.ndarray, shifted: np.ndarray, reps: int = DEFAULT
     if np.isnan(gaps).all():
         return Estimate(point, math.nan, math.nan)
     low, high = np.nanpercentile(gaps, [tail, 100 - tail])
+    return Estimate(point, float(low), float(high))
+
+
+def row_iqm(values: np.ndarray) -> np.ndarray:
+    """The IQM of each row of ``values [R, N]`` (each row: one bootstrap replicate's scores), as
+    ``iqm`` takes it of all scores at once."""
+    return scipy.stats.trim_mean(np.asarray(values, dtype=np.float64), proportiontocut=0.25, axis=1)
+
+
+def stratified_estimate(strata: Sequence[np.ndarray], statistic: Callable[[list[np.ndarray]], np.ndarray],
+                        reps: int = DEFAULT_REPS, confidence: float = 0.95, seed: int = 0) -> Estimate:
+    """A statistic of runs grouped by task, with its percentile interval from a stratified
+    bootstrap that resamples whole runs within each task; unlike rliable's, the tasks may hold
+    different numbers of runs (four seeds of one task, one of another).
+
+    ``strata[t]`` is ``[runs of task t, ...]``: everything of one run (its domains, the run of
+    another algo paired with it) in one row, so a replicate keeps it together, as
+    ``gap_estimate`` pairs C0 with Ci. ``statistic`` maps the strata with a leading replicate
+    axis (``[R, runs of task t, ...]`` each) to ``R`` values; the point is its value on the
+    strata as they are. A task of one run adds no spread of its own."""
+    if not strata or any(len(s) == 0 for s in strata):
+        raise ValueError(f"every stratum needs a run; got sizes {[len(s) for s in strata]}")
+    rng = np.random.default_rng(seed)
+    arrays = [np.asarray(s, dtype=np.float64) for s in strata]
+    draws = [s[rng.integers(0, len(s), (reps, len(s)))] for s in arrays]  # [R, n_t, ...] per task
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = np.asarray(statistic(draws), dtype=np.float64)
+        point = float(np.asarray(statistic([s[None] for s in arrays]))[0])
+    if np.isnan(values).all():
+        return Estimate(point, math.nan, math.nan)
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.nanpercentile(values, [tail, 100 - tail])
     return Estimate(point, float(low), float(high))
 
 
