@@ -20,6 +20,7 @@ whose results are there is skipped, every started one continues from its last ch
     python -m experiments.paper_grid --scale paper --print-commands > grid.txt   # one line per run
     python -m experiments.paper_grid --scale paper --jobs 8 --device cuda   # on a GPU machine
     python -m experiments.paper_grid --smoke                                # a minutes-long check
+    python -m experiments.paper_grid --algos erm --seeds 0 1 --betas 0.1 1 10 --commit  # the beta study's runs
 
 ``--results-repo`` names the checkout that receives the result files, the section and the
 commits (default: this one): a grid running from a ``git worktree`` pinned at a commit writes
@@ -33,8 +34,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import datetime
 import functools
+import io
 import json
 import os
 import platform
@@ -65,8 +68,10 @@ SECTION = "paper_grid"
 DOMAINS = ("C0", "C1", "C2", "C3", "C4")
 EVAL_SEED = 0  # episode i of the final evaluation has seed i in every domain, for every run
 VIEWS_SEED = 10_000
-RESULT = "result.json"  # a run's committed result; the files beside it: PER_RUN_FILES
+RESULT = "result.json"  # a run's committed result; the files beside it: PER_RUN_FILES, UPDATES
 PER_RUN_FILES = ("eval.csv", "curve.png", "config.yaml")
+UPDATES = "updates.csv"  # the agent's losses along training (the beta study's variance term), thinned:
+UPDATE_ROWS = 500  # at most this many rows committed, each the mean of consecutive logged rows
 
 # The paper's table of appendix F, as train parameters (dotted: agent.lr is agent: {lr: ...} of
 # the config file; beta -1: the task's value from the table). The agent's equal train's defaults.
@@ -106,14 +111,39 @@ class Run:
     algo: str
     seed: int
     path: Path
+    beta: float | None = None  # vibr at this beta (--betas); None: the task's beta of table F
 
     @property
     def name(self) -> str:
-        return f"{self.task}/{self.algo}-seed{self.seed}"
+        return f"{self.task}/{self.key}"
 
     @property
     def key(self) -> str:
-        return f"{self.algo}-seed{self.seed}"
+        return run_key(self.algo, self.seed, self.beta)
+
+    @property
+    def values(self) -> dict[str, object]:
+        """The ``train`` parameters the run sets itself (beside its task's, ``train_values``)."""
+        return {"agent.algo": self.algo, "seed": self.seed, **({} if self.beta is None else {"agent.beta": self.beta})}
+
+
+def run_key(algo: str, seed: int, beta: float | None = None) -> str:
+    """``vibr-seed0``; a beta variant ``vibr-beta0.1-seed0``, so it never takes a plain run's place."""
+    return f"{algo}{'' if beta is None else f'-beta{beta:g}'}-seed{seed}"
+
+
+def task_beta(task: str) -> float:
+    """The task's beta of table F (what a plain vibr run trains with)."""
+    from vibr_learner.agent.config import AgentConfig
+
+    return AgentConfig().for_task(task).beta
+
+
+def variant_beta(result: dict[str, Any]) -> float | None:
+    """The beta of a recorded beta variant (``--betas``); None for every other run, whose
+    ``agent.beta`` is the scale's -1 (the task's)."""
+    beta = float(result["settings"]["train"].get("agent.beta", -1.0))
+    return beta if beta >= 0 else None
 
 
 @functools.cache
@@ -195,8 +225,16 @@ def commit_of(repo: Path) -> str:
 
 
 def grid(args: argparse.Namespace) -> list[Run]:
-    return [Run(task, algo, seed, args.runs / task_label(task) / f"{algo}-seed{seed}")
-            for task in args.tasks for seed in args.seeds for algo in args.algos]
+    """Every run: each task, seed and algo, then vibr at each of ``--betas``; the task's own beta
+    is the plain vibr run (the same training), so nothing is trained twice."""
+    runs = []
+    for task in args.tasks:
+        for seed in args.seeds:
+            variants = [(algo, None) for algo in args.algos]
+            variants += [("vibr", None if beta == task_beta(task) else beta) for beta in args.betas]
+            runs += [Run(task, algo, seed, args.runs / task_label(task) / run_key(algo, seed, beta), beta)
+                     for algo, beta in dict.fromkeys(variants)]
+    return runs
 
 
 def results_dir(args: argparse.Namespace, task: str) -> Path:
@@ -233,7 +271,7 @@ UNRECORDED = frozenset({"threads", "device", "progress", "step_timeout_s", "fina
 
 def run_settings(args: argparse.Namespace, run: Run) -> dict[str, Any]:
     """The train parameters that make the run what it is (its result records them)."""
-    values = {**train_values(args, run.task), "agent.algo": run.algo, "seed": run.seed}
+    values = {**train_values(args, run.task), **run.values}
     return {k: v for k, v in values.items() if k not in UNRECORDED}
 
 
@@ -268,7 +306,7 @@ def train_command(run: Run, values: dict[str, object]) -> list[str]:
         shutil.rmtree(run.path)  # started but never checkpointed: nothing to keep
     config = run.path.parent / f"{run.path.name}.yaml"
     config.parent.mkdir(parents=True, exist_ok=True)
-    config.write_text(yaml.safe_dump(nest({**values, "agent.algo": run.algo, "seed": run.seed}), sort_keys=False))
+    config.write_text(yaml.safe_dump(nest({**values, **run.values}), sort_keys=False))
     return [str(TRAIN), "--config", str(config), "--run-dir", str(run.path)]
 
 
@@ -337,6 +375,9 @@ def record(args: argparse.Namespace, run: Run, domain_id: int) -> list[Path]:
         shutil.copyfile(run.path / name, target.parent / f".{name}.tmp")
         os.replace(target.parent / f".{name}.tmp", target.parent / name)
         files.append(target.parent / name)
+    if (run.path / UPDATES).exists():
+        write_text_atomic(target.parent / UPDATES, thin_updates((run.path / UPDATES).read_text(encoding="utf-8")))
+        files.append(target.parent / UPDATES)
     summary = json.loads((run.path / "summary.json").read_text(encoding="utf-8"))
     result = {
         "task": run.task, "algo": run.algo, "seed": run.seed, "scale": args.scale,
@@ -352,6 +393,24 @@ def record(args: argparse.Namespace, run: Run, domain_id: int) -> list[Path]:
     }
     write_text_atomic(target, json.dumps(result, indent=1))
     return [target, *files]
+
+
+def thin_updates(text: str, rows: int = UPDATE_ROWS) -> str:
+    """``updates.csv`` in at most ``rows`` rows, each the mean of consecutive rows (its step the
+    last one's): small enough to commit for a 500k-update run, and what a plot along training
+    shows at any budget."""
+    lines = list(csv.reader(io.StringIO(text)))
+    header, body = lines[0], [r for r in lines[1:] if len(r) == len(lines[0])]
+    size = -(-len(body) // rows) if body else 1
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(header)
+    for start in range(0, len(body), size):
+        group = body[start:start + size]
+        cells = [[float(r[i]) for r in group if r[i] != ""] for i in range(len(header))]  # "": not logged then
+        writer.writerow([group[-1][i] if name == "step" else f"{statistics.fmean(cells[i]):.6g}" if cells[i] else ""
+                         for i, name in enumerate(header)])
+    return out.getvalue()
 
 
 def commit(repo: Path, paths: list[Path], message: str) -> None:
@@ -379,15 +438,27 @@ def commit(repo: Path, paths: list[Path], message: str) -> None:
 
 
 # --- the results section, from the recorded files alone -------------------------------------
+def read_results(args: argparse.Namespace, task: str) -> list[dict[str, Any]]:
+    """Every recorded result of ``task`` at this scale, beta variants too, each with its ``dir``."""
+    return [{**json.loads(path.read_text(encoding="utf-8")), "dir": path.parent}
+            for path in sorted((results_dir(args, task) / "runs").glob(f"*/{RESULT}"))]
+
+
 def load_results(args: argparse.Namespace, task: str) -> list[dict[str, Any]]:
-    """Every recorded run of ``task`` at this scale, the grid's algos first: a grid of further
-    algos (``--algos fm curl``) adds to the section instead of replacing the comparison."""
+    """Every recorded run of ``task``'s comparison at this scale (beta variants are the beta
+    study's), the grid's algos first: a grid of further algos (``--algos fm curl``) adds to the
+    section instead of replacing the comparison."""
     from vibr_learner.agent.objectives import OBJECTIVES
 
-    results = [{**json.loads(path.read_text(encoding="utf-8")), "dir": path.parent}
-               for path in sorted((results_dir(args, task) / "runs").glob(f"*/{RESULT}"))]
+    results = [r for r in read_results(args, task) if variant_beta(r) is None]
     order = {algo: i for i, algo in enumerate(dict.fromkeys([*args.algos, *OBJECTIVES]))}
     return sorted(results, key=lambda r: (order.get(r["algo"], len(order)), r["algo"], r["seed"]))
+
+
+def recorded_tasks(args: argparse.Namespace) -> list[str]:
+    """The tasks with a recorded run at this scale, as their results name them."""
+    root = args.results_repo / "docs" / "results" / SECTION / args.scale
+    return sorted({json.loads(p.read_text(encoding="utf-8"))["task"] for p in root.glob(f"*/runs/*/{RESULT}")})
 
 
 def report(args: argparse.Namespace, task: str) -> list[Path]:
@@ -577,6 +648,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tasks", nargs="+", default=["cartpole_swingup"])
     parser.add_argument("--algos", nargs="+", default=["vibr", "erm", "drq"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
+    parser.add_argument("--betas", nargs="+", type=positive_beta, default=[],
+                        help="also vibr at each of these betas, runs of their own (vibr-beta0.1-seed0); the "
+                             "task's own beta of table F is the plain vibr run. The beta study reads them")
     parser.add_argument("--frames", type=int, default=100_000, help="env steps (frames) per run; the paper: 500000")
     parser.add_argument("--eval-frames", type=int, default=0,
                         help="frames between in-training evaluations (0: 10k at the paper scale, 20k at cpu)")
@@ -603,6 +677,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a tiny budget (2 seeds) into runs/experiments/paper_grid/SCALE-smoke, results and "
                              "section there too (docs untouched)")
     return parser
+
+
+def positive_beta(text: str) -> float:
+    beta = float(text)
+    if not beta > 0:
+        raise argparse.ArgumentTypeError(f"beta {text}: must be positive (beta 0 is erm: --algos erm)")
+    return beta
 
 
 def yield_to_other_sessions() -> None:
@@ -652,8 +733,9 @@ def main(argv: list[str] | None = None) -> int:
             files = record(args, run, domain_id)
             c0 = statistics.fmean(json.loads(files[0].read_text())["evaluation"]["returns"]["C0"])
             print(f"[{run.name}] recorded: final C0 return {c0:.1f} -> {files[0].parent}", flush=True)
-            with _REPORT:  # the section follows every recorded run, not only the grid's end
-                files += report(args, run.task)
+            if run.beta is None:  # a beta variant is in the beta study, not in the task's section
+                with _REPORT:  # the section follows every recorded run, not only the grid's end
+                    files += report(args, run.task)
             if args.commit:
                 commit(args.results_repo, files, f"results: {run.task} {run.key} at the {args.scale} scale\n\n"
                        f"Final C0 return {c0:.1f} over {args.final_episodes} episodes; recorded by "

@@ -212,6 +212,51 @@ def test_a_grid_of_further_algos_adds_to_the_section_and_keeps_the_comparison(tm
     assert "Incomplete" not in section and "other `--algos` and `--seeds`: fm seed 0." in section
 
 
+def test_a_beta_variant_is_a_run_of_its_own_and_the_tasks_beta_is_the_plain_vibr_run(tmp_path, capsys):
+    """--betas: vibr at each beta under a key of its own, its beta in its train values and its
+    recorded settings; cartpole's own beta 1 is the plain vibr run, which stays recorded as it was."""
+    grid = ["--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path), "--seeds", "0", "--algos", "erm",
+            "--betas", "0.1", "1", "10"]
+    args = _args(*grid)
+    runs = paper_grid.grid(args)
+    assert [r.key for r in runs] == ["erm-seed0", "vibr-beta0.1-seed0", "vibr-seed0", "vibr-beta10-seed0"]
+    erm, low, plain, high = runs
+    assert [paper_grid.run_settings(args, r)["agent.beta"] for r in runs] == [-1.0, 0.1, -1.0, 10.0]
+    assert low.path == tmp_path / "runs" / "cartpole_swingup" / "vibr-beta0.1-seed0"
+    assert paper_grid.main([*grid, "--print-commands"]) == 0
+    configs = {}
+    for line in capsys.readouterr().out.strip().splitlines():
+        words = shlex.split(line)
+        config = parse_args(["--config", words[words.index("--config") + 1]])
+        configs[Path(words[words.index("--run-dir") + 1]).name] = config.agent
+    assert {k: (a.algo, a.beta) for k, a in configs.items()} == {
+        "erm-seed0": ("erm", -1.0), "vibr-beta0.1-seed0": ("vibr", 0.1), "vibr-seed0": ("vibr", -1.0),
+        "vibr-beta10-seed0": ("vibr", 10.0)}
+    write_result(args, plain, {"C0": [700.0]})
+    write_result(args, low, {"C0": [600.0]})
+    assert paper_grid.recorded(args, plain) and paper_grid.recorded(args, low)
+    assert not paper_grid.recorded(args, high)
+    assert [r["dir"].name for r in paper_grid.load_results(args, "cartpole_swingup")] == ["vibr-seed0"]
+    assert [paper_grid.variant_beta(r) for r in paper_grid.read_results(args, "cartpole_swingup")] == [0.1, None]
+    moved = paper_grid.result_path(args, high)  # vibr at beta 0.1 where beta 10 belongs: never taken for it
+    moved.parent.mkdir(parents=True)
+    moved.write_text(paper_grid.result_path(args, low).read_text())
+    with pytest.raises(SystemExit, match=r"other settings \(agent.beta\)"):
+        paper_grid.recorded(args, high)
+    with pytest.raises(SystemExit):
+        _args("--betas", "0")  # erm's
+
+
+def test_updates_are_thinned_to_window_means_with_the_last_step():
+    rows = "".join(f"{25 * (i + 1)},{i},{'' if i == 4 else 2 * i}\n" for i in range(1200))
+    text = paper_grid.thin_updates("step,critic_loss,residual_var\n" + rows + "30025,1", rows=500)
+    lines = text.strip().splitlines()
+    assert lines[0] == "step,critic_loss,residual_var" and len(lines) == 1 + 400  # 3 rows each
+    assert lines[1] == "75,1,2" and lines[2] == "150,4,8"  # (6 + 10) / 2: the empty cell is not a zero
+    assert lines[-1] == "30000,1198,2396"  # the cut last row is left out
+    assert paper_grid.thin_updates("step,x\n25,1\n") == "step,x\n25,1\n"
+
+
 def test_commit_commits_exactly_the_files_it_is_given(tmp_path):
     def git(*words: str) -> str:
         return subprocess.run(["git", "-C", str(tmp_path), *words], check=True, capture_output=True,
