@@ -24,6 +24,7 @@ from experiments import paper_grid
 from experiments.paper_grid import DOMAINS
 from experiments.results_doc import REPO, update_section
 from vibr_learner.evaluation import scores as ev
+from vibr_learner.evaluation.scores import format_estimate as fmt
 from vibr_learner.training.run_dir import write_text_atomic
 
 SECTION = "across_tasks"
@@ -106,10 +107,6 @@ def compare(scores: Scores, algo: str, tasks: Sequence[str], reps: int) -> dict:
             "difference": {"C0 IQM": ev.stratified_estimate(strata, difference(iqm_of(COLUMNS["C0"])), reps),
                            "C1-C4 IQM": ev.stratified_estimate(strata, difference(iqm_of(agg)), reps),
                            "C1-C4 gap": ev.stratified_estimate(strata, difference(gap_of(agg)), reps)}}
-
-
-def fmt(e: ev.Estimate, sign: str = "") -> str:
-    return "n/a" if np.isnan(e.point) else f"{e.point:{sign}.3f} [{e.low:{sign}.3f}, {e.high:{sign}.3f}]"
 
 
 def seeds_text(seeds: Sequence[int]) -> str:

@@ -198,8 +198,9 @@ def summary_to_dict(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]])
             for algo, s in summary.items()}
 
 
-def _fmt(e: Estimate) -> str:
-    return "n/a" if math.isnan(e.point) else f"{e.point:.3f} [{e.low:.3f}, {e.high:.3f}]"
+def format_estimate(e: Estimate, sign: str = "") -> str:
+    """``point [low, high]`` to three decimals (``sign="+"``: signed, for differences)."""
+    return "n/a" if math.isnan(e.point) else f"{e.point:{sign}.3f} [{e.low:{sign}.3f}, {e.high:{sign}.3f}]"
 
 
 def separation(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]], algo: str, metric: str,
@@ -218,7 +219,8 @@ def separation(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]], algo
             verdict = "higher than"
         else:
             verdict = "not separated from (overlapping intervals)"
-        parts.append(f"{algo}'s {metric} on {domain} ({_fmt(mine)}) is {verdict} {other}'s ({_fmt(theirs)})")
+        parts.append(f"{algo}'s {metric} on {domain} ({format_estimate(mine)}) is {verdict} {other}'s "
+                     f"({format_estimate(theirs)})")
     return "; ".join(parts) + "." if parts else ""
 
 
@@ -231,7 +233,7 @@ def summary_markdown(summary: Mapping[str, Mapping[str, Mapping[str, Estimate]]]
         lines += [f"**{title}** (95% stratified bootstrap intervals)", "",
                   "| algo | " + " | ".join(domains) + " |", "|---" * (len(domains) + 1) + "|"]
         for algo, s in summary.items():
-            cells = [_fmt(s[metric][d]) if d in s[metric] else "" for d in domains]
+            cells = [format_estimate(s[metric][d]) if d in s[metric] else "" for d in domains]
             lines.append(f"| {algo} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
