@@ -19,8 +19,9 @@ def grid_args(repo: Path, *argv: str):
     return args
 
 
-def record(repo: Path, task: str, algo: str, seed: int, c0: float, shifted: float, beta: str | None = None) -> None:
-    """A run's result.json as the grid records it: C0 at ``c0``, C1-C4 at ``shifted`` (normalized)."""
+def record(repo: Path, task: str, algo: str, seed: int, c0: float, shifted: float, beta: str | None = None) -> Path:
+    """A run's result.json as the grid records it: C0 at ``c0``, C1-C4 at ``shifted`` (normalized);
+    returns its folder."""
     args = grid_args(repo, "--tasks", task, "--seeds", str(seed), "--algos", algo, *(["--betas", beta] if beta else []))
     (run,) = [r for r in paper_grid.grid(args) if (r.beta is None) == (beta is None)]
     path = paper_grid.result_path(args, run)
@@ -29,6 +30,7 @@ def record(repo: Path, task: str, algo: str, seed: int, c0: float, shifted: floa
     path.write_text(json.dumps({"task": task, "algo": algo, "seed": seed, "scale": "cpu",
                                 "settings": {"train": paper_grid.run_settings(args, run)},
                                 "evaluation": {"returns": returns}}))
+    return path.parent
 
 
 def vibr(task: str, seed: int) -> tuple[float, float]:
