@@ -85,9 +85,10 @@ def test_the_policy_node_drives_the_simulator_with_the_shipped_policy_over_dds(p
         episode = start_driven_episode(client, actions, seed=EVAL_SEED_BASE, domains=["C0"], split="eval")
         wait_for(lambda: any(i.episode_index == episode and i.last for i in list(infos)), 240,
                  "the policy node to drive a whole episode")
-        steps = [i for i in list(infos) if i.episode_index == episode]
-        assert [i.step_index for i in steps] == list(range(len(steps))) and len(steps) == 1000 // 2 + 1
-        achieved = sum(i.reward for i in steps)
+        # A step the simulator publishes again (its waiting step, for a new subscriber) counts once.
+        steps = {i.step_index: i for i in list(infos) if i.episode_index == episode}
+        assert sorted(steps) == list(range(1000 // 2 + 1))  # finger_spin: 1000 control steps, action repeat 2
+        achieved = sum(i.reward for i in steps.values())
     except (AssertionError, TimeoutError) as failure:
         logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
                 for name, proc in (("sim", sim), ("policy", policy))}

@@ -1,0 +1,64 @@
+preset: cpu
+task: finger_spin
+observers:
+- C0
+- C2
+cameras:
+- '0'
+split: train
+agent:
+  algo: vibr
+  beta: -1.0
+  fm_weight: 1.0
+  gamma: 0.99
+  lr: 0.001
+  tau: 0.01
+  target_encoder: false
+  init_temperature: 0.1
+  hidden_dim: 512
+  feature_dim: 50
+  num_filters: 16
+  log_std_min: -10.0
+  log_std_max: 2.0
+  aug_pad: 4
+  aug_copies: 1
+  critic_grad_clip: 0.0
+  precision: bf16
+  channels_last: true
+n_step: 3
+threads: 0
+steps: 50000
+initial_steps: 1000
+updates_per_step: 1.0
+batch_size: 64
+replay_capacity: 100000
+eval_every: 10000
+eval_episodes: 5
+checkpoint_every: 5000
+time_limit_s: 2400.0
+eval_domains:
+- C0
+- C2
+final_eval_domains:
+- C0
+- C1
+- C2
+- C3
+- C4
+frame_stack: 3
+image_size: 64
+seed: 0
+device: auto
+run_dir: ''
+resume: ''
+attach: []
+sims: 1
+sim_mode: lockstep
+quality: fast
+step_timeout_s: 5.0
+max_failures: 5
+sim_patience_s: 300.0
+sim_restarts: 3
+dataset: []
+salvage: false
+progress: true
