@@ -437,6 +437,13 @@ def test_bad_start_up_parameters_end_the_node_with_one_clear_line(params, messag
     assert message in proc.stdout.read()
 
 
+def with_logs(failure: BaseException, processes, procs: dict, extra: str = "") -> AssertionError:
+    """The failure with the last lines of each process's log (stopped first), and ``extra``."""
+    logs = "".join(f"\n--- {name} log ---\n{(processes.stop(proc), proc.stdout.read())[1][-3000:]}"
+                   for name, proc in procs.items())
+    return AssertionError(f"{failure}{logs}{extra}")
+
+
 def start_driven_episode(client, actions: list[ActionCommand], attempts: int = 3, seed: int = 3, **reset) -> int:
     """Resets the sim (``seed``, the ``reset`` of SimClient.reset) until the policy node answers the
     new episode's first step; returns the episode. The graph can show the node's subscriptions a
@@ -514,10 +521,8 @@ def test_closed_loop_the_policy_node_alone_drives_the_simulator(views, tmp_path,
             verified.append(k)
         assert len(verified) >= 5, f"only steps {verified} could be checked (the client received {sorted(received)})"
     except (AssertionError, TimeoutError) as failure:
-        logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
-                for name, proc in (("sim", sim), ("policy", policy))}
-        raise AssertionError(f"{failure}\n--- sim log ---\n{logs['sim']}\n--- policy log ---\n{logs['policy']}"
-                             f"\n--- actions ---\n{[(a.episode_index, a.step_index) for a in actions]}") from failure
+        raise with_logs(failure, processes, {"sim": sim, "policy": policy},
+                        f"\n--- actions ---\n{[(a.episode_index, a.step_index) for a in actions]}") from failure
     finally:
         client.close()
 
@@ -546,10 +551,7 @@ def test_a_policy_node_started_after_a_waiting_lockstep_simulator_moves_it(tmp_p
                  "the policy node's subscriptions")
         wait_for(lambda: client.last_step_index(0) >= 3, 5, "the episode to advance past step 3")
     except AssertionError as failure:
-        logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
-                for name, proc in (("sim", sim), ("policy", locals().get("policy", sim)))}
-        raise AssertionError(f"{failure}\n--- sim log ---\n{logs['sim']}\n--- policy log ---\n{logs['policy']}") \
-            from failure
+        raise with_logs(failure, processes, {"sim": sim, "policy": locals().get("policy", sim)}) from failure
     finally:
         client.close()
 

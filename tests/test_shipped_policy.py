@@ -18,7 +18,7 @@ from vibr_learner.training.presets import DEFAULT_TASK
 
 from vibr_msgs.msg import ActionCommand, StepInfo
 
-from tests.test_nodes_policy import start_driven_episode, start_policy_node
+from tests.test_nodes_policy import start_driven_episode, start_policy_node, with_logs
 from tests.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
@@ -90,10 +90,7 @@ def test_the_policy_node_drives_the_simulator_with_the_shipped_policy_over_dds(p
         assert sorted(steps) == list(range(1000 // 2 + 1))  # finger_spin: 1000 control steps, action repeat 2
         achieved = sum(i.reward for i in steps.values())
     except (AssertionError, TimeoutError) as failure:
-        logs = {name: (processes.stop(proc), proc.stdout.read())[1][-3000:]
-                for name, proc in (("sim", sim), ("policy", policy))}
-        raise AssertionError(f"{failure}\n--- sim log ---\n{logs['sim']}\n--- policy log ---\n"
-                             f"{logs['policy']}") from failure
+        raise with_logs(failure, processes, {"sim": sim, "policy": policy}) from failure
     finally:
         client.close()
     logged = logged_final_returns("C0")[0]
