@@ -100,6 +100,12 @@ def test_a_run_killed_with_kill_9_resumes_to_the_state_of_an_uninterrupted_run(p
     assert "resumed from step 125 (2 updates" in out and "done: 140 steps" in out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["resumed_from"] == 125 and summary["steps"] == 140 and not summary["stopped"]
+    # The last line: minutes and the final evaluation (no random return: no random episode ended
+    # within the 100 random steps).
+    last = out.strip().splitlines()[-1]
+    assert summary["random_return"] is None and "random policy" not in last, last
+    assert f"updates in {summary['wall_s'] / 60:.1f} min" in last and \
+        f"final eval return C0 {summary['eval']['C0']:.1f}, " in last, last
     for name in ("policy.pt", "curve.png", "eval.csv", "updates.csv", "config.yaml"):
         assert (run / name).stat().st_size > 0
     assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]  # no temp file left

@@ -57,9 +57,14 @@ def test_the_shipped_policy_is_the_default_runs_and_says_what_it_was_trained_for
         assert (meta["action_low"], meta["action_high"]) == (list(world.action_low), list(world.action_high))
     finally:
         world.close()
-    # What its final evaluation scored is what the repository says it scores.
+    # What its final evaluation scored is what the repository says it scores, and train's last
+    # line said: the minutes, the curriculum and the random policy's return.
     assert set(summary["eval"]) == {"C0", "C1", "C2", "C3", "C4"}
     assert summary["eval"]["C0"] == pytest.approx(np.mean(logged_final_returns("C0")))
+    last = (SHIPPED / "train_last_line.txt").read_text().strip()
+    curriculum = ", ".join(f"{d} {v:.1f}" for d, v in summary["eval"].items())
+    assert f"in {summary['wall_s'] / 60:.1f} min" in last and \
+        f"final eval return {curriculum} (random policy {summary['random_return']:.1f})" in last, last
 
 
 def test_the_policy_node_drives_the_simulator_with_the_shipped_policy_over_dds(processes, ros_env):
