@@ -119,16 +119,15 @@ def topic_type(relative: str) -> str:
 
 
 # --- task names -----------------------------------------------------------------------------
-# A task is named as the simulator takes it (``vibr_sim.tasks``): a DCS or dm_control suite task
-# (``walker_walk``), or a plug-in entry point ``package.module:factory`` / ``path/file.py:factory``.
-# The learner only passes names on (its config, run directory, exported policy, reset response).
 # The paper's action repeat of each DCS task (appendix F: 8 for cartpole, 2 for walker and finger,
 # 4 otherwise): the simulator steps with it (vibr_sim.tasks), and train's budget counts a task's
 # frames in it without importing the simulator (an attached learner never does).
 DCS_ACTION_REPEATS: dict[str, int] = {"cartpole_swingup": 8, "walker_walk": 2, "cheetah_run": 4, "finger_spin": 2,
                                       "reacher_easy": 4, "ball_in_cup_catch": 4}
 
-
+# A task is named as the simulator takes it (``vibr_sim.tasks``): a DCS or dm_control suite task
+# (``walker_walk``), or a plug-in entry point ``package.module:factory`` / ``path/file.py:factory``.
+# The learner only passes names on (its config, run directory, exported policy, reset response).
 def canonical_task(name: str) -> str:
     """``name`` as it is passed on and stored: a plug-in's ``.py`` file path made absolute (a run
     evaluated or resumed from another directory finds it), anything else as given."""

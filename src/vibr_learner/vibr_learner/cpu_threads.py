@@ -24,6 +24,7 @@ from __future__ import annotations
 import collections
 import math
 import os
+import platform
 import statistics
 import sys
 import time
@@ -63,8 +64,6 @@ def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
     """The CPU as results name their machine: model name, family and model (which tell apart the
     CPUs one cloud model name covers: Zen 3, Zen 4, Zen 5), its native bf16 and the cores, e.g.
     "AMD EPYC (family 26, model 2, bf16), 2 cores"; elsewhere the machine type."""
-    import platform
-
     try:
         fields: dict[str, str] = {}
         for line in cpuinfo.read_text().splitlines():

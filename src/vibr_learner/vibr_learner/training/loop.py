@@ -219,7 +219,7 @@ class Trainer:
                     self._log_episode(stream, EpisodeResult(stream.return_, stream.length, completed=False))
             self.feed.flush()
             self._flush_updates()
-            if not (self._stop or self._no_simulator) and self._final_eval_owed():
+            if not (self._stop or self._no_simulator):
                 self.final_evaluation()
             if not self.run.checkpoint_path(self.state.step).exists():
                 self.checkpoint()
@@ -485,20 +485,22 @@ class Trainer:
     def _final_domains(self) -> list[str]:
         return list(self.config.final_eval_domains or self.config.eval_domains)
 
-    def _final_eval_owed(self) -> list[str]:
-        """The final evaluation's domains not yet evaluated at this step (a resumed finished run
-        owes none)."""
-        done = {row["domain"] for row in self.run.eval_log.rows() if int(row["step"]) == self.state.step}
-        return [domain for domain in self._final_domains() if domain not in done]
-
-    def final_evaluation(self) -> dict[str, float]:
-        """The curriculum at the end of training: the owed domains, then the means of every final
-        domain at this step (from the log, so an evaluation cut by a resume counts once)."""
-        self.evaluate(self._final_eval_owed())
+    def _final_returns(self) -> dict[str, list[float]]:
+        """The returns logged at this step in each final domain."""
         returns: dict[str, list[float]] = {}
         for row in self.run.eval_log.rows():
             if int(row["step"]) == self.state.step and row["domain"] in self._final_domains():
                 returns.setdefault(row["domain"], []).append(float(row["return"]))
+        return returns
+
+    def final_evaluation(self) -> dict[str, float]:
+        """The curriculum at the end of training: the final domains not yet evaluated at this step
+        (a resumed finished run owes none), then the means of every final domain at this step
+        (from the log, so an evaluation cut by a resume counts once)."""
+        owed = [d for d in self._final_domains() if d not in self._final_returns()]
+        if owed:
+            self.evaluate(owed)
+        returns = self._final_returns()
         if returns:
             self.last_eval = {d: float(np.mean(returns[d])) for d in self._final_domains() if d in returns}
         return self.last_eval

@@ -19,7 +19,7 @@ PRESET_FIELDS = ("steps", "initial_steps", "updates_per_step", "batch_size", "re
 CPU_SCALE: dict[str, Any] = {"image_size": 64, "agent.num_filters": 16, "agent.lr": 1e-3, "agent.tau": 0.01,
                              "n_step": 3}
 # cpu: 100k frames of the task (DrQ's budget, and the task pilot's), at that scale; its budget per
-# DCS task is CPU_TASK_BUDGETS (below), the one of the table for any other task.
+# DCS task is cpu_task_budget's (below), the table's for any other task.
 # smoke: the same scale, a budget of minutes that runs the whole pipeline and learns nothing.
 # paper: appendix F (25k random steps, then 500k updates at one update per step, batch 128,
 # 100k replay, evaluation every 50k steps); the scale is the defaults, the paper's.
@@ -44,7 +44,7 @@ DEFAULT_TASK = "finger_spin"
 CPU_FRAMES = 100_000
 # The default task trains for at most 40 minutes (then ends as if its steps were done: the final
 # evaluation, checkpoint and export), so that train ends within 45 minutes on any 2-core CPU; a
-# quiet one with native bf16 gets about 70k of its 100k frames by then (docs/results.md).
+# quiet Zen 5 with native bf16 got 47k of its 100k frames by then (docs/results.md, "The default train").
 CPU_TASK_TIME_LIMIT_S = {DEFAULT_TASK: 40 * 60.0}
 
 
