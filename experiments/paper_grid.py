@@ -36,6 +36,7 @@ import argparse
 import contextlib
 import csv
 import datetime
+import fcntl
 import functools
 import io
 import json
@@ -58,6 +59,7 @@ from tqdm import tqdm
 
 from experiments.results_doc import REPO, update_section
 from vibr_interface import task_label
+from vibr_interface.dds import claimed_domain
 from vibr_learner.cpu_threads import cpu_model, usable_cpus
 from vibr_learner.training.presets import PRESETS
 from vibr_params import nest
@@ -330,7 +332,22 @@ def train(run: Run, values: dict[str, object], domain_id: int, log: Path | None)
 
 
 _RENDER = threading.Lock()  # the view disagreement renders in this process: one world at a time
-_REPORT = threading.Lock()  # one rebuild of a task's section at a time
+_REPORT = threading.Lock()
+
+
+@contextlib.contextmanager
+def results_lock(repo: Path):
+    """One rebuild and commit of ``repo``'s results at a time, across this grid's jobs and other
+    grid processes writing to the same checkout (each rewrites its task's part of the same
+    docs/results.md)."""
+    lock = Path(subprocess.run(["git", "-C", str(repo), "rev-parse", "--absolute-git-dir"],
+                               capture_output=True, text=True).stdout.strip() or repo) / "paper_grid.lock"
+    with _REPORT, open(lock, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def evaluate_run(args: argparse.Namespace, run: Run, domain_id: int) -> dict[str, Any]:
@@ -715,38 +732,41 @@ def main(argv: list[str] | None = None) -> int:
         return print_commands(args)
     if args.report:
         for task in args.tasks:
-            written = report(args, task)
-            if args.commit and written:
-                commit(args.results_repo, written, f"results: {task} at the {args.scale} scale, the section rebuilt")
+            with results_lock(args.results_repo):
+                written = report(args, task)
+                if args.commit and written:
+                    commit(args.results_repo, written,
+                           f"results: {task} at the {args.scale} scale, the section rebuilt")
         return 0
     runs = grid(args)
     stopped = threading.Event()  # a run stopped or failed: the queued ones must not start
     bar = tqdm(total=len(runs), desc="grid", unit="run")
     bar.update(sum(recorded(args, r) for r in runs))
 
-    def one(run: Run, domain_id: int) -> None:
+    def one(run: Run) -> None:
         if stopped.is_set() or recorded(args, run):
             return
         try:
             log = None if args.jobs == 1 else args.runs / f"{task_label(run.task)}-{run.algo}-seed{run.seed}.log"
-            train(run, train_values(args, run.task), domain_id, log)
-            files = record(args, run, domain_id)
+            with claimed_domain() as domain_id:  # free of this grid's other jobs and of other grids
+                train(run, train_values(args, run.task), domain_id, log)
+                files = record(args, run, domain_id)
             c0 = statistics.fmean(json.loads(files[0].read_text())["evaluation"]["returns"]["C0"])
             print(f"[{run.name}] recorded: final C0 return {c0:.1f} -> {files[0].parent}", flush=True)
-            if run.beta is None:  # a beta variant is in the beta study, not in the task's section
-                with _REPORT:  # the section follows every recorded run, not only the grid's end
+            with results_lock(args.results_repo):  # the section follows every recorded run
+                if run.beta is None:  # a beta variant is in the beta study, not in the task's section
                     files += report(args, run.task)
-            if args.commit:
-                commit(args.results_repo, files, f"results: {run.task} {run.key} at the {args.scale} scale\n\n"
-                       f"Final C0 return {c0:.1f} over {args.final_episodes} episodes; recorded by "
-                       f"experiments/paper_grid.py at {commit_of(REPO)}; the section rebuilt.")
+                if args.commit:
+                    commit(args.results_repo, files, f"results: {run.task} {run.key} at the {args.scale} scale\n\n"
+                           f"Final C0 return {c0:.1f} over {args.final_episodes} episodes; recorded by "
+                           f"experiments/paper_grid.py at {commit_of(REPO)}; the section rebuilt.")
             bar.update(1)
         except BaseException:
             stopped.set()
             raise
 
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own train process
-        jobs = [pool.submit(one, run, 101 + i % 100) for i, run in enumerate(runs)]
+        jobs = [pool.submit(one, run) for run in runs]
         for job in jobs:
             job.result()
     bar.close()  # each recorded run rebuilt its task's section; --report rebuilds one by hand

@@ -8,7 +8,8 @@ import random
 import rclpy  # noqa: F401 - a missing rclpy fails the DDS tier loudly, never skips it
 
 from tests.waiting import wait_for
-from vibr_interface.dds import domain_in_use, free_domain_id
+from vibr_interface import dds
+from vibr_interface.dds import claimed_domain, domain_in_use, free_domain_id
 
 
 def test_a_domain_a_participant_holds_is_in_use_and_passed_over(ros_env):
@@ -33,3 +34,13 @@ def _first_choice(seed: int) -> int:
     candidates = list(range(101, 201))
     random.Random(seed).shuffle(candidates)
     return candidates[0]
+
+
+def test_claims_of_one_process_never_share_a_domain():
+    # A grid's jobs claim before any of them binds a port: the same shuffle must still give
+    # each its own domain, and a released one can be claimed again.
+    with claimed_domain(random.Random(7)) as first, claimed_domain(random.Random(7)) as second:
+        assert first != second
+        assert 101 <= first <= 200 and 101 <= second <= 200
+        assert {first, second} <= dds._CLAIMED
+    assert not {first, second} & dds._CLAIMED

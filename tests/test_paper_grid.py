@@ -317,3 +317,15 @@ def test_a_niced_grid_in_a_session_of_its_own_gives_its_session_the_niceness():
     # Not its own session (a user's shell): the shell's whole session is left alone.
     first, second = autogroup_nice()
     assert first == second
+
+
+def test_results_lock_holds_off_another_grid_writing_the_same_checkout(tmp_path):
+    # Two grids that commit to one checkout each rewrite their task's part of docs/results.md:
+    # while one holds the lock, another process cannot take it.
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    lock = tmp_path / ".git" / "paper_grid.lock"
+    probe = [sys.executable, "-c", "import fcntl, sys; f = open(sys.argv[1], 'a'); "
+             "fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)", str(lock)]
+    with paper_grid.results_lock(tmp_path):
+        assert subprocess.run(probe, capture_output=True).returncode != 0  # BlockingIOError
+    assert subprocess.run(probe, capture_output=True).returncode == 0

@@ -8,6 +8,9 @@ from __future__ import annotations
 import os
 import random
 import socket
+import threading
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 
 
 def domain_in_use(domain: int, participants: int = 16) -> bool:
@@ -22,15 +25,36 @@ def domain_in_use(domain: int, participants: int = 16) -> bool:
     return False
 
 
-def free_domain_id(rng: random.Random | None = None) -> int:
-    """A random ROS_DOMAIN_ID in 101..200 that no participant of this host uses now."""
+def free_domain_id(rng: random.Random | None = None, exclude: Collection[int] = ()) -> int:
+    """A random ROS_DOMAIN_ID in 101..200, not in ``exclude``, that no participant of this host
+    uses now."""
     rng = rng or random.Random()
-    candidates = list(range(101, 201))
+    candidates = [d for d in range(101, 201) if d not in exclude]
     rng.shuffle(candidates)
     for domain in candidates:
         if not domain_in_use(domain):
             return domain
     raise RuntimeError("no free ROS_DOMAIN_ID in 101..200")
+
+
+_CLAIMED: set[int] = set()
+_CLAIMS = threading.Lock()
+
+
+@contextmanager
+def claimed_domain(rng: random.Random | None = None) -> Iterator[int]:
+    """A free domain that no other claim of this process holds, for as long as the block runs.
+    Runs that one process starts at once (a grid's jobs) pick before any of them has bound a
+    port, so ``free_domain_id`` alone could hand two of them the same domain; processes that
+    start apart (another grid, a test) see the ports of the domains already in use."""
+    with _CLAIMS:
+        domain = free_domain_id(rng, exclude=_CLAIMED)
+        _CLAIMED.add(domain)
+    try:
+        yield domain
+    finally:
+        with _CLAIMS:
+            _CLAIMED.discard(domain)
 
 
 def isolate_dds() -> str:
