@@ -45,18 +45,27 @@ class Listener:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("camera_rig_listener", context=self.context)
-        self.heard: list[tuple[float, list[float]]] = []
+        self.heard: list[tuple[float, float, list[float]]] = []
         self.diagnostics: list = []
-        self.node.create_subscription(Float64MultiArray, "forward_command_controller/commands",
-                                      lambda m: self.heard.append((time.monotonic(), m.data.tolist())), 100)
+        self.node.create_subscription(Float64MultiArray, "forward_command_controller/commands", self._heard, 100)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self.node)
         self.spin = BackgroundSpin(executor, name="camera-rig")
 
+    def _heard(self, msg, info: dict) -> None:
+        now = time.monotonic()  # the sender's publish time, on this host's monotonic clock
+        sent = now - (time.time() - info["source_timestamp"] / 1e9)
+        self.heard.append((now, sent, msg.data.tolist()))
+
     def since(self, t: float) -> list[tuple[float, bool]]:
         """(arrival, is the safe action) of each command since ``t``."""
-        return [(at, bool(np.allclose(data, SAFE))) for at, data in list(self.heard) if at >= t]
+        return [(at, bool(np.allclose(data, SAFE))) for at, _, data in list(self.heard) if at >= t]
+
+    def sent_between(self, t0: float, t1: float) -> list[tuple[float, bool]]:
+        """(the node's send time, is the safe action) of each command it sent in [t0, t1]: the
+        node's own pacing, whatever delays this process's receiving thread on a loaded machine."""
+        return [(sent, bool(np.allclose(data, SAFE))) for _, sent, data in list(self.heard) if t0 <= sent <= t1]
 
     def diagnosed(self) -> dict[str, str]:
         if not self.diagnostics:
@@ -179,8 +188,8 @@ def test_frames_that_never_make_a_set_bring_the_safe_action_not_silence(rig_poli
         start_camera(processes, ros_env, view, rate, offset + 300.0 * (view - 1))
     wait_for(lambda: len(listener.since(0.0)) >= 10, 60, "commands from the node", log.proc, log)
     start = time.monotonic()
-    time.sleep(2.0)
-    commands = listener.since(start)
+    time.sleep(2.5)  # the window's 2 s, and time for its last commands to arrive
+    commands = listener.sent_between(start, start + 2.0)
     assert commands and all(safe for _, safe in commands)
     assert gaps(commands, start).max() <= 0.1 + 0.1  # the watchdog's period, with room for a loaded machine
     assert int(listener.diagnosed()["images"]) > 50  # the frames did come
