@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
 import json
 import statistics
 from collections import defaultdict
@@ -46,6 +47,8 @@ def curve(eval_csv: Path) -> dict[str, list[tuple[int, float]]]:
 def pilot_runs(results_root: Path, scale: str) -> list[dict[str, Any]]:
     """The pilot's recorded runs (task order, then algo), each with its curve and final means."""
     runs = []
+    every = [json.loads(p.read_text(encoding="utf-8"))
+             for p in sorted((results_root / scale).glob(f"*/runs/*/{RESULT}"))]
     for task in PILOT_TASKS:
         for algo in PILOT_ALGOS:
             path = results_root / scale / task / "runs" / f"{algo}-seed{PILOT_SEED}" / RESULT
@@ -54,8 +57,30 @@ def pilot_runs(results_root: Path, scale: str) -> list[dict[str, Any]]:
             result = json.loads(path.read_text(encoding="utf-8"))
             final = {d: statistics.fmean(result["evaluation"]["returns"][d]) for d in DOMAINS}
             runs.append({"task": task, "algo": algo, "dir": path.parent, "result": result, "final": final,
-                         "curve": curve(path.parent / "eval.csv")})
+                         "curve": curve(path.parent / "eval.csv"), "beside": trained_beside(result, every)})
     return runs
+
+
+def training_span(result: dict[str, Any]) -> tuple[float, float]:
+    """When a recorded run's (last) training ran, in POSIX seconds: it ended when its final
+    evaluation began, that evaluation's seconds before the result was recorded."""
+    end = (datetime.datetime.fromisoformat(result["recorded"]).timestamp()
+           - float(result.get("evaluation", {}).get("wall_s") or 0.0))
+    return end - float(result["training"]["wall_s"]), end
+
+
+def trained_beside(result: dict[str, Any], others: list[dict[str, Any]], share: float = 0.1) -> list[str]:
+    """The other recorded runs whose training overlapped at least ``share`` of this one's: their
+    minutes and updates/s are those of a machine shared with it."""
+    start, end = training_span(result)
+    names = []
+    for other in others:
+        if (other["task"], other["algo"], other["seed"]) == (result["task"], result["algo"], result["seed"]):
+            continue
+        o_start, o_end = training_span(other)
+        if min(end, o_end) - max(start, o_start) >= share * (end - start):
+            names.append(f"{other['task']} {other['algo']}-seed{other['seed']}")
+    return names
 
 
 def settled(points: list[tuple[int, float]], tolerance: float = 0.1) -> int | None:
@@ -109,8 +134,8 @@ def plot_curves(runs: list[dict[str, Any]], path: Path) -> Path:
 
 def table(runs: list[dict[str, Any]]) -> str:
     rows = ["| task | run | C0 along training (frames: return) | C2 along training | final C0 | C1 | C2 | C3 | C4 "
-            "| random | C0 settled from | training (min) | updates/s | machine |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| random | C0 settled from | training (min) | updates/s | trained beside | machine |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         t = r["result"]["training"]
         along = {d: ", ".join(f"{f // 1000}k: {v:.0f}" for f, v in r["curve"].get(d, [])) for d in ("C0", "C2")}
@@ -119,7 +144,8 @@ def table(runs: list[dict[str, Any]]) -> str:
         rows.append(f"| {r['task']} | {r['algo']}-seed{PILOT_SEED} | {along['C0']} | {along['C2']} | "
                     + " | ".join(f"{r['final'][d]:.1f}" for d in DOMAINS)
                     + f" | {random_return} | {'' if since is None else f'{since // 1000}k'} | "
-                      f"{t['wall_s'] / 60:.1f} | {t['updates_per_s']:.2f} | {r['result']['machine']} |")
+                      f"{t['wall_s'] / 60:.1f} | {t['updates_per_s']:.2f} | {', '.join(r['beside']) or '-'} | "
+                      f"{r['result']['machine']} |")
     return "\n".join(rows)
 
 
@@ -156,7 +182,7 @@ def write(results_root: Path, docs: Path, scale: str) -> list[Path]:
         "final": {d: round(v, 1) for d, v in r["final"].items()},
         "curve": r["curve"], "minutes": round(r["result"]["training"]["wall_s"] / 60, 1),
         "updates_per_s": r["result"]["training"]["updates_per_s"], "frames": r["result"]["training"]["frames"],
-        "machine": r["result"]["machine"], "commit": r["result"]["commit"],
+        "machine": r["result"]["machine"], "commit": r["result"]["commit"], "trained_beside": r["beside"],
         "source": str(r["dir"].relative_to(docs.parent))} for r in runs], indent=1))
     rel = out.relative_to(docs)
     body = f"""## Which task learns on a CPU: the task pilot ({scale} scale)
@@ -169,8 +195,11 @@ on finger_spin and walker_walk, 25 000 on ball_in_cup_catch, reacher_easy and ch
 on cartpole_swingup), the `cpu` scale of the comparison below. Final C0-C4: `evaluate`, eval
 split, camera 0, 10 episodes per domain; along training: 5 episodes per evaluation. "C0 settled
 from": the frames from which every later evaluation stays within a tenth of the curve's range of
-the last one. Minutes: the training's last start to its end (one run at a time, nice 19; the
-machine is named per run). Files: `docs/results/paper_grid/{scale}/<task>/runs/`.
+the last one. Minutes: the training's last start to its end (nice 19; the machine is named per
+run); "trained beside": the recorded runs that trained at the same time for at least a tenth of
+it (two grids side by side), whose minutes and updates/s are those of a shared machine (two at
+once on the Zen 5 VM: 4.9 and 5.0 steps/s, against 7.3 and 8.6 for such runs alone). Files:
+`docs/results/paper_grid/{scale}/<task>/runs/`.
 
 Command: `source ros_ws/env.bash && python -m experiments.paper_grid --scale {scale} --algos vibr drq
 --seeds 0 --tasks ball_in_cup_catch finger_spin reacher_easy walker_walk cheetah_run --commit`;
