@@ -62,6 +62,7 @@ from vibr_interface import task_label
 from vibr_interface.dds import claimed_domain
 from vibr_learner.cpu_threads import cpu_model, usable_cpus
 from vibr_learner.training.presets import PRESETS
+from vibr_learner.training.run_dir import holder
 from vibr_params import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
@@ -333,6 +334,25 @@ def train(run: Run, values: dict[str, object], domain_id: int, log: Path | None)
 
 _RENDER = threading.Lock()  # the view disagreement renders in this process: one world at a time
 _REPORT = threading.Lock()
+
+
+@contextlib.contextmanager
+def run_owned(run: Run):
+    """Whether this grid is the one that trains and records ``run`` (an flock held while the block
+    runs): two grids over the same runs each skip what the other has, its evaluation included
+    (after ``train`` ends and lets go of the run directory). The lock file sits beside the run
+    directory, which a fresh start deletes."""
+    run.path.parent.mkdir(parents=True, exist_ok=True)
+    with open(run.path.parent / f".{run.path.name}.grid.lock", "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager
@@ -641,6 +661,8 @@ def status(args: argparse.Namespace) -> int:
         steps = int(train_values(args, run.task)["steps"])
         state = ("recorded" if recorded(args, run) else "trained, not recorded" if finished(run.path, steps)
                  else f"{progress(run.path)}/{steps} steps")
+        if (pid := holder(run.path)) is not None:
+            state += f", training now (pid {pid})"
         print(f"{run.name:40s} {state}")
     return 0
 
@@ -649,7 +671,7 @@ def print_commands(args: argparse.Namespace) -> int:
     """One shell line per unfinished run, each on a domain id of its own."""
     for i, run in enumerate(grid(args)):
         values = train_values(args, run.task)
-        if recorded(args, run) or finished(run.path, int(values["steps"])):
+        if recorded(args, run) or finished(run.path, int(values["steps"])) or holder(run.path) is not None:
             continue
         cmd = train_command(run, {**values, "progress": False})
         print(f"cd {shlex.quote(str(REPO))} && ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID={101 + i % 100} "
@@ -746,6 +768,15 @@ def main(argv: list[str] | None = None) -> int:
     def one(run: Run) -> None:
         if stopped.is_set() or recorded(args, run):
             return
+        with run_owned(run) as mine:
+            pid = holder(run.path) if mine else None
+            if not mine or pid is not None:  # another grid has it, or a train started by hand
+                print(f"[{run.name}] trained or recorded now by another process"
+                      f"{f' (train, pid {pid})' if pid is not None else ' (another grid)'}; left to it", flush=True)
+            elif not recorded(args, run):  # (the other grid may have recorded it just before)
+                train_and_record(run)
+
+    def train_and_record(run: Run) -> None:
         try:
             log = None if args.jobs == 1 else args.runs / f"{task_label(run.task)}-{run.algo}-seed{run.seed}.log"
             with claimed_domain() as domain_id:  # free of this grid's other jobs and of other grids

@@ -15,6 +15,7 @@ import yaml
 
 from experiments import paper_grid
 from vibr_learner.training.config import CPU_SCALE, TrainConfig, load_yaml, parse_args
+from vibr_learner.training.run_dir import RunDir
 import vibr_params
 from vibr_params import nest
 
@@ -110,6 +111,31 @@ def test_a_recorded_run_is_skipped_a_trained_one_recorded_and_a_started_one_resu
     assert paper_grid.main([*grid, "--status"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [w.split(None, 1)[1] for w in out] == ["recorded", "trained, not recorded", "300/12500 steps"]
+
+
+def test_a_run_another_process_trains_is_left_to_it(tmp_path, capsys):
+    # Two grids over the same runs (or a train started by hand): the one that does not hold the
+    # run neither trains nor records it, and carries on with its other runs.
+    grid = ["--runs", str(tmp_path / "runs"), "--results-repo", str(tmp_path), "--seeds", "0", "--algos", "vibr"]
+    (run,) = paper_grid.grid(_args(*grid))
+    (run.path / "checkpoints").mkdir(parents=True)
+    (run.path / "checkpoints" / "step_300.pt").write_bytes(b"")
+    held = RunDir(run.path)
+    held.hold()
+    try:
+        assert paper_grid.main([*grid, "--print-commands"]) == 0
+        assert capsys.readouterr().out.strip() == ""  # nothing to start: it is being trained
+        assert paper_grid.main([*grid, "--status"]) == 0
+        assert f"300/12500 steps, training now (pid {os.getpid()})" in capsys.readouterr().out
+        assert paper_grid.main(grid) == 0  # no train started, nothing recorded
+        assert f"by another process (train, pid {os.getpid()}); left to it" in capsys.readouterr().out
+        assert (run.path / "checkpoints" / "step_300.pt").exists() and not paper_grid.recorded(_args(*grid), run)
+    finally:
+        held.close()
+    with paper_grid.run_owned(run) as mine:  # another grid evaluating it, its train ended
+        assert mine
+        assert paper_grid.main(grid) == 0
+        assert "(another grid); left to it" in capsys.readouterr().out
 
 
 def test_a_result_of_other_settings_is_never_overwritten(tmp_path):

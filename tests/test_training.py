@@ -4,6 +4,9 @@ and the one configuration that flags, YAML files and ROS parameters share."""
 from __future__ import annotations
 
 import csv
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +16,7 @@ from vibr_learner.training.export import load_policy
 import vibr_params
 from vibr_learner.training.config import (CPU_SCALE, FIELD_NAMES, PRESETS, TrainConfig, build_parser, from_mapping,
                                           load_yaml, parse_args)
-from vibr_learner.training.run_dir import CsvLog, RunDir
+from vibr_learner.training.run_dir import CsvLog, RunDir, RunDirBusy, holder
 from vibr_learner.training.loop import StepTimeout, Trainer, TrainingError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -342,6 +345,25 @@ def test_csv_log_truncates_to_a_step(tmp_path):
 
 
 # --- configuration -----------------------------------------------------------------------
+def test_a_run_dir_has_one_writer_and_is_free_once_it_closes(tmp_path):
+    # A second train of the same run (a resume typed twice, two grids) is refused with the pid
+    # of the one that holds it, whether it is another process or this one.
+    run = RunDir(tmp_path / "run")
+    run.hold()
+    assert holder(run.path) == os.getpid()
+    other = subprocess.run([sys.executable, "-c", "import sys; from vibr_learner.training.run_dir import RunDir; "
+                            "RunDir(sys.argv[1]).hold()", str(run.path)], capture_output=True, text=True)
+    assert other.returncode != 0
+    assert f"is being trained by another process (pid {os.getpid()})" in other.stderr
+    with pytest.raises(RunDirBusy, match=str(os.getpid())):
+        RunDir(run.path).hold()
+    run.close()
+    assert holder(run.path) is None
+    again = RunDir(run.path)
+    again.hold()  # free again: a resume after the run ended
+    again.close()
+
+
 def test_flags_override_yaml_and_presets_fill_the_budget(tmp_path):
     cfg_file = tmp_path / "c.yaml"
     cfg_file.write_text("steps: 50\nagent: {algo: drq, lr: 0.001}\nobservers: [C0, C3]\n")

@@ -140,6 +140,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         if own_simulators:
             run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
+            run.hold()
             sims = start_simulators(config, run.path, log=lambda m: _log(log, m))
             namespaces = [sim.namespace for sim in sims]
             for sim in sims:
@@ -169,6 +170,7 @@ def main(args: list[str] | None = None) -> int:
         if not own_simulators:
             config = with_simulators_task(config, envs, explicit, getattr(node, "_parameter_overrides", {}))
             run = RunDir(config.resume or config.run_dir or RunDir.default_path(config))
+            run.hold()
         run.save_config(dataclasses.replace(config, resume=""))
         trainer = Trainer(config, envs, run, log=lambda m: _log(log, m))
         if config.resume:

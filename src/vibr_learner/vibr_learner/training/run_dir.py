@@ -10,6 +10,7 @@ Layout::
     policy.pt                the exported single-view policy (vibr_learner.training.export)
     curve.png                learning curve: training and evaluation returns against steps
     summary.json             the final one-line summary, as data
+    .train.lock              held (flock) by the one train that writes the run, with its pid
 
 Every file that matters is written atomically (``checkpoint.atomic_write``); the CSV files are
 appended row by row and, on resume, rewritten without the rows logged after the checkpoint
@@ -19,6 +20,7 @@ appended row by row and, on resume, rewritten without the rows logged after the 
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import os
@@ -96,6 +98,30 @@ def _is_int(text: str | None) -> bool:
     return text is not None and text.strip().lstrip("-").isdigit()
 
 
+LOCK_NAME = ".train.lock"
+
+
+class RunDirBusy(RuntimeError):
+    """Another process trains this run directory now."""
+
+
+def holder(path: str | os.PathLike) -> int | None:
+    """The pid of the train that holds run directory ``path`` now, else None."""
+    lock = Path(path) / LOCK_NAME
+    if not lock.exists():
+        return None
+    with open(lock, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            text = f.read().strip()
+            return int(text) if text.isdigit() else -1
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return None
+
+
+
 class RunDir:
     """Owns the files of one run; the training loop calls it, it knows nothing of training."""
 
@@ -107,6 +133,25 @@ class RunDir:
         self.eval_log = CsvLog(self.path / "eval.csv", EVAL_COLUMNS)
         self._updates_log: CsvLog | None = None
         self._tb = None
+        self._lock: io.TextIOWrapper | None = None
+
+    def hold(self) -> None:
+        """Makes this process the run's one writer until ``close`` (or its exit): two trains of
+        one run (a resume typed twice, two grids) would interleave its logs and checkpoints."""
+        lock = open(self.path / LOCK_NAME, "a+")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            pid = lock.read().strip() or "?"
+            lock.close()
+            raise RunDirBusy(f"{self.path} is being trained by another process (pid {pid}); "
+                             "wait for it to end, or stop it first") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        self._lock = lock
 
     @staticmethod
     def default_path(config: TrainConfig, root: str | os.PathLike = "runs") -> Path:
@@ -190,6 +235,9 @@ class RunDir:
         if self._tb is not None:
             self._tb.close()
             self._tb = None
+        if self._lock is not None:
+            self._lock.close()  # releases the flock
+            self._lock = None
 
     # --- results -------------------------------------------------------------------------
     @property
