@@ -252,6 +252,68 @@ def test_the_final_evaluation_runs_the_curriculum_once_after_the_periodic_domain
     assert trainer.train()["eval"] == summary["eval"] and len(again.eval_log.rows()) == len(rows)
 
 
+class StopDuringEvaluation:
+    """The world, except that the trainer is asked to stop once evaluation episode ``at`` has
+    begun (SIGINT while the curriculum runs, as the grid's pause for CI does)."""
+
+    def __init__(self, world, at: int) -> None:
+        self.world, self.at, self.evaluations, self.trainer = world, at, 0, None
+
+    def __getattr__(self, name):
+        return getattr(self.world, name)
+
+    def reset(self, **kwargs):
+        step = self.world.reset(**kwargs)
+        if kwargs.get("split") == "eval":
+            self.evaluations += 1
+            if self.evaluations == self.at:
+                self.trainer.request_stop()
+        return step
+
+
+def test_an_evaluation_cut_by_a_stop_runs_again_whole_after_the_resume(world, tmp_path):
+    # The stop comes in the second C0 episode of the evaluation at 125: one C0 episode is logged,
+    # none of C2. Resumed, that evaluation runs again whole at the next episode's end, and the
+    # cut episode is not counted.
+    config = dict(steps=260, eval_every=125, eval_episodes=2, eval_domains=["C0", "C2"], checkpoint_every=500)
+    cut = StopDuringEvaluation(world, at=2)
+    trainer = Trainer(tiny(**config), [cut], RunDir(tmp_path / "run"))
+    cut.trainer = trainer
+    assert trainer.train()["stopped"]
+    trainer.run.close()
+    assert [(int(r["step"]), r["domain"]) for r in trainer.run.eval_log.rows()] == [(125, "C0")]
+
+    run = RunDir(tmp_path / "run")
+    resumed = Trainer(tiny(**config), [world], run)
+    assert resumed.restore() == 125
+    assert run.eval_log.rows() == []  # the cut evaluation left the log
+    resumed.train()
+    run.close()
+    rows = [(int(r["step"]), r["domain"], int(r["episode"])) for r in run.eval_log.rows()]
+    first = rows[0][0]
+    assert first > 125  # the next episode's end after the resume
+    assert rows == [(first, "C0", 0), (first, "C0", 1), (first, "C2", 0), (first, "C2", 1),
+                    (260, "C0", 0), (260, "C0", 1), (260, "C2", 0), (260, "C2", 1)]
+
+
+def test_a_final_evaluation_cut_by_a_stop_owes_its_cut_domain_again(world, tmp_path):
+    config = dict(steps=130, eval_every=0, eval_episodes=2, eval_domains=["C0"], final_eval_domains=["C0", "C1"],
+                  checkpoint_every=500)
+    cut = StopDuringEvaluation(world, at=4)  # the second C1 episode of the final evaluation
+    trainer = Trainer(tiny(**config), [cut], RunDir(tmp_path / "run"))
+    cut.trainer = trainer
+    trainer.train()
+    trainer.run.close()
+    run = RunDir(tmp_path / "run")
+    resumed = Trainer(tiny(**config), [world], run)
+    assert resumed.restore() == 130
+    summary = resumed.train()
+    run.close()
+    rows = [(int(r["step"]), r["domain"], int(r["episode"])) for r in run.eval_log.rows()]
+    assert rows == [(130, "C0", 0), (130, "C0", 1), (130, "C1", 0), (130, "C1", 1)]  # C1 once, whole
+    assert set(summary["eval"]) == {"C0", "C1"}
+
+
 class StopDuringStep:
     """The world, except that its step call number ``at`` never answers: the trainer is asked to
     stop while that step is computed and the step times out, as under SIGTERM over ROS."""

@@ -485,13 +485,22 @@ class Trainer:
     def _final_domains(self) -> list[str]:
         return list(self.config.final_eval_domains or self.config.eval_domains)
 
-    def _final_returns(self) -> dict[str, list[float]]:
-        """The returns logged at this step in each final domain."""
+    def _eval_returns(self, step: int, domains: Sequence[str]) -> dict[str, list[float]]:
+        """The returns logged at ``step`` in each of ``domains`` that has all its episodes there;
+        one that a stop cut short is left out, and its episodes are dropped from the log, so
+        that it is run again whole (with the same episode seeds) and counted once."""
         returns: dict[str, list[float]] = {}
         for row in self.run.eval_log.rows():
-            if int(row["step"]) == self.state.step and row["domain"] in self._final_domains():
+            if int(row["step"]) == step and row["domain"] in domains:
                 returns.setdefault(row["domain"], []).append(float(row["return"]))
-        return returns
+        cut = {d for d, r in returns.items() if len(r) < self.config.eval_episodes}
+        if cut:
+            self.run.eval_log.keep(lambda r: not (int(r["step"]) == step and r["domain"] in cut))
+        return {d: r for d, r in returns.items() if d not in cut}
+
+    def _final_returns(self) -> dict[str, list[float]]:
+        """The returns logged at this step in each final domain that has all its episodes."""
+        return self._eval_returns(self.state.step, self._final_domains())
 
     def final_evaluation(self) -> dict[str, float]:
         """The curriculum at the end of training: the final domains not yet evaluated at this step
@@ -625,8 +634,15 @@ class Trainer:
             # An evaluation logged after this checkpoint at its step (the final one of a finished
             # run, or one at a step that was also a checkpoint's) is not run again, and the next
             # one is due a whole interval after it, not at the schedule it ended early.
+            # An evaluation that the stop cut short at this step runs again, whole, at the next
+            # episode's end: its episodes leave the log, so each point of the curve has them all.
             last_eval = self._last_eval_step()
-            if last_eval is not None:
+            domains = self.config.eval_domains
+            if (last_eval == step and step < self.config.steps
+                    and set(self._eval_returns(step, domains)) != set(domains)):
+                self.run.eval_log.keep(lambda r, s=step, d=domains: not (int(r["step"]) == s and r["domain"] in d))
+                self.state.next_eval = step
+            elif last_eval is not None:
                 self.state.next_eval = max(self.state.next_eval, last_eval + self._eval_interval)
             self._resumed_from = step
             self.log(f"resumed from step {step} ({self.state.updates} updates, replay {len(replay)} transitions)")

@@ -27,7 +27,7 @@ import os
 import re
 import time
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import yaml
 
@@ -71,8 +71,12 @@ class CsvLog:
 
     def truncate(self, max_step: int) -> None:
         """Rewrites the file (atomically) with the rows whose step is at most ``max_step``."""
+        self.keep(lambda r: int(r["step"]) <= max_step)
+
+    def keep(self, wanted: Callable[[dict[str, str]], bool]) -> None:
+        """Rewrites the file (atomically) with the rows (with a step) that ``wanted`` keeps."""
         self.close()
-        kept = [r for r in self.rows() if _is_int(r.get("step")) and int(r["step"]) <= max_step]
+        kept = [r for r in self.rows() if _is_int(r.get("step")) and wanted(r)]
         out = io.StringIO()
         writer = csv.DictWriter(out, self.columns, extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
