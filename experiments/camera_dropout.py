@@ -12,7 +12,8 @@ core (``serving.server.PolicyServer``: per-camera frame stacks, the ensemble), a
   (as the node goes on when a camera fails: the others' stacks go on, the ensemble shrinks).
 
 Episode i has seed ``seed + i`` in every mode, so the modes meet the same episodes. Prints a
-table of mean returns with 95% bootstrap intervals and one JSON line; ``--out`` writes both.
+table of mean returns with 95% bootstrap intervals, one of the paired differences between modes,
+and one JSON line; ``--out`` writes them (``--report --out DIR`` rebuilds the tables from its JSON).
 
     source ros_ws/env.bash
     MUJOCO_GL=egl python -m experiments.camera_dropout runs/<run>/policy.pt --episodes 10 \
@@ -27,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+from experiments.results_doc import REPO
 
 HALF_EPISODE_CONTROL_STEPS = 500  # a DCS episode is 1000 control steps (dm_control's time limit)
 MODES = {"one camera": ((0,), (0,)), "three cameras": ((0, 1, 2), (0, 1, 2)),
@@ -66,13 +69,20 @@ def main(argv: list[str] | None = None) -> int:
     from vibr_sim.world import World
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("policy", type=Path, help="an exported policy.pt (or its run directory)")
+    parser.add_argument("policy", type=Path, nargs="?", help="an exported policy.pt (or its run directory)")
     parser.add_argument("--domains", nargs="+", default=["C2", "C3", "C4"])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quality", default="standard", choices=("fast", "standard"))
     parser.add_argument("--out", type=Path, default=None, help="folder for camera_dropout.json and .md")
+    parser.add_argument("--report", action="store_true",
+                        help="only rebuild the tables of --out's camera_dropout.json (no episodes)")
     args = parser.parse_args(argv)
+    if args.report:
+        if args.out is None:
+            parser.error("--report needs --out, the folder of camera_dropout.json")
+        write(json.loads((args.out / "camera_dropout.json").read_text()), args.out)
+        return 0
     path = args.policy / "policy.pt" if args.policy.is_dir() else args.policy
     policy = load_policy(path, device="cpu")
     task = str(policy.metadata["task"])
@@ -86,21 +96,50 @@ def main(argv: list[str] | None = None) -> int:
                     for i in range(args.episodes):
                         returns[domain][mode].append(run_mode(world, server, first, second, args.seed + i))
                         bar.update(1)
-    lines = [f"{task}, {path}: mean return over {args.episodes} episodes (95% bootstrap interval), eval split, "
-             f"three observers of each domain (seeds {args.seed}-{args.seed + 2}), quality {args.quality}", "",
+    result = {"task": task, "policy": shown(path), "episodes": args.episodes, "seed": args.seed,
+              "quality": args.quality, "returns": returns}
+    write(result, args.out)
+    return 0
+
+
+PAIRS = (("three cameras", "one camera"), ("three, one lost", "three cameras"))
+
+
+def tables(result: dict) -> str:
+    """Each mode's mean return, and the paired differences between modes: the modes meet the same
+    episodes (episode i has the same seed in each), so a difference is bootstrapped over episodes."""
+    returns, domains = result["returns"], list(result["returns"])
+    lines = [f"{result['task']}, {result['policy']}: mean return over {result['episodes']} episodes (95% bootstrap "
+             f"interval), eval split, three observers of each domain (seeds {result['seed']}-{result['seed'] + 2}), "
+             f"quality {result['quality']}", "",
              "| domain | " + " | ".join(MODES) + " |", "|---" * (len(MODES) + 1) + "|"]
-    for domain in args.domains:
+    for domain in domains:
         cells = [bootstrap(returns[domain][m]) for m in MODES]
         lines.append(f"| {domain} | " + " | ".join(f"{m:.1f} [{lo:.1f}, {hi:.1f}]" for m, lo, hi in cells) + " |")
-    table = "\n".join(lines)
+    lines += ["", "Paired differences (the same episodes; 95% bootstrap interval over them):", "",
+              "| domain | " + " | ".join(f"{a} - {b}" for a, b in PAIRS) + " |", "|---" * (len(PAIRS) + 1) + "|"]
+    for domain in domains:
+        cells = [bootstrap(list(np.subtract(returns[domain][a], returns[domain][b]))) for a, b in PAIRS]
+        lines.append(f"| {domain} | " + " | ".join(f"{m:+.1f} [{lo:+.1f}, {hi:+.1f}]" for m, lo, hi in cells) + " |")
+    return "\n".join(lines)
+
+
+def shown(path: Path) -> str:
+    """The policy's path as the results name it: relative to the repository where it is inside."""
+    try:
+        return str(path.resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
+
+
+def write(result: dict, out: Path | None) -> None:
+    table = tables(result)
     print(table)
-    result = {"task": task, "policy": str(path), "episodes": args.episodes, "seed": args.seed,
-              "quality": args.quality, "returns": returns}
     print(json.dumps(result))
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "camera_dropout.json").write_text(json.dumps(result, indent=1))
-        (args.out / "camera_dropout.md").write_text(table + "\n")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "camera_dropout.json").write_text(json.dumps(result, indent=1))
+        (out / "camera_dropout.md").write_text(table + "\n")
     return 0
 
 
