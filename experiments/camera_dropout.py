@@ -140,7 +140,6 @@ def write(result: dict, out: Path | None) -> None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "camera_dropout.json").write_text(json.dumps(result, indent=1))
         (out / "camera_dropout.md").write_text(table + "\n")
-    return 0
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ from vibr_interface import task_label
 from vibr_interface.dds import claimed_domain
 from vibr_learner.cpu_threads import cpu_model, usable_cpus
 from vibr_learner.training.presets import PRESETS
-from vibr_learner.training.run_dir import holder
+from vibr_learner.training.run_dir import holder, try_lock
 from vibr_params import nest
 
 TRAIN = REPO / "ros_ws" / "install" / "vibr_learner" / "lib" / "vibr_learner" / "train"
@@ -333,9 +333,6 @@ def train(run: Run, values: dict[str, object], domain_id: int, log: Path | None)
 
 
 _RENDER = threading.Lock()  # the view disagreement renders in this process: one world at a time
-_REPORT = threading.Lock()
-
-
 @contextlib.contextmanager
 def run_owned(run: Run):
     """Whether this grid is the one that trains and records ``run`` (an flock held while the block
@@ -343,31 +340,24 @@ def run_owned(run: Run):
     (after ``train`` ends and lets go of the run directory). The lock file sits beside the run
     directory, which a fresh start deletes."""
     run.path.parent.mkdir(parents=True, exist_ok=True)
-    with open(run.path.parent / f".{run.path.name}.grid.lock", "a+") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    handle = try_lock(run.path.parent / f".{run.path.name}.grid.lock")
+    try:
+        yield handle is not None
+    finally:
+        if handle is not None:
+            handle.close()
 
 
 @contextlib.contextmanager
 def results_lock(repo: Path):
     """One rebuild and commit of ``repo``'s results at a time, across this grid's jobs and other
     grid processes writing to the same checkout (each rewrites its task's part of the same
-    docs/results.md)."""
+    docs/results.md). Each holder opens the file anew, so the flock orders this grid's threads too."""
     lock = Path(subprocess.run(["git", "-C", str(repo), "rev-parse", "--absolute-git-dir"],
                                capture_output=True, text=True).stdout.strip() or repo) / "paper_grid.lock"
-    with _REPORT, open(lock, "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    with open(lock, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)  # let go when the file closes
+        yield
 
 
 def evaluate_run(args: argparse.Namespace, run: Run, domain_id: int) -> dict[str, Any]:

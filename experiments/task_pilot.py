@@ -47,17 +47,18 @@ def curve(eval_csv: Path) -> dict[str, list[tuple[int, float]]]:
 def pilot_runs(results_root: Path, scale: str) -> list[dict[str, Any]]:
     """The pilot's recorded runs (task order, then algo), each with its curve and final means."""
     runs = []
-    every = [json.loads(p.read_text(encoding="utf-8"))
-             for p in sorted((results_root / scale).glob(f"*/runs/*/{RESULT}"))]
+    every = {p: json.loads(p.read_text(encoding="utf-8"))
+             for p in sorted((results_root / scale).glob(f"*/runs/*/{RESULT}"))}
     for task in PILOT_TASKS:
         for algo in PILOT_ALGOS:
             path = results_root / scale / task / "runs" / f"{algo}-seed{PILOT_SEED}" / RESULT
-            if not path.is_file():
+            if path not in every:
                 continue
-            result = json.loads(path.read_text(encoding="utf-8"))
+            result = every[path]
             final = {d: statistics.fmean(result["evaluation"]["returns"][d]) for d in DOMAINS}
             runs.append({"task": task, "algo": algo, "dir": path.parent, "result": result, "final": final,
-                         "curve": curve(path.parent / "eval.csv"), "beside": trained_beside(result, every)})
+                         "curve": curve(path.parent / "eval.csv"),
+                         "beside": trained_beside(result, list(every.values()))})
     return runs
 
 

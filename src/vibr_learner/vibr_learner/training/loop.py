@@ -485,33 +485,33 @@ class Trainer:
     def _final_domains(self) -> list[str]:
         return list(self.config.final_eval_domains or self.config.eval_domains)
 
-    def _eval_returns(self, step: int, domains: Sequence[str]) -> dict[str, list[float]]:
-        """The returns logged at ``step`` in each of ``domains`` that has all its episodes there;
-        one that a stop cut short is left out, and its episodes are dropped from the log, so
-        that it is run again whole (with the same episode seeds) and counted once."""
+    def _complete_evals(self, step: int, domains: Sequence[str]) -> dict[str, list[float]]:
+        """The returns logged at ``step`` in each of ``domains`` that has all its episodes there
+        (one that a stop cut short is left out)."""
         returns: dict[str, list[float]] = {}
         for row in self.run.eval_log.rows():
             if int(row["step"]) == step and row["domain"] in domains:
                 returns.setdefault(row["domain"], []).append(float(row["return"]))
-        cut = {d for d, r in returns.items() if len(r) < self.config.eval_episodes}
-        if cut:
-            self.run.eval_log.keep(lambda r: not (int(r["step"]) == step and r["domain"] in cut))
-        return {d: r for d, r in returns.items() if d not in cut}
+        return {d: r for d, r in returns.items() if len(r) >= self.config.eval_episodes}
 
-    def _final_returns(self) -> dict[str, list[float]]:
-        """The returns logged at this step in each final domain that has all its episodes."""
-        return self._eval_returns(self.state.step, self._final_domains())
+    def _drop_evals(self, step: int, domains: Sequence[str]) -> None:
+        """Forgets the episodes logged at ``step`` in ``domains``: they are to be run again whole
+        (with the same episode seeds), and counted once."""
+        self.run.eval_log.keep(lambda r: not (int(r["step"]) == step and r["domain"] in domains))
 
     def final_evaluation(self) -> dict[str, float]:
-        """The curriculum at the end of training: the final domains not yet evaluated at this step
-        (a resumed finished run owes none), then the means of every final domain at this step
-        (from the log, so an evaluation cut by a resume counts once)."""
-        owed = [d for d in self._final_domains() if d not in self._final_returns()]
+        """The curriculum at the end of training: each final domain without all its episodes at
+        this step (a resumed finished run owes none; one a stop cut short owes it again, whole),
+        then the means of every final domain at this step, from the log."""
+        domains = self._final_domains()
+        returns = self._complete_evals(self.state.step, domains)
+        owed = [d for d in domains if d not in returns]
         if owed:
+            self._drop_evals(self.state.step, owed)
             self.evaluate(owed)
-        returns = self._final_returns()
+            returns = self._complete_evals(self.state.step, domains)
         if returns:
-            self.last_eval = {d: float(np.mean(returns[d])) for d in self._final_domains() if d in returns}
+            self.last_eval = {d: float(np.mean(returns[d])) for d in domains if d in returns}
         return self.last_eval
 
     def _last_eval_step(self) -> int | None:
@@ -633,14 +633,14 @@ class Trainer:
             self.run.rewind(step)
             # An evaluation logged after this checkpoint at its step (the final one of a finished
             # run, or one at a step that was also a checkpoint's) is not run again, and the next
-            # one is due a whole interval after it, not at the schedule it ended early.
-            # An evaluation that the stop cut short at this step runs again, whole, at the next
-            # episode's end: its episodes leave the log, so each point of the curve has them all.
+            # one is due a whole interval after it, not at the schedule it ended early. One that
+            # the stop cut short runs again, whole, at the next episode's end: its episodes leave
+            # the log, so each point of the curve has them all.
             last_eval = self._last_eval_step()
             domains = self.config.eval_domains
             if (last_eval == step and step < self.config.steps
-                    and set(self._eval_returns(step, domains)) != set(domains)):
-                self.run.eval_log.keep(lambda r, s=step, d=domains: not (int(r["step"]) == s and r["domain"] in d))
+                    and len(self._complete_evals(step, domains)) < len(set(domains))):
+                self._drop_evals(step, domains)
                 self.state.next_eval = step
             elif last_eval is not None:
                 self.state.next_eval = max(self.state.next_eval, last_eval + self._eval_interval)

@@ -109,21 +109,33 @@ class RunDirBusy(RuntimeError):
     """Another process trains this run directory now."""
 
 
+def try_lock(path: str | os.PathLike) -> io.TextIOWrapper | None:
+    """The file ``path`` (made if missing), open and exclusively flocked, or None while another
+    open file holds its lock (another process, or another open in this one); closing it lets go."""
+    handle = open(path, "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        return None
+    return handle
+
+
+def _holder_pid(lock: Path) -> str:
+    return lock.read_text(encoding="utf-8").strip() or "?"  # empty while the holder writes it
+
+
 def holder(path: str | os.PathLike) -> int | None:
     """The pid of the train that holds run directory ``path`` now, else None."""
     lock = Path(path) / LOCK_NAME
     if not lock.exists():
         return None
-    with open(lock, "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.seek(0)
-            text = f.read().strip()
-            return int(text) if text.isdigit() else -1
-        fcntl.flock(f, fcntl.LOCK_UN)
-    return None
-
+    handle = try_lock(lock)
+    if handle is not None:
+        handle.close()
+        return None
+    pid = _holder_pid(lock)
+    return int(pid) if pid.isdigit() else -1
 
 
 class RunDir:
@@ -142,17 +154,11 @@ class RunDir:
     def hold(self) -> None:
         """Makes this process the run's one writer until ``close`` (or its exit): two trains of
         one run (a resume typed twice, two grids) would interleave its logs and checkpoints."""
-        lock = open(self.path / LOCK_NAME, "a+")
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.seek(0)
-            pid = lock.read().strip() or "?"
-            lock.close()
-            raise RunDirBusy(f"{self.path} is being trained by another process (pid {pid}); "
-                             "wait for it to end, or stop it first") from None
-        lock.seek(0)
-        lock.truncate()
+        lock = try_lock(self.path / LOCK_NAME)
+        if lock is None:
+            raise RunDirBusy(f"{self.path} is being trained by another process (pid "
+                             f"{_holder_pid(self.path / LOCK_NAME)}); wait for it to end, or stop it first")
+        lock.truncate(0)
         lock.write(f"{os.getpid()}\n")
         lock.flush()
         self._lock = lock
